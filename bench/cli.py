@@ -1,0 +1,74 @@
+"""``haptinet bench …``: the benchmarks as commands (figures, never timed assertions)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from bench.common import default_workers
+
+
+def add_bench_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "bench",
+        help="reproduce the paper's figures and measure speed; writes bench/results/*.json",
+        description="Benchmarks. Each prints its table, writes bench/results/<name>.json "
+        "(and PNG plots where the paper has a figure).",
+    )
+    bsub = p.add_subparsers(dest="bench", metavar="BENCHMARK", required=True)
+
+    def common(q: argparse.ArgumentParser) -> None:
+        q.add_argument("--json", action="store_true", help="print the result JSON to stdout")
+        q.add_argument(
+            "--out", type=Path, default=None, help="results directory (default: bench/results)"
+        )
+        q.add_argument("--workers", type=int, default=default_workers(), help="worker processes")
+        q.add_argument("--seed", type=int, default=2026, help="cohort seed")
+        q.add_argument("--groups", type=int, default=10, help="simulated triads (default: 10)")
+        q.add_argument("--seconds", type=float, default=20.0, help="trial length (default: 20)")
+        q.add_argument("--no-plot", action="store_true", help="skip the PNG")
+
+    c = bsub.add_parser("consistency", help="Fig. 1B: resultant force with 1, 2, 3 users")
+    common(c)
+    c.add_argument(
+        "--resistances", default="4,10,20", help="resistance levels in N (default: 4,10,20)"
+    )
+    c.add_argument(
+        "--predictor",
+        default="cvmp",
+        help="compensation on the 0-ms links (default: cvmp — at 100 Hz, NMP's sample-and-hold "
+        "alone lags partners by 5 ms on average, which shows up as extra force)",
+    )
+    c.set_defaults(func=_run_consistency)
+
+    lat = bsub.add_parser("latency", help="Fig. 3D-F: predictors vs delay")
+    common(lat)
+    lat.add_argument("--predictors", default="nmp,cvmp", help="comma list (default: nmp,cvmp)")
+    lat.add_argument("--delays-ms", default="0,10,30,50", help="comma list (default: 0,10,30,50)")
+    lat.add_argument("--resistance", type=float, default=10.0, help="N (default: 10)")
+    lat.set_defaults(func=_run_latency)
+
+    s = bsub.add_parser("speed", help="CPU per terminal tick; virtual-time speed-up")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--out", type=Path, default=None)
+    s.add_argument("--repeat", type=int, default=3, help="timing repeats (best is kept)")
+    s.set_defaults(func=_run_speed)
+
+
+def _run_consistency(args: argparse.Namespace) -> int:
+    from bench.consistency import run
+
+    return run(args)
+
+
+def _run_latency(args: argparse.Namespace) -> int:
+    from bench.latency import run
+
+    return run(args)
+
+
+def _run_speed(args: argparse.Namespace) -> int:
+    from bench.speed import run
+
+    return run(args)

@@ -1,0 +1,69 @@
+"""``haptinet bench speed`` — CPU per terminal tick, and the virtual-time speed-up of a trial."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Any
+
+from bench.common import machine_info, write_result
+from devices.headless import TrialConfig, run_trial
+from devices.simulated_robot import SimulatedRobot
+from devices.terminal import Terminal
+from game.params import WorldParams
+from game.state import TerminalState
+
+
+def terminal_tick_us(ticks: int = 20000) -> float:
+    """CPU µs of one ``Terminal.step`` in a 3-user haptic room (2 remotes, CVMP, packets in)."""
+    robot = SimulatedRobot(seed=1)
+    term = Terminal(0, 3, robot, WorldParams(), predictor="cvmp")
+    t0 = time.process_time()
+    for k in range(ticks):
+        t = k * 0.001
+        if k % 10 == 0:
+            for j in (1, 2):
+                term.receive(TerminalState(j, k, t - 0.03, 0.01, 0.1, 0.0, 0.1, 1.0), t)
+        term.step(t)
+        robot.physics_step(1.0)
+    return (time.process_time() - t0) / ticks * 1e6 - _robot_us(ticks)
+
+
+def _robot_us(ticks: int) -> float:
+    robot = SimulatedRobot(seed=1)
+    t0 = time.process_time()
+    for _ in range(ticks):
+        robot.physics_step(1.0)
+    return (time.process_time() - t0) / ticks * 1e6
+
+
+def trial_cpu_s(seconds: float = 20.0) -> float:
+    config = TrialConfig(users=3, seconds=seconds, predictor="cvmp")
+    t0 = time.process_time()
+    run_trial(config)
+    return time.process_time() - t0
+
+
+def run(args: argparse.Namespace) -> int:
+    tick = min(terminal_tick_us() for _ in range(args.repeat))
+    cpu = min(trial_cpu_s() for _ in range(args.repeat))
+    result: dict[str, Any] = {
+        "benchmark": "speed",
+        "command": f"haptinet bench speed --repeat {args.repeat}",
+        "machine": machine_info(),
+        "terminal_tick_us": round(tick, 2),
+        "trial_3users_20s_cpu_s": round(cpu, 3),
+        "virtual_time_speedup": round(20.0 / cpu, 2),
+        "budget": {"terminal_tick_us": 50.0, "trial_3users_20s_cpu_s": 2.0},
+    }
+    out = write_result("speed", result, args.out)
+    if args.json:
+        sys.stdout.write(json.dumps(result) + "\n")
+    else:
+        print(f"terminal tick (Terminal.step, 3-user room):   {tick:7.2f} µs  (budget 50)")
+        print(f"3-user 20-s trial, CPU:                        {cpu:7.3f} s   (budget 2.0)")
+        print(f"virtual-time speed-up:                         {20.0 / cpu:7.2f} ×")
+        print(f"wrote {out}")
+    return 0

@@ -1,0 +1,1 @@
+"""Robot terminals: the device interface and drivers, simulated people, the terminal step."""

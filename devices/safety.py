@@ -1,0 +1,169 @@
+"""The safety layer between the haptic world and the motor (DESIGN §7).
+
+Every motor command goes through :meth:`SafetyLayer.filter`: non-finite values become zero and
+raise a fault, the force is clipped to the device limit, and its rate of change is limited so a
+patient's arm never meets a force step. ``stop()`` (the dashboard's STOP) zeroes the motor at
+once and latches; ``link_lost()`` fades the output to zero within ``link_fade_s`` (≤ 100 ms).
+Stale *remote* terms are faded upstream, per partner, by :class:`RemoteFade`.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import IntFlag
+
+from devices.interface import DeviceLimits
+
+
+class Flag(IntFlag):
+    NONE = 0
+    CLIPPED = 1
+    SLEWED = 2
+    STOPPED = 4
+    LINK_LOST = 8
+    STALE_REMOTE = 16
+    FAULT = 32
+
+
+def smoothstep(u: float) -> float:
+    """C¹ ramp on [0, 1]: zero slope at both ends, so a fade never starts or ends with a kink."""
+    if u <= 0.0:
+        return 0.0
+    if u >= 1.0:
+        return 1.0
+    return u * u * (3.0 - 2.0 * u)
+
+
+class SafetyLayer:
+    def __init__(
+        self, limits: DeviceLimits, dt_s: float = 0.001, link_fade_s: float = 0.08
+    ) -> None:
+        if not 0.0 < link_fade_s <= 0.1:
+            raise ValueError(
+                "link_fade_s must be in (0, 0.1] s: a lost link must be safe in 100 ms"
+            )
+        self.limits = limits
+        self.dt_s = dt_s
+        self.link_fade_s = link_fade_s
+        self.output_n = 0.0
+        self.flags = Flag.NONE
+        self._stopped = False
+        self._link_gain = 1.0
+        self._link_ok = True
+        self.clipped_ticks = 0
+        self.faults = 0
+
+    @property
+    def stopped(self) -> bool:
+        return self._stopped
+
+    def stop(self) -> None:
+        """Emergency stop: the motor is off from the next command on, until :meth:`reset`."""
+        self._stopped = True
+        self.output_n = 0.0
+        self.flags |= Flag.STOPPED
+
+    def reset(self) -> None:
+        """Re-arm after a STOP (a therapist's deliberate action). The output restarts from 0."""
+        self._stopped = False
+        self.output_n = 0.0
+        self.flags &= ~Flag.STOPPED
+
+    def link_lost(self) -> None:
+        self._link_ok = False
+        self.flags |= Flag.LINK_LOST
+
+    def link_restored(self) -> None:
+        self._link_ok = True
+        self.flags &= ~Flag.LINK_LOST
+
+    def filter(self, force_n: float) -> float:
+        """Return the force to command this tick."""
+        if self._stopped:
+            self.output_n = 0.0
+            return 0.0
+        flags = self.flags & (Flag.STOPPED | Flag.LINK_LOST | Flag.STALE_REMOTE)
+        if not math.isfinite(force_n):
+            # A NaN from anywhere upstream must never reach the motor.
+            self.faults += 1
+            flags |= Flag.FAULT
+            force_n = 0.0
+        fmax = self.limits.max_force_n
+        if force_n > fmax:
+            force_n = fmax
+            flags |= Flag.CLIPPED
+        elif force_n < -fmax:
+            force_n = -fmax
+            flags |= Flag.CLIPPED
+        # The link fade multiplies the request; going down it is a ramp, not a step.
+        step = self.dt_s / self.link_fade_s
+        if self._link_ok:
+            self._link_gain = min(1.0, self._link_gain + step)
+        else:
+            self._link_gain = max(0.0, self._link_gain - step)
+        force_n *= smoothstep(self._link_gain)
+        max_delta = self.limits.max_force_rate_n_per_s * self.dt_s
+        delta = force_n - self.output_n
+        if delta > max_delta:
+            force_n = self.output_n + max_delta
+            flags |= Flag.SLEWED
+        elif delta < -max_delta:
+            force_n = self.output_n - max_delta
+            flags |= Flag.SLEWED
+        if flags & Flag.CLIPPED:
+            self.clipped_ticks += 1
+        self.flags = flags
+        self.output_n = force_n
+        return force_n
+
+
+def delay_gain(delay_s: float, full_until_s: float = 0.05) -> float:
+    """Scale of the remote couplings (eq. 1 for P_ji, eq. 3) for a measured one-way delay.
+
+    Up to ``full_until_s`` — the paper's largest tested delay, 50 ms — the couplings keep the
+    paper's gains. Beyond it they fall as (d₀/t_d)²: a delayed spring-damper is not passive, and
+    with the default gains a 2-user room with relaxed arms limit-cycles at 100 ms (NMP) and a
+    CVMP room needs the remote gains at ≤ 0.35 there (see ``tests/test_headless.py``). So a
+    long link degrades toward solo haptics instead of shaking a patient's arm.
+    """
+    if delay_s <= full_until_s:
+        return 1.0
+    r = full_until_s / delay_s
+    return r * r
+
+
+class RemoteFade:
+    """Per-partner weight in [0, 1] that fades a remote term out when its data go stale.
+
+    Stale means no packet for more than ``stale_after_s`` (DESIGN §7: 100 ms). The weight then
+    ramps to zero over ``fade_s`` through a smoothstep, so the local user drifts into solo haptics
+    without a force step; it ramps back in the same way when packets return.
+    """
+
+    def __init__(
+        self, stale_after_s: float = 0.1, fade_s: float = 0.25, dt_s: float = 0.001
+    ) -> None:
+        self.stale_after_s = stale_after_s
+        self._step = dt_s / fade_s
+        self._u = 0.0
+        self.last_rx_s = -math.inf
+        self.fade_outs = 0
+        self._live = False
+
+    def mark_received(self, t_s: float) -> None:
+        self.last_rx_s = t_s
+
+    def update(self, t_s: float) -> float:
+        live = t_s - self.last_rx_s <= self.stale_after_s
+        if live:
+            self._u = min(1.0, self._u + self._step)
+        else:
+            if self._live:
+                self.fade_outs += 1
+            self._u = max(0.0, self._u - self._step)
+        self._live = live
+        return smoothstep(self._u)
+
+    @property
+    def stale(self) -> bool:
+        return not self._live

@@ -1,0 +1,139 @@
+"""The terminal step: one robot terminal's 1 kHz haptic loop as a sans-IO object.
+
+Each tick: read the device; bring every remote proxy copy P_ji and remote box replica up to "now"
+through its predictor; fade out partners whose data went stale; step the local environment E_i
+(eq. 1–4); render the reaction of the local coupling through the safety layer. Every T_net it
+returns the state to publish. Packets from partners come in through :meth:`receive` — from the
+headless runner's link emulator, or from the device agent's network process.
+"""
+
+from __future__ import annotations
+
+from devices.interface import HapticDevice
+from devices.safety import Flag, RemoteFade, SafetyLayer, delay_gain
+from game.conditions import Condition
+from game.params import T_NET_S, WorldParams
+from game.state import TerminalState
+from game.world import LocalEnvironment, RemoteTerm
+from predictors.base import Channel, MotionPredictor
+from predictors.registry import make_predictor
+
+
+class Terminal:
+    def __init__(
+        self,
+        index: int,
+        n_users: int,
+        device: HapticDevice,
+        world_params: WorldParams,
+        condition: Condition = Condition.HAPTIC,
+        predictor: str = "cvmp",
+        t_net_s: float = T_NET_S,
+        stale_after_s: float = 0.1,
+        x0_m: float = 0.0,
+    ) -> None:
+        if not 0 <= index < n_users:
+            raise ValueError(f"terminal index {index} outside 0..{n_users - 1}")
+        self.index = index
+        self.n_users = n_users
+        self.device = device
+        self.world = LocalEnvironment(world_params, n_users, condition, x0_m)
+        dt = world_params.dt_s
+        self.dt_s = dt
+        self.remotes = [j for j in range(n_users) if j != index]
+        self._slot = {j: s for s, j in enumerate(self.remotes)}
+        self.proxy_predictors: list[MotionPredictor] = [
+            make_predictor(predictor, Channel.PROXY) for _ in self.remotes
+        ]
+        self.box_predictors: list[MotionPredictor] = [
+            make_predictor(predictor, Channel.BOX) for _ in self.remotes
+        ]
+        self.fades = [RemoteFade(stale_after_s=stale_after_s, dt_s=dt) for _ in self.remotes]
+        self.safety = SafetyLayer(device.limits, dt_s=dt)
+        self._send_every = max(1, round(t_net_s / dt))
+        self._tick = 0
+        self.seq = 0
+        #: The compensated copies used this tick (x of P_ji and of O_j), for logs and plots.
+        self.copy_proxy_x = [0.0] * len(self.remotes)
+        self.copy_box_x = [0.0] * len(self.remotes)
+        self.copy_weight = [0.0] * len(self.remotes)
+        #: Measured one-way delay t_d per partner (smoothed over packets) and the gain it sets.
+        self.delay_s = [0.0] * len(self.remotes)
+        self.delay_gain = [1.0] * len(self.remotes)
+        self._have_delay = [False] * len(self.remotes)
+        self.last_command_n = 0.0
+        self.last_reading = device.read()
+        self.rejected_packets = 0
+
+    def receive(self, packet: TerminalState, t_s: float) -> None:
+        """A partner's state arrived at local time ``t_s``."""
+        slot = self._slot.get(packet.sender)
+        if slot is None:
+            # Our own echo or a stranger: never let it act on the box.
+            self.rejected_packets += 1
+            return
+        self.proxy_predictors[slot].observe(packet, t_s)
+        self.box_predictors[slot].observe(packet, t_s)
+        self.fades[slot].mark_received(t_s)
+        age = t_s - packet.t_sent_s
+        if self._have_delay[slot]:
+            # Smoothed over ~10 packets: jitter must not make the coupling gain flicker.
+            self.delay_s[slot] += 0.1 * (age - self.delay_s[slot])
+        else:
+            self.delay_s[slot] = age
+            self._have_delay[slot] = True
+        self.delay_gain[slot] = delay_gain(self.delay_s[slot])
+
+    def stop(self) -> None:
+        """STOP: motors off now (the dashboard's button, or the agent's own watchdog)."""
+        self.safety.stop()
+        self.device.disable()
+
+    def step(self, t_s: float) -> TerminalState | None:
+        reading = self.device.read()
+        self.last_reading = reading
+        proxies: list[RemoteTerm] = []
+        boxes: list[RemoteTerm] = []
+        any_stale = False
+        for s in range(len(self.remotes)):
+            fade = self.fades[s].update(t_s)
+            p = self.proxy_predictors[s].predict(t_s)
+            b = self.box_predictors[s].predict(t_s)
+            if p is None or b is None:
+                any_stale = True
+                continue
+            if fade < 1.0:
+                any_stale = True
+            w = fade * self.delay_gain[s]
+            self.copy_proxy_x[s] = p[0]
+            self.copy_box_x[s] = b[0]
+            self.copy_weight[s] = w
+            if w > 0.0:
+                proxies.append((p[0], p[1], w))
+                boxes.append((b[0], b[1], w))
+        f_local = self.world.step(reading.position_m, reading.velocity_m_s, proxies, boxes)
+        if any_stale and self.world.coupled:
+            self.safety.flags |= Flag.STALE_REMOTE
+        else:
+            self.safety.flags &= ~Flag.STALE_REMOTE
+        # The motor renders the reaction of the local coupling: F_dev,i = −F_vc(i→o,i).
+        command = self.safety.filter(-f_local)
+        self.device.command_force(command)
+        self.last_command_n = command
+        tick = self._tick
+        self._tick = tick + 1
+        if tick % self._send_every:
+            return None
+        self.seq += 1
+        env = self.world
+        return TerminalState(
+            self.index,
+            self.seq,
+            t_s,
+            reading.position_m,
+            reading.velocity_m_s,
+            env.x_m,
+            env.v_m_s,
+            reading.handle_force_n,
+            int(self.safety.flags),
+        )

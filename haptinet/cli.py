@@ -1,0 +1,248 @@
+"""The one ``haptinet`` command: composes sim, bench and demo (serve, agent, train come later)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from game.conditions import Condition
+from game.latency import LinkProfile, parse_profile
+from game.params import RESISTANCE_LEVELS_N
+
+EPILOG = """\
+examples:
+  haptinet sim --condition haptic --users 3 --resistance 10 --predictor cvmp --delay-ms 30 \\
+               --seconds 20 --seed 1 --json
+  haptinet bench consistency        # Fig. 1B: force rendering with 1, 2, 3 users
+  haptinet bench latency            # Fig. 3D-F: NMP vs CVMP at 0/10/30/50 ms
+  haptinet bench speed              # CPU per terminal tick, virtual-time speed-up
+  haptinet demo                     # a headless 3-user haptic co-op session
+"""
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0: {text!r}")
+    return value
+
+
+def _non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if value < 0 or value != value:
+        raise argparse.ArgumentTypeError(f"must be ≥ 0: {text!r}")
+    return value
+
+
+def _condition(text: str) -> Condition:
+    try:
+        return Condition.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _link(text: str) -> LinkProfile:
+    try:
+        return parse_profile(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_trial_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("trial")
+    g.add_argument(
+        "--condition",
+        type=_condition,
+        default=Condition.HAPTIC,
+        help="solo | visual | haptic (default: haptic)",
+    )
+    g.add_argument("--users", type=int, default=3, help="terminals in the room (default: 3)")
+    g.add_argument(
+        "--resistance",
+        type=_non_negative_float,
+        default=10.0,
+        metavar="N",
+        help=f"task resistance R in N; the paper's levels are {RESISTANCE_LEVELS_N} (default: 10)",
+    )
+    g.add_argument("--predictor", default="cvmp", help="nmp | cvmp (default: cvmp)")
+    g.add_argument(
+        "--seconds", type=_positive_float, default=20.0, help="trial length (default: 20)"
+    )
+    g.add_argument("--seed", type=int, default=1, help="root seed of everything (default: 1)")
+    g.add_argument("--population-seed", type=int, default=None, help="draw the people with it")
+    g.add_argument("--trajectory-seed", type=int, default=None, help="draw the target with it")
+    g.add_argument(
+        "--population", choices=("healthy", "patient"), default="healthy", help="who plays"
+    )
+    g.add_argument(
+        "--trajectory",
+        choices=("multisine", "strokes"),
+        default="multisine",
+        help="target: the game's multi-sine, or steady strokes (the force benchmark's)",
+    )
+    n = p.add_argument_group("network (emulated, per directed link)")
+    n.add_argument("--delay-ms", type=_non_negative_float, default=None, help="constant delay")
+    n.add_argument("--jitter-ms", type=_non_negative_float, default=None, help="delay SD")
+    n.add_argument("--loss", type=_non_negative_float, default=None, help="loss probability")
+    n.add_argument(
+        "--link",
+        type=_link,
+        default=None,
+        metavar="PROFILE",
+        help="a named profile (0ms, 10ms, 30ms, 50ms, 100ms, intercity-ab|ac|bc) "
+        "or delay=30,jitter=2,loss=0.01; --delay-ms/--jitter-ms/--loss override its fields",
+    )
+
+
+def trial_config_from_args(args: argparse.Namespace) -> Any:
+    from dataclasses import replace
+
+    from devices.headless import TrialConfig
+    from predictors.registry import PREDICTORS
+
+    if args.predictor.lower() not in PREDICTORS:
+        raise SystemExit(
+            f"haptinet: unknown predictor {args.predictor!r}; choose one of: "
+            + ", ".join(sorted(PREDICTORS))
+        )
+    link: LinkProfile = args.link or LinkProfile()
+    if args.delay_ms is not None:
+        link = replace(link, delay_ms=args.delay_ms)
+    if args.jitter_ms is not None:
+        link = replace(link, jitter_ms=args.jitter_ms)
+    if args.loss is not None:
+        if args.loss > 1:
+            raise SystemExit("haptinet: --loss is a probability in [0, 1]")
+        link = replace(link, loss=args.loss)
+    users = args.users
+    condition = args.condition
+    if condition is Condition.SOLO and users != 1:
+        if users != 3:  # 3 is the default; anything else was asked for explicitly
+            raise SystemExit("haptinet: the solo condition has exactly one user (--users 1)")
+        users = 1
+    try:
+        return TrialConfig(
+            condition=condition,
+            users=users,
+            resistance_n=args.resistance,
+            predictor=args.predictor.lower(),
+            link=link,
+            seconds=args.seconds,
+            seed=args.seed,
+            population_seed=args.population_seed,
+            trajectory_seed=args.trajectory_seed,
+            population=args.population,
+            trajectory=args.trajectory,
+        )
+    except ValueError as exc:
+        raise SystemExit(f"haptinet: {exc}") from None
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from devices.headless import run_trial
+    from haptinet.progress import ProgressLine
+
+    config = trial_config_from_args(args)
+    progress = None if args.json else ProgressLine("sim")
+    result = run_trial(config, progress=progress)
+    if args.json:
+        sys.stdout.write(json.dumps(result.metrics, sort_keys=True) + "\n")
+    else:
+        sys.stdout.write(format_summary(result.metrics))
+    return 0
+
+
+def format_summary(m: dict[str, Any]) -> str:
+    c = m["config"]
+    link = c["link"]
+    lines = [
+        f"{c['condition']} · {c['users']} user(s) · R = {c['resistance_n']:g} N · "
+        f"{c['predictor']} · delay {link['delay_ms']:g} ms (jitter {link['jitter_ms']:g}, "
+        f"loss {link['loss']:g}) · {c['seconds']:g} s · seed {c['seed']}",
+        f"  score                {m['score']:8.1f}   ({m['caught']}/{m['dropped']} caught)",
+        f"  tracking MAE         {m['tracking_mae_cm']:8.2f} cm",
+        "  applied force |F_h|  " + "  ".join(f"{f:6.2f}" for f in m["applied_force_n"]) + " N",
+        f"  resultant |ΣF_h|     {m['resultant_force_n']:8.2f} N"
+        f"   (steady strokes: {_fmt(m['steady_resultant_force_n'], '.2f')} N, "
+        f"error vs R {_fmt(m['force_error_vs_target_pct'], '.1f')} %)",
+    ]
+    if m["position_error_mm"] is not None:
+        lines.append(
+            f"  remote-copy error    {m['position_error_mm']:8.2f} mm"
+            f"   (reversal overshoot {m['reversal_overshoot_mm']:.2f} mm)"
+        )
+    if m["normalised_effort"] is not None:
+        lines.append(
+            "  normalised effort    " + "  ".join(f"{e:6.2f}" for e in m["normalised_effort"])
+        )
+    lines.append(f"  max rendered force   {m['max_rendered_force_n']:8.2f} N")
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(value: Any, spec: str) -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="haptinet",
+        description="HaptiNet: networked haptic robots for cooperative rehabilitation.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version="haptinet 0.1.0")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p_sim = sub.add_parser(
+        "sim",
+        help="run one headless trial in virtual time and print its metrics",
+        description="Run one trial of simulated people on simulated robots in virtual time. "
+        "Deterministic: the same arguments give byte-identical --json output.",
+    )
+    add_trial_arguments(p_sim)
+    p_sim.add_argument("--json", action="store_true", help="print one JSON object of metrics")
+    p_sim.set_defaults(func=cmd_sim)
+
+    from bench.cli import add_bench_parser
+
+    add_bench_parser(sub)
+
+    p_demo = sub.add_parser(
+        "demo",
+        help="a headless 3-user haptic co-op session with a live progress line",
+        description="Runs a short session: a solo baseline, then haptic co-op trials at an "
+        "emulated intercity delay without and with delay compensation, and prints a table.",
+    )
+    p_demo.add_argument("--seconds", type=_positive_float, default=20.0, help="per trial")
+    p_demo.add_argument("--seed", type=int, default=1)
+    p_demo.set_defaults(func=cmd_demo)
+    return parser
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from haptinet.demo import run_demo
+
+    return run_demo(seconds=args.seconds, seed=args.seed)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    result: int = args.func(args)
+    return result
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,134 @@
+"""The headless runner: deterministic by seed, bounded at every delay, honest metrics."""
+
+from __future__ import annotations
+
+import io
+import json
+from contextlib import redirect_stdout
+
+import numpy as np
+import pytest
+
+from devices.headless import TrialConfig, run_trial
+from devices.interface import DeviceLimits
+from devices.simulated_robot import SimulatedRobot
+from devices.terminal import Terminal
+from game.conditions import Condition
+from game.latency import Link, LinkProfile
+from game.params import WorldParams
+from game.state import TerminalState
+from haptinet.cli import main
+
+
+def sim_json(*args: str) -> str:
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        assert main(["sim", "--json", "--seconds", "3", *args]) == 0
+    return buf.getvalue()
+
+
+def test_same_seed_gives_byte_identical_json_and_another_seed_does_not():
+    args = ("--condition", "haptic", "--users", "3", "--predictor", "cvmp", "--delay-ms", "30")
+    a = sim_json(*args, "--seed", "7")
+    b = sim_json(*args, "--seed", "7")
+    c = sim_json(*args, "--seed", "8")
+    assert a == b
+    assert a != c
+    m = json.loads(a)
+    for key in (
+        "score",
+        "tracking_mae_cm",
+        "applied_force_n",
+        "resultant_force_n",
+        "normalised_effort",
+        "position_error_mm",
+        "reversal_overshoot_mm",
+        "force_error_vs_target_pct",
+    ):
+        assert key in m, key
+    assert len(m["applied_force_n"]) == 3
+
+
+def cases(delays: list[float]) -> list[tuple[int, str, float]]:
+    """Every (users, predictor, delay); one user has no link, so one case covers it."""
+    multi = [(u, p, d) for u in (2, 3) for p in ("nmp", "cvmp") for d in delays]
+    return [(1, "nmp", 0.0), *multi]
+
+
+@pytest.mark.parametrize(("users", "predictor", "delay_ms"), cases([0.0, 50.0, 100.0]))
+def test_the_coupled_room_stays_bounded_with_people_in_the_loop(users, predictor, delay_ms):
+    config = TrialConfig(
+        condition=Condition.SOLO if users == 1 else Condition.HAPTIC,
+        users=users,
+        predictor=predictor,
+        link=LinkProfile(delay_ms=delay_ms),
+        seconds=10.0,
+        seed=3,
+    )
+    result = run_trial(config, keep_log=True)
+    m = result.metrics
+    log = result.log
+    assert log is not None
+    assert np.all(np.isfinite(log.replica_x))
+    # An unstable room saturates the motors (60 N) and stores tens of joules in its masses
+    # (seen before the delay-scheduled gains: 10–54 J, 60 N at 100 ms). A stable one stays
+    # where people's own movements put it (0.3–1 J at 0 ms): forces under the device limit
+    # with a margin, and no more kinetic energy than 1.2 m/s everywhere would hold. Growth
+    # itself is tested without people, below, where nothing feeds the room energy.
+    limit = DeviceLimits().max_force_n
+    assert m["max_rendered_force_n"] < 0.75 * limit
+    masses = users * (1.0 + 0.5 + 1.0)  # box replica + carriage + hand, per terminal
+    assert log.energy_j.max() < 0.5 * masses * 1.2**2
+    if users > 1:
+        # The replicas of the one shared box agree to within a centimetre or so.
+        assert m["replica_spread_mm"] < 15.0
+
+
+class PassiveHand:
+    """A relaxed arm holding its own rest point: no intent, only impedance (DESIGN §4)."""
+
+    def __init__(self, rest_m: float) -> None:
+        self.rest_m = rest_m
+
+    def force(self, x: float, v: float) -> float:
+        return -135.0 * (x - self.rest_m) - 7.0 * v
+
+
+@pytest.mark.parametrize(
+    ("users", "predictor", "delay_ms"), cases([0.0, 10.0, 30.0, 50.0, 75.0, 100.0])
+)
+def test_a_perturbed_room_settles_instead_of_oscillating(users, predictor, delay_ms):
+    """Start hands and replicas apart, let go: the delayed couplings must dissipate the energy."""
+    world = WorldParams(resistance_n=4.0)
+    robots = [SimulatedRobot(seed=i, hand_mass_kg=1.0, x0_m=0.04 * (i - 1)) for i in range(users)]
+    hands = [PassiveHand(0.04 * (i - 1)) for i in range(users)]
+    condition = Condition.HAPTIC if users > 1 else Condition.SOLO
+    terms = [
+        Terminal(i, users, robots[i], world, condition, predictor, x0_m=-0.05 + 0.05 * i)
+        for i in range(users)
+    ]
+    links = {
+        (i, j): Link[TerminalState](LinkProfile(delay_ms=delay_ms), seed=10 * i + j)
+        for i in range(users)
+        for j in range(users)
+        if i != j
+    }
+    speeds = []
+    for k in range(8000):
+        t = k * 0.001
+        for (_i, j), link in links.items():
+            for pkt in link.deliver(t):
+                terms[j].receive(pkt, t)
+        for i, term in enumerate(terms):
+            pkt = term.step(t)
+            if pkt is not None:
+                for j in range(users):
+                    if j != i:
+                        links[(i, j)].send(t, pkt)
+            r = robots[i]
+            r.physics_step(hands[i].force(r.x_m, r.v_m_s))
+        speeds.append(max(abs(r.v_m_s) for r in robots) + max(abs(t.world.v_m_s) for t in terms))
+    early = max(speeds[:2000])
+    late = max(speeds[-2000:])
+    assert early > 0.01  # the perturbation did move things
+    assert late < 0.05 * early
