@@ -22,7 +22,7 @@ from devices.people.params import PersonParams
 from devices.people.population import sample_cohort
 from game.conditions import Condition
 from game.latency import LinkProfile
-from game.metrics import slope_per_10ms
+from game.metrics import slope_per_10ms, turning_points
 
 #: Paper, Fig. 3F: slope of the force ratio per 10 ms of delay.
 PAPER_SLOPE = {"nmp": 0.193, "cvmp": 0.051, "ilmp": 0.009}
@@ -71,9 +71,9 @@ def trial(job: Job) -> dict[str, Any]:
         # Terminal 0's copy of user 1 against user 1's own measured position, 5–12 s.
         a = (log.t_s >= 5.0) & (log.t_s < 12.0)
         out["trace"] = {
-            "t_s": log.t_s[a][::5].round(4).tolist(),
-            "true_x_m": log.hand_x[a, 1][::5].round(6).tolist(),
-            "copy_x_m": np.nan_to_num(log.copy_x[(0, 1)][a][::5]).round(6).tolist(),
+            "t_s": log.t_s[a][::2].round(4).tolist(),
+            "true_x_m": log.hand_x[a, 1][::2].round(6).tolist(),
+            "copy_x_m": np.nan_to_num(log.copy_x[(0, 1)][a][::2]).round(6).tolist(),
         }
     return out
 
@@ -147,52 +147,64 @@ def plot(trials: list[dict[str, Any]], summary: dict[str, Any], path: Any) -> No
     import matplotlib.pyplot as plt
 
     colours = {"nmp": "#d62828", "cvmp": "#f4a261", "ilmp": "#2a9d8f"}
-    traces = [t for t in trials if "trace" in t]
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.6))
-    ax = axes[0]
-    if traces:
-        ref = traces[0]["trace"]
-        ax.plot(
-            ref["t_s"], np.asarray(ref["true_x_m"]) * 100, color="k", lw=1.6, label="remote, true"
-        )
-    for t in traces:
-        tr = t["trace"]
-        ax.plot(
-            tr["t_s"],
-            np.asarray(tr["copy_x_m"]) * 100,
-            color=colours.get(t["predictor"]),
-            lw=1.0,
-            label=f"{t['predictor'].upper()} copy",
-        )
-    ax.set_title(f"remote proxy at {traces[0]['delay_ms']:g} ms (cf. Fig. 3C)" if traces else "")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("position (cm)")
-    ax.legend(fontsize=7)
+    traces = sorted(
+        (t for t in trials if "trace" in t), key=lambda t: list(colours).index(t["predictor"])
+    )
     rows = summary["rows"]
     preds = sorted({r["predictor"] for r in rows}, key=lambda p: list(colours).index(p))
+    fig = plt.figure(figsize=(4.6 * max(len(traces), 2), 7.2))
+    grid = fig.add_gridspec(2, max(len(traces), 2))
+    # Top row (cf. Fig. 3C): in each predictor's own trial, the partner's true motion and the
+    # copy this terminal rendered from the delayed packets.
+    for k, t in enumerate(traces):
+        ax = fig.add_subplot(grid[0, k])
+        tr = t["trace"]
+        ts = np.asarray(tr["t_s"])
+        true = np.asarray(tr["true_x_m"]) * 100
+        copy = np.asarray(tr["copy_x_m"]) * 100
+        # Zoom on the fastest reversal of the partner (the same rule for every predictor):
+        # at full scale a few millimetres of overshoot would be invisible.
+        turns = turning_points(true / 100)
+        step = ts[1] - ts[0]
+        lead = max(1, round(0.1 / step))
+        speed = [abs(true[i] - true[max(0, i - lead)]) for i in turns]
+        if turns:
+            i = turns[int(np.argmax(speed))]
+            sel = (ts >= ts[i] - 0.4) & (ts <= ts[i] + 0.5)
+            ax.axhline(true[i], color="k", lw=0.6, ls=":")
+        else:
+            sel = np.ones_like(ts, dtype=bool)
+        ax.plot(ts[sel], true[sel], color="k", lw=1.6, label="true")
+        ax.plot(ts[sel], copy[sel], color=colours[t["predictor"]], lw=1.3, label="rendered copy")
+        ax.set_title(f"{t['predictor'].upper()}, {t['delay_ms']:g} ms: a reversal (cf. Fig. 3C)")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("remote proxy (cm)")
+        ax.legend(fontsize=7)
+    ax_err = fig.add_subplot(grid[1, 0])
+    ax_ratio = fig.add_subplot(grid[1, 1])
     for p in preds:
         rr = [r for r in rows if r["predictor"] == p]
         d = [r["delay_ms"] for r in rr]
-        axes[1].plot(
+        ax_err.plot(
             d, [r["position_error_mm"] for r in rr], "o-", color=colours[p], label=p.upper()
         )
-        axes[2].plot(
+        ax_ratio.plot(
             d,
             [r["force_ratio"] for r in rr],
             "o-",
             color=colours[p],
             label=f"{p.upper()} slope {summary['slope_per_10ms'][p]:.3f}/10 ms",
         )
-    axes[1].set_title("remote-copy position error (cf. Fig. 3D)")
-    axes[1].set_xlabel("delay (ms)")
-    axes[1].set_ylabel("mm")
-    axes[1].legend(fontsize=7)
-    axes[2].set_title("force ratio to 0 ms (cf. Fig. 3F)")
-    axes[2].set_xlabel("delay (ms)")
-    axes[2].axhline(1.0, color="k", lw=0.6, ls="--")
-    axes[2].legend(fontsize=7)
+    ax_err.set_title("remote-copy position error (cf. Fig. 3D)")
+    ax_err.set_xlabel("delay (ms)")
+    ax_err.set_ylabel("mm")
+    ax_err.legend(fontsize=7)
+    ax_ratio.set_title("force ratio to 0 ms (cf. Fig. 3F)")
+    ax_ratio.set_xlabel("delay (ms)")
+    ax_ratio.axhline(1.0, color="k", lw=0.6, ls="--")
+    ax_ratio.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 

@@ -18,7 +18,8 @@ names say. Definitions used by the benchmarks (and restated in the README):
 - *force error vs solo* — |F̄_n − F̄_1| / F̄_1, in %, for the same people and resistance.
 - *remote-copy position error* — mean |x̂_p,ji − x_p,jj| over ordered pairs, in mm.
 - *reversal overshoot* — at each turning point of the true remote proxy, how far the copy went
-  beyond it in the old direction within ``OVERSHOOT_WINDOW_S``; mean over turns, in mm.
+  beyond the true motion's running extreme in the old direction within ``OVERSHOOT_WINDOW_S``;
+  mean over turns, in mm.
 """
 
 from __future__ import annotations
@@ -121,23 +122,31 @@ def reversal_overshoot_mm(
     window_s: float = OVERSHOOT_WINDOW_S,
     turns: list[int] | None = None,
 ) -> float:
-    """Mean overshoot of a remote copy beyond the true turning points (0 when there are none)."""
+    """Mean overshoot of a remote copy beyond the true motion at its turning points.
+
+    After each turn, for ``window_s``, the copy is compared with the farthest point the true
+    motion has reached so far in the old direction (its running extreme since the turn): a
+    lagging copy (NMP) never passes it, an extrapolating one (CVMP) runs past it — Fig. 3C.
+    Using the running extreme rather than the turn value keeps a partner who turns, wobbles back
+    and goes on further from counting as an overshoot of a copy that follows them exactly.
+    """
     if turns is None:
         turns = turning_points(true_x)
     n = round(window_s / dt_s)
     values: list[float] = []
+    previous = 0
     for i in turns:
         if i == 0:
             continue
-        before = true_x[max(0, i - n) : i]
-        if len(before) == 0:
+        # A maximum lies above the motion that led to it since the previous turn.
+        direction = 1.0 if true_x[i] >= float(np.mean(true_x[previous : i + 1])) else -1.0
+        previous = i
+        seg = direction * copy_x[i : i + n]
+        reach = np.maximum.accumulate(direction * true_x[i : i + n])
+        ok = np.isfinite(seg)
+        if not ok.any():
             continue
-        direction = 1.0 if true_x[i] >= before[0] else -1.0
-        seg = copy_x[i : i + n]
-        seg = seg[np.isfinite(seg)]
-        if len(seg) == 0:
-            continue
-        values.append(max(0.0, float(np.max(direction * (seg - true_x[i])))))
+        values.append(max(0.0, float(np.max(seg[ok] - reach[ok]))))
     if not values:
         return 0.0
     return float(np.mean(values) * 1000.0)

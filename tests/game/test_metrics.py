@@ -38,6 +38,22 @@ def test_a_lagging_copy_never_overshoots_but_a_constant_velocity_copy_does():
     assert over == pytest.approx(expected_mm, rel=0.05)
 
 
+def test_a_copy_that_follows_a_wobbling_turn_exactly_does_not_overshoot():
+    # Turn at 0.10, come back 6 mm, then go on to 0.105: an exact copy must score 0.
+    true = np.concatenate(
+        [
+            np.linspace(0.0, 0.10, 200),
+            np.linspace(0.10, 0.094, 50),
+            np.linspace(0.094, 0.105, 100),
+            np.linspace(0.105, 0.0, 200),
+        ]
+    )
+    assert len(metrics.turning_points(true)) == 3
+    assert metrics.reversal_overshoot_mm(true.copy(), true, DT) == 0.0
+    # 2 mm beyond at both maxima, never beyond at the minimum between them.
+    assert metrics.reversal_overshoot_mm(true + 0.002, true, DT) == pytest.approx(4.0 / 3.0)
+
+
 def test_copy_error_ignores_samples_before_any_data():
     copy = delayed(TRUE, 30)
     err = metrics.copy_error_mm(copy, TRUE)
