@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -57,6 +58,26 @@ def write_result(name: str, data: dict[str, Any], out_dir: Path | None = None) -
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / f"{name}.json"
     path.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+    return path
+
+
+def publish(
+    name: str,
+    result: dict[str, Any],
+    out_dir: Path | None,
+    as_json: bool,
+    plot: Callable[[Path], None] | None,
+    table: Callable[[], None],
+) -> Path:
+    """Write ``bench/results/<name>.json`` (+ its PNG), then print the JSON or the table."""
+    path = write_result(name, result, out_dir)
+    if plot is not None:
+        plot(path.with_suffix(".png"))
+    if as_json:
+        sys.stdout.write(json.dumps(result) + "\n")
+    else:
+        table()
+        print(f"wrote {path}")
     return path
 
 

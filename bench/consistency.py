@@ -10,15 +10,13 @@ error vs the target resistance R, and vs the same triad's single-user force.
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from dataclasses import dataclass
 from itertools import combinations
 from typing import Any
 
 import numpy as np
 
-from bench.common import machine_info, mean, run_parallel, sd, write_result
+from bench.common import machine_info, mean, publish, run_parallel, sd
 from devices.headless import TrialConfig, run_trial
 from devices.people.params import PersonParams
 from devices.people.population import sample_cohort
@@ -181,20 +179,16 @@ def run(args: argparse.Namespace) -> int:
         "definition": {
             "target_resistance": "R, the Coulomb level of F_env; in steady sliding the task "
             "requires exactly R",
-            "mean_force_n": "mean over triads of the trial-averaged |Σ F_h| on steady-stroke "
-            "samples (box speed ≥ 5 cm/s), after a 1-s warm-up",
+            "mean_force_n": "mean over triads of the trial-averaged |Σ F_h| on steady samples "
+            "(box speed ≥ 5 cm/s and |acceleration| ≤ 0.5 m/s², 50-ms mean), after a 1-s warm-up",
             "error_vs_target_pct": "|mean_force − R| / R",
             "error_vs_solo_pct": "|mean_force(n users) − mean_force(1 user)| / mean_force(1)",
         },
         "machine": machine_info(),
         "rows": rows,
     }
-    out = write_result("consistency", result, args.out)
-    if not args.no_plot:
-        plot(trials, resistances, out.with_suffix(".png"))
-    if args.json:
-        sys.stdout.write(json.dumps(result) + "\n")
-    else:
+
+    def table() -> None:
         print(
             f"{'R (N)':>6} {'users':>5} {'force (N)':>10} {'±SD':>6} {'err vs R %':>10} "
             f"{'err vs solo %':>13} {'paper tol %':>11}"
@@ -205,5 +199,13 @@ def run(args: argparse.Namespace) -> int:
                 f"{r['sd_force_n']:6.3f} {r['error_vs_target_pct']:10.2f} "
                 f"{r['error_vs_solo_pct']:13.2f} {r['paper_tolerance_pct'] or float('nan'):11g}"
             )
-        print(f"wrote {out}")
+
+    publish(
+        "consistency",
+        result,
+        args.out,
+        args.json,
+        None if args.no_plot else lambda path: plot(trials, resistances, path),
+        table,
+    )
     return 0

@@ -9,14 +9,12 @@ same triad's 0-ms force, the score; and per predictor the slope of the force rat
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from bench.common import machine_info, mean, run_parallel, sd, write_result
+from bench.common import machine_info, mean, publish, run_parallel, sd
 from devices.headless import TrialConfig, run_trial
 from devices.people.params import PersonParams
 from devices.people.population import sample_cohort
@@ -227,18 +225,15 @@ def run(args: argparse.Namespace) -> int:
             "slope_per_10ms": "least-squares slope of (force_ratio − 1) vs delay/10 ms "
             "through the 0-ms point",
             "position_error_mm": "mean |copy − true| of remote proxies over ordered pairs",
-            "reversal_overshoot_mm": "mean excursion of the copy beyond the true turning point",
+            "reversal_overshoot_mm": "mean excursion of the copy beyond the true motion's "
+            "running extreme, 0.3 s after each turn",
         },
         "paper_slope_per_10ms": PAPER_SLOPE,
         "machine": machine_info(),
         **summary,
     }
-    out = write_result("latency", result, args.out)
-    if not args.no_plot:
-        plot(trials, summary, out.with_suffix(".png"))
-    if args.json:
-        sys.stdout.write(json.dumps(result) + "\n")
-    else:
+
+    def table() -> None:
         print(
             f"{'pred':>5} {'delay':>5} {'pos err mm':>10} {'overshoot':>9} {'force N':>8} "
             f"{'ratio':>6} {'score':>6}"
@@ -251,5 +246,13 @@ def run(args: argparse.Namespace) -> int:
             )
         for p, s in summary["slope_per_10ms"].items():
             print(f"slope per 10 ms {p}: {s:.4f}  (paper {PAPER_SLOPE.get(p, float('nan'))})")
-        print(f"wrote {out}")
+
+    publish(
+        "latency",
+        result,
+        args.out,
+        args.json,
+        None if args.no_plot else lambda path: plot(trials, summary, path),
+        table,
+    )
     return 0

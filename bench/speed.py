@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 import time
 from typing import Any
 
-from bench.common import machine_info, write_result
+from bench.common import machine_info, publish
 from devices.headless import TrialConfig, run_trial
 from devices.simulated_robot import SimulatedRobot
 from devices.terminal import Terminal
@@ -58,12 +56,11 @@ def run(args: argparse.Namespace) -> int:
         "virtual_time_speedup": round(20.0 / cpu, 2),
         "budget": {"terminal_tick_us": 50.0, "trial_3users_20s_cpu_s": 2.0},
     }
-    out = write_result("speed", result, args.out)
-    if args.json:
-        sys.stdout.write(json.dumps(result) + "\n")
-    else:
+
+    def table() -> None:
         print(f"terminal tick (Terminal.step, 3-user room):   {tick:7.2f} µs  (budget 50)")
         print(f"3-user 20-s trial, CPU:                        {cpu:7.3f} s   (budget 2.0)")
         print(f"virtual-time speed-up:                         {20.0 / cpu:7.2f} ×")
-        print(f"wrote {out}")
+
+    publish("speed", result, args.out, args.json, None, table)
     return 0

@@ -14,8 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from devices.interface import DeviceLimits, DeviceReading
-
-_NOISE_BLOCK = 4096
+from game.random_blocks import NormalBlock
 
 
 @dataclass(frozen=True)
@@ -73,8 +72,7 @@ class SimulatedRobot:
         self._motor_n = 0.0
         self._enabled = True
         self._t_s = 0.0
-        self._noise: list[float] = []
-        self._noise_i = 0
+        self._noise = NormalBlock(self._rng)
 
     # -- HapticDevice -------------------------------------------------------------------------
     @property
@@ -140,13 +138,7 @@ class SimulatedRobot:
         self._t_s += dt
         # Measurement: the sensor sits between hand and carriage, so it reads what drives the
         # carriage's own mass against motor, belt and stops (m_r·a = F_s + F_motor + F_belt).
-        if self._noise_i >= len(self._noise):
-            self._noise = (
-                self._rng.standard_normal(_NOISE_BLOCK) * p.force_sensor_noise_n
-            ).tolist()
-            self._noise_i = 0
-        noise = self._noise[self._noise_i]
-        self._noise_i += 1
+        noise = self._noise.next() * p.force_sensor_noise_n
         self._sensor_n = p.moving_mass_kg * a - motor - belt - stop + noise
         enc = self._quantise(x)
         self._v_est += self._v_alpha * ((enc - self._enc_x) / dt - self._v_est)

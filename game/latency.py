@@ -26,6 +26,8 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
+from game.random_blocks import NormalBlock, UniformBlock
+
 T = TypeVar("T")
 
 #: Tolerance on the arrival comparison (see the module docstring).
@@ -173,8 +175,9 @@ class Link(Generic[T]):
         self._heap: list[tuple[float, int, T]] = []
         self._order = itertools.count()  # tie-breaker: equal arrival times keep send order
         self._last_arrival_s = -math.inf
-        self._normals: list[float] = []
-        self._uniforms: list[float] = []
+        # Two block streams on one generator, refilled in the order they run dry.
+        self._normals = NormalBlock(self._rng, _BLOCK)
+        self._uniforms = UniformBlock(self._rng, _BLOCK)
         self._sent = 0
         self._lost = 0
         self._delivered = 0
@@ -195,22 +198,12 @@ class Link(Generic[T]):
     def in_flight(self) -> int:
         return len(self._fifo) + len(self._heap)
 
-    def _uniform(self) -> float:
-        if not self._uniforms:
-            self._uniforms = self._rng.random(_BLOCK).tolist()[::-1]
-        return self._uniforms.pop()
-
-    def _normal(self) -> float:
-        if not self._normals:
-            self._normals = self._rng.standard_normal(_BLOCK).tolist()[::-1]
-        return self._normals.pop()
-
     def _draw_delay_s(self) -> float:
         if self._jitter_s == 0.0:
             return self._delay_s
         # Truncated Gaussian by rejection; at delay ≥ 2·jitter a retry happens < 3 % of the time.
         for _ in range(64):
-            d = self._delay_s + self._jitter_s * self._normal()
+            d = self._delay_s + self._jitter_s * self._normals.next()
             if d >= 0.0:
                 return d
         return 0.0
@@ -218,7 +211,7 @@ class Link(Generic[T]):
     def send(self, t_s: float, item: T) -> None:
         """Put ``item`` on the link at time ``t_s``; it may be lost."""
         self._sent += 1
-        if self._loss and self._uniform() < self._loss:
+        if self._loss and self._uniforms.next() < self._loss:
             self._lost += 1
             return
         arrival = t_s + self._draw_delay_s()

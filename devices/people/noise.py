@@ -1,8 +1,4 @@
-"""Block-drawn random numbers and signal-dependent motor noise, cheap enough for a 1 kHz loop.
-
-Numbers are drawn from numpy in blocks and served as plain Python floats: a per-tick numpy call
-(or a numpy scalar in arithmetic) costs more than the whole rest of a tick.
-"""
+"""Signal-dependent motor noise, cheap enough for a 1 kHz loop (numbers drawn in blocks)."""
 
 from __future__ import annotations
 
@@ -10,51 +6,9 @@ import math
 
 import numpy as np
 
-BLOCK = 4096
+from game.random_blocks import BLOCK, NormalBlock, UniformBlock
 
-
-class NormalBlock:
-    """Standard normals from ``rng``, drawn ``block`` at a time."""
-
-    __slots__ = ("_block", "_buf", "_i", "_rng")
-
-    def __init__(self, rng: np.random.Generator, block: int = BLOCK) -> None:
-        if block < 1:
-            raise ValueError("block must be ≥ 1")
-        self._rng = rng
-        self._block = block
-        self._buf: list[float] = []
-        self._i = 0
-
-    def next(self) -> float:
-        i = self._i
-        if i >= len(self._buf):
-            self._buf = self._rng.standard_normal(self._block).tolist()
-            i = 0
-        self._i = i + 1
-        return self._buf[i]
-
-
-class UniformBlock:
-    """Uniforms on [0, 1) from ``rng``, drawn ``block`` at a time."""
-
-    __slots__ = ("_block", "_buf", "_i", "_rng")
-
-    def __init__(self, rng: np.random.Generator, block: int = 256) -> None:
-        if block < 1:
-            raise ValueError("block must be ≥ 1")
-        self._rng = rng
-        self._block = block
-        self._buf: list[float] = []
-        self._i = 0
-
-    def next(self) -> float:
-        i = self._i
-        if i >= len(self._buf):
-            self._buf = self._rng.random(self._block).tolist()
-            i = 0
-        self._i = i + 1
-        return self._buf[i]
+__all__ = ["BLOCK", "MotorNoise", "NormalBlock", "UniformBlock"]
 
 
 class MotorNoise:
