@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.haptinet-installed
 
-.PHONY: setup demo test lint typecheck unit bench clean
+.PHONY: setup demo test lint typecheck unit bench model clean
 
 # torch is pinned first and explicitly: a bare `torch` requirement on an empty venv
 # would pull a multi-GB CUDA build; 2.13.0 is the CPU wheel on this machine's disk.
@@ -36,6 +36,23 @@ bench: setup
 	$(BIN)/haptinet bench speed
 	$(BIN)/haptinet bench consistency
 	$(BIN)/haptinet bench latency
+	$(BIN)/haptinet bench latency --predictors cvmp,ilmp --extra none \
+	    --population-seed 4242 --trajectory-seed 4242 --out bench/results/unseen
+
+# The shipped ILMP (predictors/models/ilmp_default.npz), reproduced from seeds: single-user
+# and CVMP co-op trials, a first model, co-op trials recorded with that model in the loop (so
+# the final model sees the partners it meets in a room), and the final model on both.
+DATA := data
+model: setup
+	$(BIN)/haptinet dataset --out $(DATA)/ilmp-base --trials 150 --coop-trials 90 \
+	    --coop-delays-ms 0,10,30,50,100 --seed 11
+	$(BIN)/haptinet train --data $(DATA)/ilmp-base --out $(DATA)/ilmp-round1.npz \
+	    --hidden 128,128 --epochs 40 --seed 0
+	$(BIN)/haptinet dataset --out $(DATA)/ilmp-in-the-loop --trials 0 --coop-trials 60 \
+	    --coop-delays-ms 10,30,50,100 --seed 12 --coop-predictor ilmp \
+	    --model $(DATA)/ilmp-round1.npz
+	$(BIN)/haptinet train --data $(DATA)/ilmp-base $(DATA)/ilmp-in-the-loop \
+	    --out predictors/models/ilmp_default.npz --hidden 64,64 --epochs 40 --seed 0
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -44,9 +44,28 @@ def add_bench_parser(sub: Any) -> None:
 
     lat = bsub.add_parser("latency", help="Fig. 3D-F: predictors vs delay")
     common(lat)
-    lat.add_argument("--predictors", default="nmp,cvmp", help="comma list (default: nmp,cvmp)")
+    lat.add_argument(
+        "--predictors", default="nmp,cvmp,ilmp", help="comma list (default: nmp,cvmp,ilmp)"
+    )
+    lat.add_argument(
+        "--extra",
+        default="intercity,100",
+        help="extra conditions: intercity (the paper's 3 links), 100 (stress), or none",
+    )
+    lat.add_argument("--population-seed", type=int, default=None, help="cohort (default: --seed)")
+    lat.add_argument("--trajectory-seed", type=int, default=None, help="targets (default: --seed)")
     lat.add_argument("--delays-ms", default="0,10,30,50", help="comma list (default: 0,10,30,50)")
     lat.add_argument("--resistance", type=float, default=10.0, help="N (default: 10)")
+    lat.add_argument("--model", type=Path, default=None, help="ILMP model (default: shipped)")
+    lat.add_argument(
+        "--velocity-cutoff-hz",
+        type=float,
+        default=None,
+        help="the robots' velocity-estimate low-pass (default: 80 Hz)",
+    )
+    lat.add_argument(
+        "--jitter-ms", type=float, default=0.0, help="add jitter (SD) to every link (default: 0)"
+    )
     lat.set_defaults(func=_run_latency)
 
     s = bsub.add_parser("speed", help="CPU per terminal tick; virtual-time speed-up")

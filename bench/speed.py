@@ -12,6 +12,7 @@ from devices.simulated_robot import SimulatedRobot
 from devices.terminal import Terminal
 from game.params import WorldParams
 from game.state import TerminalState
+from game.trajectory import make_trajectory
 
 
 def terminal_tick_us(ticks: int = 20000) -> float:
@@ -37,6 +38,33 @@ def _robot_us(ticks: int) -> float:
     return (time.process_time() - t0) / ticks * 1e6
 
 
+def ilmp_call_us(calls: int = 2000) -> tuple[float, float]:
+    """CPU µs of one ILMP packet update (features + MLP + guard + rollout), and of one tick."""
+    from predictors.base import Channel
+    from predictors.ilmp import TrajectoryWindow
+    from predictors.registry import make_predictor
+
+    target = make_trajectory("multisine", 1, 60.0)
+    pred = make_predictor("ilmp", Channel.PROXY, target=TrajectoryWindow(target))
+    packets = [
+        TerminalState(1, k, k * 0.01, target.position(k * 0.01), target.velocity(k * 0.01),
+                      target.position(k * 0.01 - 0.02), target.velocity(k * 0.01), 5.0)
+        for k in range(calls + 10)
+    ]  # fmt: skip
+    for p in packets[:10]:
+        pred.observe(p, p.t_sent_s + 0.05)
+    t0 = time.process_time()
+    for p in packets[10:]:
+        pred.observe(p, p.t_sent_s + 0.05)
+    per_call = (time.process_time() - t0) / calls * 1e6
+    t0 = time.process_time()
+    last = packets[-1].t_sent_s
+    for k in range(20000):
+        pred.predict(last + 0.05 + (k % 10) * 0.001)
+    per_tick = (time.process_time() - t0) / 20000 * 1e6
+    return per_call, per_tick
+
+
 def trial_cpu_s(seconds: float = 20.0) -> float:
     config = TrialConfig(users=3, seconds=seconds, predictor="cvmp")
     t0 = time.process_time()
@@ -47,6 +75,7 @@ def trial_cpu_s(seconds: float = 20.0) -> float:
 def run(args: argparse.Namespace) -> int:
     tick = min(terminal_tick_us() for _ in range(args.repeat))
     cpu = min(trial_cpu_s() for _ in range(args.repeat))
+    ilmp = min(ilmp_call_us() for _ in range(args.repeat))
     result: dict[str, Any] = {
         "benchmark": "speed",
         "command": f"haptinet bench speed --repeat {args.repeat}",
@@ -54,13 +83,17 @@ def run(args: argparse.Namespace) -> int:
         "terminal_tick_us": round(tick, 2),
         "trial_3users_20s_cpu_s": round(cpu, 3),
         "virtual_time_speedup": round(20.0 / cpu, 2),
-        "budget": {"terminal_tick_us": 50.0, "trial_3users_20s_cpu_s": 2.0},
+        "ilmp_update_us": round(ilmp[0], 2),
+        "ilmp_tick_us": round(ilmp[1], 3),
+        "budget": {"terminal_tick_us": 50.0, "trial_3users_20s_cpu_s": 2.0, "ilmp_update_us": 20.0},
     }
 
     def table() -> None:
         print(f"terminal tick (Terminal.step, 3-user room):   {tick:7.2f} µs  (budget 50)")
         print(f"3-user 20-s trial, CPU:                        {cpu:7.3f} s   (budget 2.0)")
         print(f"virtual-time speed-up:                         {20.0 / cpu:7.2f} ×")
+        print(f"ILMP update (features, MLP, guard, rollout):   {ilmp[0]:7.2f} µs  (budget 20)")
+        print(f"ILMP state read each 1-ms tick:                {ilmp[1]:7.3f} µs")
 
     publish("speed", result, args.out, args.json, None, table)
     return 0

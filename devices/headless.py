@@ -27,6 +27,7 @@ from game.latency import Link, LinkProfile
 from game.params import T_LOC_S, WorldParams
 from game.state import TerminalState
 from game.trajectory import Trajectory, make_trajectory
+from predictors.registry import load_bundle
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,9 @@ class TrialConfig:
     resistance_n: float = 10.0
     predictor: str = "cvmp"
     link: LinkProfile = field(default_factory=LinkProfile)
+    #: Per-pair links (i, j, profile), both directions, overriding ``link`` — e.g. the paper's
+    #: three intercity links A–B, A–C, B–C in one triad.
+    pair_links: tuple[tuple[int, int, LinkProfile], ...] = ()
     seconds: float = 20.0
     #: Root seed; population, trajectory, robots and links derive theirs from it unless given.
     seed: int = 1
@@ -49,6 +53,8 @@ class TrialConfig:
     warmup_s: float = 1.0
     world: WorldParams = field(default_factory=WorldParams)
     robot: RobotParams = field(default_factory=RobotParams)
+    #: ILMP model file (default: the shipped model); a path so configs stay picklable.
+    model_path: str | None = None
 
     def __post_init__(self) -> None:
         if self.users < 1:
@@ -69,6 +75,11 @@ class TrialConfig:
             "resistance_n": self.resistance_n,
             "predictor": self.predictor,
             "link": asdict(self.link),
+            **(
+                {"pair_links": [[i, j, asdict(p)] for i, j, p in self.pair_links]}
+                if self.pair_links
+                else {}
+            ),
             "seconds": self.seconds,
             "seed": self.seed,
             "population_seed": self._seeds()[0],
@@ -76,6 +87,8 @@ class TrialConfig:
             "population": self.population,
             "trajectory": self.trajectory,
         }
+        if self.predictor == "ilmp":
+            d["model"] = self.model_path or "default"
         return d
 
     def _seeds(self) -> tuple[int, int, list[int]]:
@@ -103,6 +116,8 @@ class TrialLog:
     #: copy_x[(i, j)]: terminal i's compensated copy of user j's proxy (NaN before data).
     copy_x: dict[tuple[int, int], np.ndarray]
     energy_j: np.ndarray
+    #: Every state packet each terminal published (100 Hz), per user — what partners received.
+    packets: list[list[TerminalState]] = field(default_factory=list)
 
 
 @dataclass
@@ -135,15 +150,27 @@ def run_trial(
         for i in range(n)
     ]
     humans = [SimulatedHuman(people[i], seeds[4 * i + 1], target, dt_s=dt) for i in range(n)]
+    model = load_bundle(config.model_path) if config.predictor == "ilmp" else None
     terminals = [
-        Terminal(i, n, robots[i], world, config.condition, config.predictor, x0_m=x0)
+        Terminal(
+            i,
+            n,
+            robots[i],
+            world,
+            config.condition,
+            config.predictor,
+            x0_m=x0,
+            target=target,
+            model=model,
+        )
         for i in range(n)
     ]
-    links: dict[tuple[int, int], Link[TerminalState]] = {}
-    for i in range(n):
-        for j in range(n):
-            if i != j:
-                links[(i, j)] = Link(config.link, seeds[4 * i + 2] ^ (j * 7919))
+    profiles = {(i, j): config.link for i in range(n) for j in range(n) if i != j}
+    for i, j, profile in config.pair_links:
+        profiles[(i, j)] = profiles[(j, i)] = profile
+    links: dict[tuple[int, int], Link[TerminalState]] = {
+        (i, j): Link(p, seeds[4 * i + 2] ^ (j * 7919)) for (i, j), p in profiles.items()
+    }
     field_ = CatchField(CatchSpec(box_half_width_m=world.box_half_width_m), target, seeds[3 + 0])
 
     steps = round(config.seconds / dt)
@@ -158,6 +185,7 @@ def run_trial(
     replica_log: list[list[float]] = [[] for _ in range(n)]
     copy_log: dict[tuple[int, int], list[float]] = {k: [] for k in links}
     energy_log: list[float] = []
+    packet_log: list[list[TerminalState]] = [[] for _ in range(n)]
     pairs = [(i, s, j) for i in range(n) for s, j in enumerate(terminals[i].remotes)]
     link_items = list(links.items())
     inv_n = 1.0 / n
@@ -173,6 +201,7 @@ def run_trial(
         for i in range(n):
             pkt = terminals[i].step(t)
             if pkt is not None:
+                packet_log[i].append(pkt)
                 for j in range(n):
                     if j != i:
                         links[(i, j)].send(t, pkt)
@@ -228,6 +257,7 @@ def run_trial(
         replica_x=np.asarray(replica_log).T,
         copy_x={k: np.asarray(v) for k, v in copy_log.items()},
         energy_j=np.asarray(energy_log),
+        packets=packet_log,
     )
     result_metrics = analyse(config, log, field_, terminals, max_cmd)
     return TrialResult(config, result_metrics, log if keep_log else None)
@@ -278,6 +308,7 @@ def analyse(
         "replica_spread_mm": replica_spread,
         "max_rendered_force_n": max_command_n,
         "max_energy_j": float(np.max(log.energy_j)),
+        "predictor_stats": predictor_stats(terminals),
         "safety": {
             "clipped_ticks": sum(t.safety.clipped_ticks for t in terminals),
             "faults": sum(t.safety.faults for t in terminals),
@@ -286,6 +317,19 @@ def analyse(
     }
     rounded: dict[str, Any] = _rounded(out)
     return rounded
+
+
+def predictor_stats(terminals: list[Terminal]) -> dict[str, Any]:
+    """ILMP guard counters over all remote copies (zeros for NMP and CVMP)."""
+    preds = [p for t in terminals for p in (*t.proxy_predictors, *t.box_predictors)]
+    made = sum(getattr(p, "predictions", 0) for p in preds)
+    saturated = sum(getattr(p, "saturated", 0) for p in preds)
+    return {
+        "predictions": made,
+        "guard_saturated": saturated,
+        "fallbacks": sum(getattr(p, "fallbacks", 0) for p in preds),
+        "guard_saturated_rate": saturated / made if made else 0.0,
+    }
 
 
 def _rounded(value: Any) -> Any:

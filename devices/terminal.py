@@ -14,8 +14,11 @@ from devices.safety import Flag, RemoteFade, SafetyLayer, delay_gain
 from game.conditions import Condition
 from game.params import T_NET_S, WorldParams
 from game.state import TerminalState
+from game.trajectory import Trajectory
 from game.world import LocalEnvironment, RemoteTerm
 from predictors.base import Channel, MotionPredictor
+from predictors.ilmp import TrajectoryWindow
+from predictors.model_file import ModelBundle
 from predictors.registry import make_predictor
 
 
@@ -31,6 +34,8 @@ class Terminal:
         t_net_s: float = T_NET_S,
         stale_after_s: float = 0.1,
         x0_m: float = 0.0,
+        target: Trajectory | None = None,
+        model: ModelBundle | None = None,
     ) -> None:
         if not 0 <= index < n_users:
             raise ValueError(f"terminal index {index} outside 0..{n_users - 1}")
@@ -42,11 +47,14 @@ class Terminal:
         self.dt_s = dt
         self.remotes = [j for j in range(n_users) if j != index]
         self._slot = {j: s for s, j in enumerate(self.remotes)}
+        # The target is known to every terminal; the ILMP reads its window around each packet.
+        window = TrajectoryWindow(target) if target is not None else None
         self.proxy_predictors: list[MotionPredictor] = [
-            make_predictor(predictor, Channel.PROXY) for _ in self.remotes
+            make_predictor(predictor, Channel.PROXY, target=window, model=model)
+            for _ in self.remotes
         ]
         self.box_predictors: list[MotionPredictor] = [
-            make_predictor(predictor, Channel.BOX) for _ in self.remotes
+            make_predictor(predictor, Channel.BOX, target=window, model=model) for _ in self.remotes
         ]
         self.fades = [RemoteFade(stale_after_s=stale_after_s, dt_s=dt) for _ in self.remotes]
         self.safety = SafetyLayer(device.limits, dt_s=dt)

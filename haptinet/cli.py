@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from game.conditions import Condition
@@ -73,7 +74,13 @@ def add_trial_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help=f"task resistance R in N; the paper's levels are {RESISTANCE_LEVELS_N} (default: 10)",
     )
-    g.add_argument("--predictor", default="cvmp", help="nmp | cvmp (default: cvmp)")
+    g.add_argument("--predictor", default="cvmp", help="nmp | cvmp | ilmp (default: cvmp)")
+    g.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        help="ILMP model file (default: the shipped predictors/models/ilmp_default.npz)",
+    )
     g.add_argument(
         "--seconds", type=_positive_float, default=20.0, help="trial length (default: 20)"
     )
@@ -107,13 +114,12 @@ def trial_config_from_args(args: argparse.Namespace) -> Any:
     from dataclasses import replace
 
     from devices.headless import TrialConfig
-    from predictors.registry import PREDICTORS
+    from predictors.registry import check_predictor
 
-    if args.predictor.lower() not in PREDICTORS:
-        raise SystemExit(
-            f"haptinet: unknown predictor {args.predictor!r}; choose one of: "
-            + ", ".join(sorted(PREDICTORS))
-        )
+    try:
+        check_predictor(args.predictor)
+    except ValueError as exc:
+        raise SystemExit(f"haptinet: {exc}") from None
     link: LinkProfile = args.link or LinkProfile()
     if args.delay_ms is not None:
         link = replace(link, delay_ms=args.delay_ms)
@@ -142,6 +148,7 @@ def trial_config_from_args(args: argparse.Namespace) -> Any:
             trajectory_seed=args.trajectory_seed,
             population=args.population,
             trajectory=args.trajectory,
+            model_path=str(args.model) if getattr(args, "model", None) else None,
         )
     except ValueError as exc:
         raise SystemExit(f"haptinet: {exc}") from None
@@ -213,14 +220,16 @@ def build_parser() -> argparse.ArgumentParser:
     p_sim.set_defaults(func=cmd_sim)
 
     from bench.cli import add_bench_parser
+    from haptinet.training import add_parsers as add_training_parsers
 
     add_bench_parser(sub)
+    add_training_parsers(sub)
 
     p_demo = sub.add_parser(
         "demo",
         help="a headless 3-user haptic co-op session with a live progress line",
         description="Runs a short session: a solo baseline, then haptic co-op trials at an "
-        "emulated intercity delay without and with delay compensation, and prints a table.",
+        "emulated intercity delay with NMP, CVMP and ILMP, and prints a table.",
     )
     p_demo.add_argument("--seconds", type=_positive_float, default=20.0, help="per trial")
     p_demo.add_argument("--seed", type=int, default=1)

@@ -1,7 +1,8 @@
 """``make demo`` / ``haptinet demo``: a headless 3-user haptic co-op session on the defaults.
 
 A short session in the paper's shape (Fig. 4C): a solo baseline, then haptic co-op trials over an
-emulated intercity link (A–B, ≈ 34.5 ms) without and with delay compensation, then a table.
+emulated intercity link (A–B, ≈ 34.5 ms) without compensation, with CVMP and with the ILMP, then
+a table.
 Everything is simulated and in virtual time; nothing listens on the network.
 """
 
@@ -15,24 +16,12 @@ from haptinet.progress import ProgressLine
 
 def run_demo(seconds: float = 20.0, seed: int = 1) -> int:
     link = PROFILES["intercity-ab"]
-    plan = [
-        (
-            "baseline",
-            TrialConfig(Condition.SOLO, users=1, predictor="nmp", seconds=seconds, seed=seed),
-        ),
-        (
-            "co-op NMP",
-            TrialConfig(
-                Condition.HAPTIC, users=3, predictor="nmp", link=link, seconds=seconds, seed=seed
-            ),
-        ),
-        (
-            "co-op CVMP",
-            TrialConfig(
-                Condition.HAPTIC, users=3, predictor="cvmp", link=link, seconds=seconds, seed=seed
-            ),
-        ),
-    ]
+    plan = [("baseline", TrialConfig(Condition.SOLO, users=1, seconds=seconds, seed=seed))]
+    for predictor in ("nmp", "cvmp", "ilmp"):
+        config = TrialConfig(
+            Condition.HAPTIC, users=3, predictor=predictor, link=link, seconds=seconds, seed=seed
+        )
+        plan.append((f"co-op {predictor.upper()}", config))
     print(
         f"HaptiNet demo: 3 simulated people, R = 10 N, link {link.name} "
         f"({link.delay_ms:g} ms ± {link.jitter_ms:g} ms), {seconds:g}-s trials, seed {seed}"

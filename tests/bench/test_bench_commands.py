@@ -38,6 +38,7 @@ def test_latency_rows_slopes_and_file(tmp_path: Path):
     out = run(
         "bench", "latency", "--json", "--groups", "1", "--seconds", "5",
         "--delays-ms", "0,30", "--workers", "1", "--out", str(tmp_path), "--no-plot",
+        "--predictors", "nmp,cvmp,ilmp", "--extra", "100",
     )  # fmt: skip
     assert json.loads((tmp_path / "latency.json").read_text()) == out
     keys = {
@@ -46,8 +47,14 @@ def test_latency_rows_slopes_and_file(tmp_path: Path):
     }  # fmt: skip
     assert all(keys <= set(r) for r in out["rows"])
     assert [(r["predictor"], r["delay_ms"]) for r in out["rows"]] == [
-        ("nmp", 0.0), ("nmp", 30.0), ("cvmp", 0.0), ("cvmp", 30.0)
+        ("nmp", 0.0), ("nmp", 30.0), ("cvmp", 0.0), ("cvmp", 30.0), ("ilmp", 0.0), ("ilmp", 30.0)
     ]  # fmt: skip
+    assert [(r["predictor"], r["link"]) for r in out["extra_rows"]] == [
+        ("nmp", "100ms"), ("cvmp", "100ms"), ("ilmp", "100ms")
+    ]  # fmt: skip
+    assert set(out["slope_per_10ms"]) == {"nmp", "cvmp", "ilmp"}
+    ilmp = [r for r in out["rows"] if r["predictor"] == "ilmp"]
+    assert all(r["guard_saturated_rate"] is not None for r in ilmp)
     zero = [r for r in out["rows"] if r["delay_ms"] == 0.0]
     assert all(r["force_ratio"] == 1.0 for r in zero)
     slopes = out["slope_per_10ms"]

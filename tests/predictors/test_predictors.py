@@ -5,7 +5,18 @@ from __future__ import annotations
 import pytest
 
 from game.state import TerminalState
-from predictors import PREDICTORS, Channel, MotionPredictor, make_predictor
+from predictors import PREDICTORS, Channel, MotionPredictor
+from predictors import make_predictor as _make
+from predictors.features import box_spec, user_spec
+from predictors.model_file import ModelBundle
+from tests.predictors.test_ilmp import FlatTarget, normalised, random_model
+
+BUNDLE = ModelBundle(random_model(normalised(user_spec())), random_model(normalised(box_spec())))
+
+
+def make_predictor(name: str, channel: Channel) -> MotionPredictor:
+    """Every predictor, given what the ILMP needs (a target and a model) — the others ignore it."""
+    return _make(name, channel, target=FlatTarget(), model=BUNDLE)
 
 
 def packet(t: float, x: float, v: float, bx: float = 0.0, bv: float = 0.0) -> TerminalState:

@@ -1,0 +1,320 @@
+"""ILMP — the imitation-learning-based motion predictor (paper: Methods, eq. 5, "Online motion
+prediction"), with the guard that keeps a learned model inside the feedback loop safe.
+
+On every packet (sent at t0, with the history of the last packets and the target sequence) the
+MLP predicts the next ``horizon`` velocities at T_net spacing. They are held over their 10-ms
+intervals (each is the mean velocity of its interval, so this reproduces the positions exactly
+at the T_net grid), integrated at T_loc from the latest received position,
+
+    x̂_j = x(t0) + Σ_{r=1..j} v̂_r · T_loc,
+
+and the state at age t − t0 is read off every 1 ms tick: at t0 + t_d when the packet arrives,
+then one step further each tick until the next packet. Beyond the horizon it rolls on with the
+last predicted velocity.
+
+**The guard** is part of the predictor, not an option:
+
+- predicted velocities are bounded to what a human arm does (``v_max``, and ``a_max`` between
+  successive 10-ms knots);
+- the ILMP state may leave the CVMP state (latest x + v·age) by at most r(age) = r₀ + ½·a_g·age²
+  — the deviation a bounded acceleration a_g allows — applied as a soft clip r·tanh(d/r), which
+  is smooth in d, so there is never a force step;
+- when a packet's prediction would need more than that (the model is out of its depth), the
+  predictor falls back to CVMP: a trust weight ramps from 1 to 0 over ``fallback_packets``
+  packets, and back when the model agrees with physics again. Fallbacks are counted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Protocol
+
+import numpy as np
+
+from game.params import T_LOC_S
+from game.state import TerminalState
+from predictors.base import Channel, channel_state
+from predictors.features import POSITIONS, SERIES, FeatureSpec
+from predictors.model_file import ChannelModel
+
+#: Row of each series in the history buffer: the packet's fields 3..7, in packet order.
+_SERIES_INDEX = {name: i for i, name in enumerate(SERIES)}
+assert TerminalState._fields[3:8] == SERIES, "the history buffer reads packet fields 3..7"
+
+
+class TargetWindow(Protocol):
+    def window(self, t0_s: float, spec: FeatureSpec) -> np.ndarray: ...
+
+
+class TrajectoryWindow:
+    """Target positions around t0 for the features.
+
+    Packets come every T_net, so the window usually slides by one sample: then only the new
+    sample is computed. Any other t0 recomputes it whole. All partners' predictors in a terminal
+    share one window.
+    """
+
+    def __init__(self, trajectory: object) -> None:
+        self._trajectory = trajectory
+        self._key: tuple[float, int, int] | None = None
+        self._array = np.zeros(0)
+
+    def window(self, t0_s: float, spec: FeatureSpec) -> np.ndarray:
+        key = (t0_s, spec.target_from, spec.n_targets)
+        if key == self._key:
+            return self._array
+        last = self._key
+        dt = spec.t_net_s
+        arr = self._array
+        if last is not None and last[1:] == key[1:] and abs(t0_s - last[0] - dt) < 1e-9:
+            arr[:-1] = arr[1:]
+            arr[-1] = self._trajectory.position(t0_s + spec.target_to * dt)  # type: ignore[attr-defined]
+        else:
+            start = t0_s + spec.target_from * dt
+            seq = self._trajectory.sequence(start, dt, spec.n_targets)  # type: ignore[attr-defined]
+            self._array = np.array(seq, dtype=float)
+        self._key = key
+        return self._array
+
+
+@dataclass(frozen=True)
+class GuardParams:
+    #: Fastest hand the model may predict, and the largest change between 10-ms knots.
+    v_max_m_s: float = 1.5
+    a_max_m_s2: float = 30.0
+    #: Allowed deviation from the CVMP state: r₀ + ½·a_g·age² (soft-clipped).
+    radius0_m: float = 0.0005
+    accel_m_s2: float = 1.0
+    #: A prediction this many radii away from CVMP means the model is out of its depth: fall
+    #: back to CVMP, ramping the trust over ``fallback_packets`` packets (10 ms each).
+    fallback_radii: float = 4.0
+    fallback_packets: int = 10
+
+    def to_json(self) -> dict[str, float]:
+        return {k: float(v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_json(cls, d: dict[str, float]) -> GuardParams:
+        known = {k: d[k] for k in asdict(cls()) if k in d}
+        if "fallback_packets" in known:
+            known["fallback_packets"] = int(known["fallback_packets"])
+        return cls(**known)  # type: ignore[arg-type]
+
+
+class ILMPredictor:
+    name = "ilmp"
+
+    def __init__(
+        self,
+        channel: Channel,
+        model: ChannelModel,
+        target: TargetWindow,
+        guard: GuardParams | None = None,
+        t_loc_s: float = T_LOC_S,
+    ) -> None:
+        if model.features.channel != channel.value:
+            raise ValueError(
+                f"a {model.features.channel} model cannot predict the {channel.value} channel"
+            )
+        self.channel = channel
+        self.model = model
+        self.spec = model.features
+        self.target = target
+        self.guard = guard or GuardParams()
+        self.t_loc_s = t_loc_s
+        spec = self.spec
+        self._per = max(1, round(spec.t_net_s / t_loc_s))
+        h = spec.history
+        # The input vector lives in one preallocated array; its first part is a view of the
+        # rolling 100-Hz history (one row per input series, oldest first), the rest the target
+        # window. Positions are made relative to the latest own position inside the first
+        # layer (below), so a packet costs one shift, one write and the matrix products.
+        self._flat = np.zeros(spec.n_inputs)
+        self._hist = self._flat[: len(spec.inputs) * h].reshape(len(spec.inputs), h)
+        self._packet_fields = [3 + _SERIES_INDEX[name] for name in spec.inputs]
+        self._own_row = spec.inputs.index(spec.own)
+        self._targets_at = len(spec.inputs) * h
+        self._fold(model)
+        # Counters the benchmark reports.
+        self.predictions = 0
+        self.saturated = 0
+        self.fallbacks = 0
+        self.reset()
+
+    def _fold(self, model: ChannelModel) -> None:
+        """Fold normalisation and the relative-position shift into the first and last layers.
+
+        With z = (x − μ)/σ and x = x_raw − ref·mask (mask marks positions): W₁z + b₁ =
+        (W₁/σ)·x_raw + (b₁ − (W₁/σ)·μ) − ref·(W₁/σ)·mask; and y = σ_y·(W_L h + b_L) + μ_y.
+        Same numbers as the plain network on normalised features (a test holds them equal).
+        """
+        spec = self.spec
+        ws = [w.copy() for w in model.mlp.weights]
+        bs = [b.copy() for b in model.mlp.biases]
+        x_mean, x_std = np.asarray(spec.x_mean), np.asarray(spec.x_std)
+        y_mean, y_std = np.asarray(spec.y_mean), np.asarray(spec.y_std)
+        mask = np.zeros(spec.n_inputs)
+        for i, name in enumerate(spec.inputs):
+            if name in POSITIONS:
+                mask[i * spec.history : (i + 1) * spec.history] = 1.0
+        mask[self._targets_at :] = 1.0
+        ws[0] = ws[0] / x_std[None, :]
+        bs[0] = bs[0] - ws[0] @ x_mean
+        self._ref_gain = ws[0] @ mask
+        ws[-1] = ws[-1] * y_std[:, None]
+        bs[-1] = bs[-1] * y_std + y_mean
+        self._ws = ws
+        self._bs = bs
+        self._outs = [np.zeros(w.shape[0]) for w in ws]
+        self._relu = model.mlp.activation == "relu"
+
+    def reset(self) -> None:
+        self._flat[:] = 0.0
+        self._count = 0
+        self._t0 = -1.0e300
+        self._x0 = 0.0
+        self._v0 = 0.0
+        self._have = False
+        self._knots_x: list[float] = []  # positions at t0 + i·T_net, i = 0..m
+        self._knots_v: list[float] = []  # interval velocities v̂_1..v̂_m
+        self._trust = 1.0
+        self._trust_target = 1.0
+
+    # -- packets --------------------------------------------------------------------------
+    def observe(self, packet: TerminalState, t_received_s: float) -> None:
+        if packet.t_sent_s <= self._t0:
+            return  # old or duplicate: a reordered link must not move us back
+        gap = packet.t_sent_s - self._t0
+        self._t0 = packet.t_sent_s
+        self._x0, self._v0 = channel_state(packet, self.channel)
+        self._have = True
+        spec = self.spec
+        if abs(gap - spec.t_net_s) > 0.5 * self.t_loc_s:
+            # A lost (or the first) packet: the history no longer sits on the 10-ms grid.
+            # Start it again rather than feed the model a time-warped past; CVMP bridges.
+            self._count = 0
+        hist = self._hist
+        hist[:, :-1] = hist[:, 1:]
+        hist[:, -1] = [packet[i] for i in self._packet_fields]
+        self._count += 1
+        if self._count < spec.history:
+            self._knots_x = []
+            return
+        flat = self._flat
+        flat[self._targets_at :] = self.target.window(self._t0, spec)
+        ref = float(hist[self._own_row, -1])
+        # The layers, in place into preallocated buffers (numpy's per-call overhead, not the
+        # arithmetic, is what a 64-unit network costs).
+        ws, bs, outs = self._ws, self._bs, self._outs
+        h = outs[0]
+        np.dot(ws[0], flat, out=h)
+        h += bs[0]
+        h -= ref * self._ref_gain
+        for i in range(1, len(ws)):
+            if self._relu:
+                np.maximum(h, 0.0, out=h)
+            else:
+                np.tanh(h, out=h)
+            np.dot(ws[i], h, out=outs[i])
+            h = outs[i]
+            h += bs[i]
+        v = h.tolist()
+        if spec.residual:
+            v0 = self._v0
+            v = [u + v0 for u in v]
+        self._rollout(v)
+        self.predictions += 1
+        # Would the state at the measured delay need more than the guard allows?
+        age = t_received_s - self._t0
+        d = self._raw(age)[0] - (self._x0 + self._v0 * age)
+        if abs(d) > self._radius(age):
+            self.saturated += 1
+        if abs(d) > self.guard.fallback_radii * self._radius(age):
+            if self._trust_target == 1.0:
+                self.fallbacks += 1
+            self._trust_target = 0.0
+        else:
+            self._trust_target = 1.0
+        step = 1.0 / self.guard.fallback_packets
+        if self._trust < self._trust_target:
+            self._trust = min(self._trust_target, self._trust + step)
+        elif self._trust > self._trust_target:
+            self._trust = max(self._trust_target, self._trust - step)
+
+    def _rollout(self, v_pred: list[float]) -> None:
+        """Guard the predicted velocities, then integrate them to the 10-ms knots."""
+        g = self.guard
+        vmax = g.v_max_m_s
+        dv = g.a_max_m_s2 * self.spec.t_net_s
+        t_net = self.spec.t_net_s
+        prev = self._v0
+        x = self._x0
+        xs = [x]
+        vs = []
+        for v in v_pred:
+            # Human limits: speed, then the change between successive knots.
+            if v > vmax:
+                v = vmax
+            elif v < -vmax:
+                v = -vmax
+            if v > prev + dv:
+                v = prev + dv
+            elif v < prev - dv:
+                v = prev - dv
+            x += v * t_net
+            xs.append(x)
+            vs.append(v)
+            prev = v
+        self._knots_x = xs
+        self._knots_v = vs
+
+    # -- ticks ----------------------------------------------------------------------------
+    def _radius(self, age: float) -> float:
+        g = self.guard
+        return g.radius0_m + 0.5 * g.accel_m_s2 * age * age
+
+    def _raw(self, age: float) -> tuple[float, float]:
+        """The rolled-out state at ``age`` after t0 (on the T_loc grid).
+
+        Position: x̂_j = x(t0) + Σ_{r≤j} v̂_r·T_loc with v̂ held over its interval — evaluated
+        from the 10-ms knots, which gives the same number without a 1-kHz array. Velocity (for
+        the damping term): linear through the interval mid-points, so it has no 10-ms steps.
+        """
+        j = int(age / self.t_loc_s + 0.5)
+        if j < 0:
+            j = 0
+        per = self._per
+        vs = self._knots_v
+        m = len(vs)
+        i = j // per
+        if i >= m:  # beyond the horizon: roll on with the last velocity
+            v = vs[-1]
+            return self._knots_x[-1] + v * (j - m * per) * self.t_loc_s, v
+        x = self._knots_x[i] + vs[i] * (j - i * per) * self.t_loc_s
+        u = (j + 0.5 * per) / per - 1.0  # position on the mid-point grid: knot k at k + 0.5
+        if u < 0.0:
+            v = self._v0 + (vs[0] - self._v0) * (j / (0.5 * per))
+        elif u >= m - 1:
+            v = vs[-1]
+        else:
+            k = int(u)
+            v = vs[k] + (vs[k + 1] - vs[k]) * (u - k)
+        return x, v
+
+    def predict(self, t_s: float) -> tuple[float, float] | None:
+        if not self._have:
+            return None
+        age = t_s - self._t0
+        if age < 0.0:
+            age = 0.0
+        x_cv = self._x0 + self._v0 * age
+        if not self._knots_x or self._trust == 0.0:
+            return x_cv, self._v0
+        x_il, v_il = self._raw(age)
+        r = self._radius(age)
+        w = self._trust
+        x = x_cv + w * r * math.tanh((x_il - x_cv) / r)
+        rv = self.guard.radius0_m / self.spec.t_net_s + self.guard.accel_m_s2 * age
+        v = self._v0 + w * rv * math.tanh((v_il - self._v0) / rv)
+        return x, v
