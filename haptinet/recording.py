@@ -34,21 +34,39 @@ RESERVED_TRAJECTORY_SEEDS = frozenset(
 
 
 @dataclass(frozen=True)
+class Recipe:
+    """What ``haptinet dataset`` records; written into the manifest as it is."""
+
+    seed: int
+    trials: int
+    coop_trials: int = 0
+    coop_delays_ms: tuple[float, ...] = (0.0, 10.0, 30.0, 50.0)
+    seconds: float = 20.0
+    population: str = "healthy"
+    coop_predictor: str = "cvmp"
+    model_path: str | None = None
+
+    def command(self, out: Path) -> str:
+        delays = ",".join(f"{d:g}" for d in self.coop_delays_ms)
+        return (
+            f"haptinet dataset --out {out} --trials {self.trials} --seed {self.seed} "
+            f"--coop-trials {self.coop_trials} --coop-delays-ms {delays} "
+            f"--seconds {self.seconds:g} --population {self.population} "
+            f"--coop-predictor {self.coop_predictor}"
+            + (f" --model {self.model_path}" if self.model_path else "")
+        )
+
+
+@dataclass(frozen=True)
 class RecordJob:
     index: int
     config: TrialConfig
 
 
-def plan(
-    seed: int,
-    trials: int,
-    coop_trials: int = 0,
-    coop_delays_ms: tuple[float, ...] = (0.0, 10.0, 30.0, 50.0),
-    seconds: float = 20.0,
-    population: str = "healthy",
-    coop_predictor: str = "cvmp",
-    model_path: str | None = None,
-) -> list[RecordJob]:
+def plan(recipe: Recipe) -> list[RecordJob]:
+    seed, trials, coop_trials = recipe.seed, recipe.trials, recipe.coop_trials
+    coop_delays_ms, seconds, population = recipe.coop_delays_ms, recipe.seconds, recipe.population
+    coop_predictor, model_path = recipe.coop_predictor, recipe.model_path
     rng = np.random.default_rng([seed, 0xDA7A])
     jobs: list[RecordJob] = []
 
@@ -105,39 +123,12 @@ def record(job: RecordJob) -> TrialRecord:
     return TrialRecord(t_s=t, target_x_m=np.asarray(target_x), series=series, meta=meta)
 
 
-def record_dataset(
-    out: Path,
-    seed: int,
-    trials: int,
-    coop_trials: int = 0,
-    coop_delays_ms: tuple[float, ...] = (0.0, 10.0, 30.0, 50.0),
-    seconds: float = 20.0,
-    population: str = "healthy",
-    workers: int = 1,
-    quiet: bool = False,
-    coop_predictor: str = "cvmp",
-    model_path: str | None = None,
-) -> Path:
+def record_dataset(out: Path, recipe: Recipe, workers: int = 1, quiet: bool = False) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = plan(
-        seed, trials, coop_trials, coop_delays_ms, seconds, population, coop_predictor, model_path
-    )
+    jobs = plan(recipe)
     records = run_parallel(record, jobs, workers, "dataset", quiet=quiet)
     entries = [write_trial(out, job.index, rec) for job, rec in zip(jobs, records, strict=True)]
-    delays = ",".join(f"{d:g}" for d in coop_delays_ms)
-    recipe = {
-        "command": f"haptinet dataset --out {out} --trials {trials} --seed {seed} "
-        f"--coop-trials {coop_trials} --coop-delays-ms {delays} "
-        f"--seconds {seconds:g} --population {population} --coop-predictor {coop_predictor}"
-        + (f" --model {model_path}" if model_path else ""),
-        "coop_predictor": coop_predictor,
-        "seed": seed,
-        "trials": trials,
-        "coop_trials": coop_trials,
-        "coop_delays_ms": list(coop_delays_ms),
-        "seconds": seconds,
-        "population": population,
-        "trajectory": "multisine",
-    }
-    return write_manifest(out, entries, recipe)
+    manifest_recipe = {"command": recipe.command(out), **asdict(recipe), "trajectory": "multisine"}
+    manifest_recipe["coop_delays_ms"] = list(recipe.coop_delays_ms)
+    return write_manifest(out, entries, manifest_recipe)

@@ -60,23 +60,21 @@ def add_parsers(sub: Any) -> None:
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
-    from haptinet.recording import record_dataset
+    from haptinet.recording import Recipe, record_dataset
 
     if args.trials < 0 or args.coop_trials < 0 or args.trials + args.coop_trials == 0:
         raise SystemExit("haptinet: ask for at least one trial (--trials / --coop-trials)")
-    delays = tuple(float(v) for v in args.coop_delays_ms.split(",") if v.strip())
-    path = record_dataset(
-        args.out,
-        args.seed,
-        args.trials,
-        args.coop_trials,
-        delays,
-        args.seconds,
-        args.population,
-        args.workers,
+    recipe = Recipe(
+        seed=args.seed,
+        trials=args.trials,
+        coop_trials=args.coop_trials,
+        coop_delays_ms=tuple(float(v) for v in args.coop_delays_ms.split(",") if v.strip()),
+        seconds=args.seconds,
+        population=args.population,
         coop_predictor=args.coop_predictor,
         model_path=str(args.model) if args.model else None,
     )
+    path = record_dataset(args.out, recipe, args.workers)
     print(f"wrote {path}")
     return 0
 

@@ -11,7 +11,12 @@ from devices.headless import TrialConfig, run_trial
 from devices.interface import DeviceLimits
 from devices.people.population import sample_cohort
 from game.latency import LinkProfile
-from haptinet.recording import RESERVED_POPULATION_SEEDS, RESERVED_TRAJECTORY_SEEDS, plan
+from haptinet.recording import (
+    RESERVED_POPULATION_SEEDS,
+    RESERVED_TRAJECTORY_SEEDS,
+    Recipe,
+    plan,
+)
 from predictors.registry import DEFAULT_MODEL, load_bundle
 
 #: Population seeds the ILMP was never trained on, beyond the benchmark's cohort.
@@ -51,7 +56,7 @@ def test_the_shipped_model_is_there_and_says_how_it_was_made():
 
 
 def test_training_data_never_holds_the_benchmarks_people_or_targets():
-    jobs = plan(seed=1, trials=200, coop_trials=60)
+    jobs = plan(Recipe(seed=1, trials=200, coop_trials=60))
     pops = {j.config.population_seed for j in jobs}
     trajs = {j.config.trajectory_seed for j in jobs}
     assert not pops & RESERVED_POPULATION_SEEDS
