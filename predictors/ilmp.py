@@ -10,7 +10,10 @@ at the T_net grid), integrated at T_loc from the latest received position,
 
 and the state at age t − t0 is read off every 1 ms tick: at t0 + t_d when the packet arrives,
 then one step further each tick until the next packet. Beyond the horizon it rolls on with the
-last predicted velocity.
+last predicted velocity. The velocity handed to the coupling's damper is read 2.5 ms earlier:
+the copy P_ji stands for the partner's proxy as their terminal measures it, and a terminal's
+velocity estimate lags the motion by that much (without it the ILMP's more up-to-date velocity
+added ≈ 2 % to the resultant force at 10 ms).
 
 **The guard** is part of the predictor, not an option:
 
@@ -41,6 +44,11 @@ from predictors.model_file import ChannelModel
 #: Row of each series in the history buffer: the packet's fields 3..7, in packet order.
 _SERIES_INDEX = {name: i for i, name in enumerate(SERIES)}
 assert TerminalState._fields[3:8] == SERIES, "the history buffer reads packet fields 3..7"
+
+
+#: Lag of a terminal's velocity estimate behind the motion: its 80-Hz low-pass (2 ms) and half a
+#: sample of the backward difference (``devices.simulated_robot.RobotParams``).
+VELOCITY_LAG_S = 0.0025
 
 
 class TargetWindow(Protocol):
@@ -227,7 +235,7 @@ class ILMPredictor:
         self.predictions += 1
         # Would the state at the measured delay need more than the guard allows?
         age = t_received_s - self._t0
-        d = self._raw(age)[0] - (self._x0 + self._v0 * age)
+        d = self._position(age) - (self._x0 + self._v0 * age)
         if abs(d) > self._radius(age):
             self.saturated += 1
         if abs(d) > self.guard.fallback_radii * self._radius(age):
@@ -274,12 +282,12 @@ class ILMPredictor:
         g = self.guard
         return g.radius0_m + 0.5 * g.accel_m_s2 * age * age
 
-    def _raw(self, age: float) -> tuple[float, float]:
-        """The rolled-out state at ``age`` after t0 (on the T_loc grid).
+    def _position(self, age: float) -> float:
+        """The rolled-out position at ``age`` after t0 (on the T_loc grid).
 
-        Position: x̂_j = x(t0) + Σ_{r≤j} v̂_r·T_loc with v̂ held over its interval — evaluated
-        from the 10-ms knots, which gives the same number without a 1-kHz array. Velocity (for
-        the damping term): linear through the interval mid-points, so it has no 10-ms steps.
+        x̂_j = x(t0) + Σ_{r≤j} v̂_r·T_loc with v̂ held over its interval — evaluated from the
+        10-ms knots, which gives the same number without a 1-kHz array. Beyond the horizon it
+        rolls on with the last velocity.
         """
         j = int(age / self.t_loc_s + 0.5)
         if j < 0:
@@ -288,19 +296,24 @@ class ILMPredictor:
         vs = self._knots_v
         m = len(vs)
         i = j // per
-        if i >= m:  # beyond the horizon: roll on with the last velocity
-            v = vs[-1]
-            return self._knots_x[-1] + v * (j - m * per) * self.t_loc_s, v
-        x = self._knots_x[i] + vs[i] * (j - i * per) * self.t_loc_s
-        u = (j + 0.5 * per) / per - 1.0  # position on the mid-point grid: knot k at k + 0.5
+        if i >= m:
+            return self._knots_x[-1] + vs[-1] * (j - m * per) * self.t_loc_s
+        return self._knots_x[i] + vs[i] * (j - i * per) * self.t_loc_s
+
+    def _velocity(self, age: float) -> float:
+        """The predicted velocity at ``age`` for the coupling's damper: linear through the
+        interval mid-points (no 10-ms steps), from the latest received velocity at age 0."""
+        per_s = self.spec.t_net_s
+        vs = self._knots_v
+        if age <= 0.0:
+            return self._v0
+        u = age / per_s - 0.5  # knot k (0-based) sits at (k + 0.5)·T_net
         if u < 0.0:
-            v = self._v0 + (vs[0] - self._v0) * (j / (0.5 * per))
-        elif u >= m - 1:
-            v = vs[-1]
-        else:
-            k = int(u)
-            v = vs[k] + (vs[k + 1] - vs[k]) * (u - k)
-        return x, v
+            return self._v0 + (vs[0] - self._v0) * (age / (0.5 * per_s))
+        k = int(u)
+        if k >= len(vs) - 1:
+            return vs[-1]
+        return vs[k] + (vs[k + 1] - vs[k]) * (u - k)
 
     def predict(self, t_s: float) -> tuple[float, float] | None:
         if not self._have:
@@ -311,7 +324,10 @@ class ILMPredictor:
         x_cv = self._x0 + self._v0 * age
         if not self._knots_x or self._trust == 0.0:
             return x_cv, self._v0
-        x_il, v_il = self._raw(age)
+        x_il = self._position(age)
+        # The copy stands for the partner's proxy as their terminal measures it (P_ji copies
+        # P_jj): its velocity is a filtered estimate that lags the motion, so read it that late.
+        v_il = self._velocity(age - VELOCITY_LAG_S)
         r = self._radius(age)
         w = self._trust
         x = x_cv + w * r * math.tanh((x_il - x_cv) / r)
