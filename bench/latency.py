@@ -293,6 +293,14 @@ def run(args: argparse.Namespace) -> int:
         if name not in EXTRAS:
             raise SystemExit(f"haptinet: unknown extra condition {name!r}; known: {list(EXTRAS)}")
         conditions.append(EXTRAS[name]())
+    if "ilmp" in predictors:
+        from predictors.model_file import ModelFileError
+        from predictors.registry import load_bundle
+
+        try:
+            load_bundle(args.model)  # refuse a bad model here, not in every worker
+        except ModelFileError as exc:
+            raise SystemExit(f"haptinet: {exc}") from None
     all_jobs = jobs(args, predictors, conditions)
     trials = run_parallel(trial, all_jobs, args.workers, "latency", quiet=args.json)
     summary = summarise(trials, predictors, conditions)

@@ -114,11 +114,13 @@ def trial_config_from_args(args: argparse.Namespace) -> Any:
     from dataclasses import replace
 
     from devices.headless import TrialConfig
-    from predictors.registry import check_predictor
+    from predictors.model_file import ModelFileError
+    from predictors.registry import check_predictor, load_bundle
 
     try:
-        check_predictor(args.predictor)
-    except ValueError as exc:
+        if check_predictor(args.predictor) == "ilmp":
+            load_bundle(args.model)
+    except (ValueError, ModelFileError) as exc:
         raise SystemExit(f"haptinet: {exc}") from None
     link: LinkProfile = args.link or LinkProfile()
     if args.delay_ms is not None:

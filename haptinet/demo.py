@@ -40,7 +40,7 @@ def run_demo(seconds: float = 20.0, seed: int = 1) -> int:
     for label, config, m in rows:
         err = m["position_error_mm"]
         print(
-            f"{label:>11} {config.users:5d} {config.predictor:>5} "
+            f"{label:>11} {config.users:5d} {config.predictor if config.users > 1 else '—':>5} "
             f"{config.link.delay_ms:6.1f} {m['score']:6.1f} {m['tracking_mae_cm']:7.2f} "
             f"{m['resultant_force_n']:9.2f} {(f'{err:.2f}') if err is not None else '—':>11} "
             f"{m['max_rendered_force_n']:8.2f}"

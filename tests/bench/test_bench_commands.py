@@ -81,3 +81,7 @@ def test_sim_refuses_bad_input_with_a_clear_message(capsys):
     with pytest.raises(SystemExit):
         main(["sim", "--link", "delay=abc"])
     assert "bad link profile" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="no such model file"):
+        main(["sim", "--predictor", "ilmp", "--model", "/nonexistent/model.npz"])
+    with pytest.raises(SystemExit, match="no such model file"):
+        main(["bench", "latency", "--model", "/nonexistent/model.npz", "--groups", "1"])
