@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -69,6 +69,7 @@ class TrialConfig:
             raise ValueError("people must have one entry per user")
 
     def describe(self) -> dict[str, Any]:
+        pop_seed, traj_seed, _ = self._seeds()
         d: dict[str, Any] = {
             "condition": self.condition.value,
             "users": self.users,
@@ -82,8 +83,8 @@ class TrialConfig:
             ),
             "seconds": self.seconds,
             "seed": self.seed,
-            "population_seed": self._seeds()[0],
-            "trajectory_seed": self._seeds()[1],
+            "population_seed": pop_seed,
+            "trajectory_seed": traj_seed,
             "population": self.population,
             "trajectory": self.trajectory,
         }
@@ -109,7 +110,6 @@ class TrialLog:
     box_x: np.ndarray
     box_v: np.ndarray
     hand_x: np.ndarray  # (samples, users) measured proxy positions
-    hand_v: np.ndarray  # (samples, users) measured (encoder-estimated) proxy velocities
     handle_force: np.ndarray  # (samples, users)
     command_force: np.ndarray  # (samples, users)
     replica_x: np.ndarray  # (samples, users)
@@ -179,7 +179,6 @@ def run_trial(
     box_log: list[float] = []
     boxv_log: list[float] = []
     hand_log: list[list[float]] = [[] for _ in range(n)]
-    handv_log: list[list[float]] = [[] for _ in range(n)]
     force_log: list[list[float]] = [[] for _ in range(n)]
     cmd_log: list[list[float]] = [[] for _ in range(n)]
     replica_log: list[list[float]] = [[] for _ in range(n)]
@@ -216,7 +215,6 @@ def run_trial(
             robot.physics_step(f_arm)
             r = term.last_reading
             hand_log[i].append(r.position_m)
-            handv_log[i].append(r.velocity_m_s)
             force_log[i].append(r.handle_force_n)
             c = term.last_command_n
             cmd_log[i].append(c)
@@ -251,7 +249,6 @@ def run_trial(
         box_x=np.asarray(box_log),
         box_v=np.asarray(boxv_log),
         hand_x=np.asarray(hand_log).T,
-        hand_v=np.asarray(handv_log).T,
         handle_force=np.asarray(force_log).T,
         command_force=np.asarray(cmd_log).T,
         replica_x=np.asarray(replica_log).T,
@@ -343,7 +340,3 @@ def _rounded(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return [_rounded(v) for v in value]
     return value
-
-
-def with_overrides(config: TrialConfig, **changes: Any) -> TrialConfig:
-    return replace(config, **changes)

@@ -5,14 +5,23 @@ from __future__ import annotations
 from game.state import TerminalState
 from predictors.base import Channel, channel_state
 
+#: Beyond this age an extrapolation is held: a stale partner is faded out by the terminal
+#: anyway, and an unbounded ramp would only push the box into the end stop.
+MAX_EXTRAPOLATION_S = 0.25
+
+
+def extrapolation_age(age_s: float, max_age_s: float = MAX_EXTRAPOLATION_S) -> float:
+    """The age to extrapolate a received state over: never negative, held after ``max_age_s``."""
+    if age_s < 0.0:
+        return 0.0
+    return max_age_s if age_s > max_age_s else age_s
+
 
 class ConstantVelocityPredictor:
     name = "cvmp"
 
-    def __init__(self, channel: Channel, max_age_s: float = 0.25) -> None:
+    def __init__(self, channel: Channel, max_age_s: float = MAX_EXTRAPOLATION_S) -> None:
         self.channel = channel
-        #: Beyond this age the extrapolation is held: a stale partner is faded out by the
-        #: terminal anyway, and an unbounded ramp would only push the box into the end stop.
         self.max_age_s = max_age_s
         self._x = 0.0
         self._v = 0.0
@@ -28,11 +37,7 @@ class ConstantVelocityPredictor:
     def predict(self, t_s: float) -> tuple[float, float] | None:
         if not self._have:
             return None
-        age = t_s - self._t_sent
-        if age < 0.0:
-            age = 0.0
-        elif age > self.max_age_s:
-            age = self.max_age_s
+        age = extrapolation_age(t_s - self._t_sent, self.max_age_s)
         return self._x + self._v * age, self._v
 
     def reset(self) -> None:

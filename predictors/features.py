@@ -1,7 +1,10 @@
 """The ILMP's input features and output targets (paper: Methods, "Model training for ILMP").
 
-One definition serves training (vectorised over a whole recorded trial) and inference (one
-packet at a time in the 1 kHz process), so what the model learns is what it is asked.
+This module is the definition: :func:`trial_samples` builds training data from it (vectorised
+over a recorded trial) and :func:`features_at` builds one packet's input. The 1 kHz process
+uses a faster equivalent in ``predictors/ilmp.py`` (a rolling buffer, the shifts folded into the
+first layer); ``tests/predictors/test_ilmp.py`` holds it equal to :func:`features_at`, so what
+the model learns is what it is asked.
 
 At a packet sent at t0 (index k on the 100-Hz grid) the input is, per the paper, the last
 ``history`` samples (k−H+1 … k) of the remote user's position and velocity and of its box

@@ -38,6 +38,7 @@ import numpy as np
 from game.params import T_LOC_S
 from game.state import TerminalState
 from predictors.base import Channel, channel_state
+from predictors.cvmp import extrapolation_age
 from predictors.features import POSITIONS, SERIES, FeatureSpec
 from predictors.model_file import ChannelModel
 
@@ -318,9 +319,8 @@ class ILMPredictor:
     def predict(self, t_s: float) -> tuple[float, float] | None:
         if not self._have:
             return None
-        age = t_s - self._t0
-        if age < 0.0:
-            age = 0.0
+        # The same age rule as CVMP, whose state the guard anchors to.
+        age = extrapolation_age(t_s - self._t0)
         x_cv = self._x0 + self._v0 * age
         if not self._knots_x or self._trust == 0.0:
             return x_cv, self._v0

@@ -67,3 +67,14 @@ def test_an_older_packet_arriving_late_does_not_move_the_copy_back():
 def test_unknown_predictor_is_refused_with_the_choices():
     with pytest.raises(ValueError, match="cvmp"):
         make_predictor("kalman", Channel.PROXY)
+
+
+def test_a_silent_partner_is_held_not_extrapolated_forever():
+    for name in PREDICTORS:
+        p = make_predictor(name, Channel.PROXY)
+        for k in range(12):  # a full history, so the ILMP runs its network
+            p.observe(packet(k * 0.01, 0.01 * k, 1.0), k * 0.01 + 0.03)
+        late, later = p.predict(0.11 + 0.3), p.predict(0.11 + 5.0)
+        assert late is not None and later is not None
+        assert later[0] == pytest.approx(late[0], abs=1e-9), name
+        assert abs(later[0]) < 0.5  # not 5 m down a 0.6-m rail
