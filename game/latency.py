@@ -245,6 +245,14 @@ class Link(Generic[T]):
         self._delivered += len(out)
         return out
 
+    def next_arrival(self) -> float | None:
+        """When the earliest item in flight is due (None if nothing is), in O(1)."""
+        if self._fifo:
+            return self._fifo[0][0]
+        if self._heap:
+            return self._heap[0][0]
+        return None
+
     def arrival_times(self) -> list[float]:
         """Scheduled arrival times of the items in flight, ascending (for tests and plots)."""
         if self._fifo:

@@ -1,4 +1,4 @@
-"""The one ``haptinet`` command: composes sim, bench and demo (serve, agent, train come later)."""
+"""The one ``haptinet`` command: composes serve, agent, user, sim, bench, dataset, train, demo."""
 
 from __future__ import annotations
 
@@ -20,7 +20,10 @@ examples:
   haptinet bench consistency        # Fig. 1B: force rendering with 1, 2, 3 users
   haptinet bench latency            # Fig. 3D-F: NMP vs CVMP at 0/10/30/50 ms
   haptinet bench speed              # CPU per terminal tick, virtual-time speed-up
-  haptinet demo                     # a headless 3-user haptic co-op session
+  haptinet demo                     # server + 3 simulated terminals, trials in a loop
+  haptinet serve --data-dir DIR     # the game server on 127.0.0.1:8080
+  haptinet user add NAME            # the first therapist account
+  haptinet agent --token TOKEN      # one terminal (simulated by default)
 """
 
 
@@ -227,22 +230,74 @@ def build_parser() -> argparse.ArgumentParser:
     add_bench_parser(sub)
     add_training_parsers(sub)
 
+    from server.cli import cmd_serve, cmd_user, configure_serve, configure_user
+
+    p_serve = sub.add_parser(
+        "serve",
+        help="run the game server (rooms, relay, referee, records, API)",
+        description="The HaptiNet game server: hosts rooms, relays terminal states with the "
+        "room's emulated latency, referees the game, writes the records (SQLite) and serves the "
+        "JSON API and the WebSocket endpoints. Binds 127.0.0.1 unless --host says otherwise.",
+    )
+    configure_serve(p_serve)
+    p_serve.set_defaults(func=cmd_serve)
+    p_user = sub.add_parser(
+        "user",
+        help="manage therapist accounts (haptinet user add NAME)",
+        description="Therapist accounts: passwords are stored only as scrypt hashes.",
+    )
+    configure_user(p_user)
+    p_user.set_defaults(func=cmd_user)
+
+    from devices.agent.cli import configure_parser as configure_agent
+    from devices.agent.cli import main as agent_main
+
+    p_agent = sub.add_parser(
+        "agent",
+        help="run the device agent of one robot terminal (real or simulated)",
+        description="The device agent: connects one robot terminal to a server room with its "
+        "join token and runs the 1 kHz haptic loop in its own process.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    configure_agent(p_agent)
+    p_agent.set_defaults(func=agent_main)
+
     p_demo = sub.add_parser(
         "demo",
-        help="a headless 3-user haptic co-op session with a live progress line",
-        description="Runs a short session: a solo baseline, then haptic co-op trials at an "
-        "emulated intercity delay with NMP, CVMP and ILMP, and prints a table.",
+        help="the main job: a server and three simulated terminals in a haptic co-op room",
+        description="Starts the server on 127.0.0.1, a therapist login, and three simulated "
+        "device agents (separate processes) in a haptic co-op room with the ILMP over the "
+        "paper's emulated intercity links; trials run in a loop until Ctrl-C. --headless runs "
+        "the old virtual-time session instead (no network).",
     )
     p_demo.add_argument("--seconds", type=_positive_float, default=20.0, help="per trial")
     p_demo.add_argument("--seed", type=int, default=1)
+    p_demo.add_argument("--port", type=int, default=8080, help="server port (default 8080)")
+    p_demo.add_argument(
+        "--data-dir", type=Path, default=Path("data/demo"), help="records (default data/demo)"
+    )
+    p_demo.add_argument("--trials", type=int, default=0, help="stop after N trials (0: loop)")
+    p_demo.add_argument(
+        "--headless", action="store_true", help="virtual-time session without network"
+    )
     p_demo.set_defaults(func=cmd_demo)
     return parser
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from haptinet.demo import run_demo
+    if args.headless:
+        from haptinet.demo import run_demo
 
-    return run_demo(seconds=args.seconds, seed=args.seed)
+        return run_demo(seconds=args.seconds, seed=args.seed)
+    from haptinet.netdemo import run_network_demo
+
+    return run_network_demo(
+        seconds=args.seconds,
+        seed=args.seed,
+        port=args.port,
+        data_dir=args.data_dir,
+        trials=args.trials,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,439 @@
+"""The HaptiNet wire protocol, version 1: messages, encoding, validation. Pure: no I/O, no clock.
+
+Theory of operation (the full description for implementers is ``docs/protocol.md``):
+
+* Every message is one WebSocket **text** frame holding one compact JSON object with a ``"type"``
+  key. Compact JSON through orjson was chosen over msgpack by measurement: a 100-Hz state packet
+  encodes + decodes in 0.60 µs with orjson against 1.04 µs with msgpack (135 vs 96 bytes; the bytes
+  do not matter at 100 Hz, the server's CPU does) — ``haptinet bench relay`` re-measures it.
+* A client's first message is :class:`Hello` (protocol version and its token). The server answers
+  :class:`Welcome` or :class:`Error` and closes.
+* Times on the wire are seconds on the **server clock**. Clients estimate the offset of their own
+  clock with :class:`Ping`/:class:`Pong` (see :mod:`game.clock_sync`) and stamp what they send.
+* A terminal sends :class:`State` every T_net (10 ms). The server relays it to the room's other
+  terminals as :class:`Partner`, adding the sender's slot and its own receive stamp; the sender's
+  slot is never taken from the client.
+* :class:`Start`, :class:`End` and :class:`Stop` are trial control; :class:`Event` carries game
+  events. :class:`Stop` means motors off now.
+
+Every decoding failure raises :class:`ProtocolError` with a machine-readable ``code`` and a
+sentence for a person; the server sends both back in an :class:`Error` before it closes.
+
+>>> msg = decode(encode(Ping(id=7, t0=12.5)))
+>>> msg
+Ping(id=7, t0=12.5)
+>>> decode(b'{"type":"ping","id":7,"t0":NaN}')  # doctest: +ELLIPSIS
+Traceback (most recent call last):
+...
+game.protocol.ProtocolError: [malformed] not valid JSON: ...
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, ClassVar, Final, Literal, get_type_hints
+
+import orjson
+
+from game.state import TerminalState
+
+PROTOCOL_VERSION: Final = 1
+#: Largest frame a client may send (bytes). A state packet is ~140 B; a hello well under 1 kB.
+MAX_CLIENT_FRAME_BYTES: Final = 4096
+#: Longest string field accepted from a client.
+MAX_STRING_CHARS: Final = 512
+#: |value| bound on every number from a client: beyond it a float is nonsense for this system
+#: (metres, seconds, newtons) and an int would overflow other languages' int64.
+MAX_ABS_NUMBER: Final = 2.0**53
+
+ErrorCode = Literal[
+    "malformed",  # not JSON, not an object, no type
+    "unknown_type",
+    "bad_field",  # missing, extra, wrong type, NaN/inf, out of range
+    "too_big",
+    "version",  # protocol version mismatch
+    "auth",  # bad, expired or wrong-room token
+    "unexpected",  # a valid message at the wrong time (e.g. state before hello)
+    "flood",  # too many messages per second
+    "room_closed",
+    "replaced",  # the same slot connected again elsewhere
+    "server_shutdown",
+]
+
+
+class ProtocolError(ValueError):
+    def __init__(self, code: ErrorCode, message: str) -> None:
+        super().__init__(f"[{code}] {message}")
+        self.code: ErrorCode = code
+        self.reason = message
+
+
+# ---------------------------------------------------------------------------------------------
+# Messages. ``TYPE`` is the wire tag; field names are the JSON keys.
+
+
+@dataclass(frozen=True, slots=True)
+class Hello:
+    """Client → server, first message. ``token`` decides the role (terminal, patient, viewer)."""
+
+    TYPE: ClassVar[str] = "hello"
+    protocol: int
+    token: str
+    #: Free text naming the client program and version, for the lobby and the logs.
+    client: str = ""
+    #: Free text naming the device ("sim", "linear-robot sn 42", …).
+    device: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Welcome:
+    """Server → client after a good hello."""
+
+    TYPE: ClassVar[str] = "welcome"
+    protocol: int
+    room: str
+    role: str  # "terminal" | "patient" | "viewer"
+    slot: int  # terminal/patient slot 0..users-1; -1 for a viewer
+    users: int
+    #: Server clock at sending (a first, coarse clock estimate before any ping).
+    t: float
+    state_period_ms: float = 10.0
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    """Terminal → server every T_net: the terminal's proxy P_ii, its box replica O_i, F_h, flags."""
+
+    TYPE: ClassVar[str] = "state"
+    seq: int
+    t: float  # send time, server clock (s)
+    x: float  # proxy position (m)
+    v: float  # proxy velocity (m/s)
+    bx: float  # box replica position (m)
+    bv: float  # box replica velocity (m/s)
+    f: float  # handle force (N)
+    flags: int  # devices.safety.Flag bits
+
+    def to_terminal_state(self, sender: int) -> TerminalState:
+        return TerminalState(
+            sender, self.seq, self.t, self.x, self.v, self.bx, self.bv, self.f, self.flags
+        )
+
+    @classmethod
+    def from_terminal_state(cls, s: TerminalState) -> State:
+        return cls(
+            s.seq,
+            s.t_sent_s,
+            s.proxy_x_m,
+            s.proxy_v_m_s,
+            s.box_x_m,
+            s.box_v_m_s,
+            s.handle_force_n,
+            s.flags,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Partner:
+    """Server → terminal: a partner's :class:`State` with its slot and the server's receive time."""
+
+    TYPE: ClassVar[str] = "partner"
+    slot: int
+    seq: int
+    t: float
+    x: float
+    v: float
+    bx: float
+    bv: float
+    f: float
+    flags: int
+    ts: float  # when the server received it (server clock)
+
+    def to_terminal_state(self) -> TerminalState:
+        return TerminalState(
+            self.slot, self.seq, self.t, self.x, self.v, self.bx, self.bv, self.f, self.flags
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Ping:
+    """Client → server: clock probe; ``t0`` is the client's clock at sending."""
+
+    TYPE: ClassVar[str] = "ping"
+    id: int
+    t0: float
+
+
+@dataclass(frozen=True, slots=True)
+class Pong:
+    """Server → client: ``t1`` server clock at receipt, ``t2`` at reply (NTP's four timestamps
+    with the client's own receive time t3)."""
+
+    TYPE: ClassVar[str] = "pong"
+    id: int
+    t0: float
+    t1: float
+    t2: float
+
+
+@dataclass(frozen=True, slots=True)
+class Report:
+    """Terminal → server about once a second: how its 1 kHz loop and its link are doing."""
+
+    TYPE: ClassVar[str] = "report"
+    loop_p50_ms: float  # lateness of ticks against their deadlines, last report window
+    loop_p99_ms: float
+    loop_max_ms: float
+    late_ticks: int  # ticks in the window more than 1 ms late (caught up with the measured dt)
+    link_delay_ms: float  # mean measured age of partners' packets on arrival; -1 if none
+    rtt_ms: float  # best recent ping round trip; -1 if none
+    flags: int
+    enabled: bool  # motors enabled right now
+
+
+@dataclass(frozen=True, slots=True)
+class Stopped:
+    """Terminal → server: acknowledges :class:`Stop`; ``t`` is when the motors went off."""
+
+    TYPE: ClassVar[str] = "stopped"
+    t: float
+
+
+@dataclass(frozen=True, slots=True)
+class Start:
+    """Server → terminal: a trial. Game time 0 is server clock ``t0``; every terminal builds the
+    same target from (trajectory, trajectory_seed) and runs its coupling from receipt."""
+
+    TYPE: ClassVar[str] = "start"
+    trial: int
+    t0: float
+    seconds: float
+    condition: str  # "solo" | "visual" | "haptic"
+    users: int
+    slot: int
+    resistance_n: float
+    predictor: str  # "nmp" | "cvmp" | "ilmp"
+    trajectory: str  # "multisine" | "strokes"
+    trajectory_seed: int
+    x0: float  # target position at game time 0: where the handle should start
+
+
+@dataclass(frozen=True, slots=True)
+class End:
+    """Server → terminal: the trial is over; hold the motors at zero until the next start."""
+
+    TYPE: ClassVar[str] = "end"
+    trial: int
+    reason: str  # "complete" | "stopped" | "paused" | "aborted"
+
+
+@dataclass(frozen=True, slots=True)
+class Stop:
+    """Server → terminal: motors off **now** (a therapist's STOP). Only a new start re-arms."""
+
+    TYPE: ClassVar[str] = "stop"
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """Server → clients: a game or room event (catch, miss, partner_dropped, partner_back, …)."""
+
+    TYPE: ClassVar[str] = "event"
+    kind: str
+    trial: int
+    score: float
+    caught: int
+    dropped: int
+    slot: int = -1
+
+
+@dataclass(frozen=True, slots=True)
+class Error:
+    """Server → client, just before it closes the connection."""
+
+    TYPE: ClassVar[str] = "error"
+    code: str
+    message: str
+
+
+Message = (
+    Hello
+    | Welcome
+    | State
+    | Partner
+    | Ping
+    | Pong
+    | Report
+    | Stopped
+    | Start
+    | End
+    | Stop
+    | Event
+    | Error
+)
+MESSAGE_TYPES: Final[tuple[type[Any], ...]] = (
+    Hello,
+    Welcome,
+    State,
+    Partner,
+    Ping,
+    Pong,
+    Report,
+    Stopped,
+    Start,
+    End,
+    Stop,
+    Event,
+    Error,
+)
+#: What a client may send; anything else from a client is ``unexpected``.
+CLIENT_MESSAGES: Final[frozenset[str]] = frozenset(
+    {Hello.TYPE, State.TYPE, Ping.TYPE, Report.TYPE, Stopped.TYPE}
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation tables, built once from the dataclasses.
+
+_Kind = Literal["int", "float", "str", "bool"]
+
+
+@dataclass(frozen=True)
+class _Schema:
+    cls: type[Any]
+    names: tuple[str, ...]
+    kinds: tuple[_Kind, ...]
+    required: frozenset[str]
+
+
+def _schema(cls: type[Any]) -> _Schema:
+    hints = get_type_hints(cls)
+    kinds: list[_Kind] = []
+    for f in fields(cls):
+        t = hints[f.name]
+        kind: _Kind
+        if t is bool:
+            kind = "bool"
+        elif t is int:
+            kind = "int"
+        elif t is float:
+            kind = "float"
+        elif t is str:
+            kind = "str"
+        else:  # pragma: no cover - a programming error caught by the tests at import
+            raise TypeError(f"{cls.__name__}.{f.name}: unsupported wire type {t!r}")
+        kinds.append(kind)
+    names = tuple(f.name for f in fields(cls))
+    required = frozenset(
+        f.name
+        for f in fields(cls)
+        if f.default is f.default_factory  # both MISSING
+    )
+    return _Schema(cls, names, tuple(kinds), required)
+
+
+_SCHEMAS: Final[dict[str, _Schema]] = {c.TYPE: _schema(c) for c in MESSAGE_TYPES}
+
+
+def _check(name: str, kind: _Kind, value: Any) -> Any:
+    if kind == "float":
+        # JSON has one number type: accept an integer where a float is meant, never a bool.
+        if type(value) is float:
+            if not math.isfinite(value) or abs(value) > MAX_ABS_NUMBER:
+                raise ProtocolError("bad_field", f"{name} must be a finite number, got {value!r}")
+            return value
+        if type(value) is int:
+            if abs(value) > MAX_ABS_NUMBER:
+                raise ProtocolError("bad_field", f"{name} is out of range: {value!r}")
+            return float(value)
+        raise ProtocolError("bad_field", f"{name} must be a number, got {_kind_of(value)}")
+    if kind == "int":
+        if type(value) is not int:
+            raise ProtocolError("bad_field", f"{name} must be an integer, got {_kind_of(value)}")
+        if abs(value) > MAX_ABS_NUMBER:
+            raise ProtocolError("bad_field", f"{name} is out of range: {value!r}")
+        return value
+    if kind == "str":
+        if type(value) is not str:
+            raise ProtocolError("bad_field", f"{name} must be a string, got {_kind_of(value)}")
+        if len(value) > MAX_STRING_CHARS:
+            raise ProtocolError("bad_field", f"{name} is longer than {MAX_STRING_CHARS} chars")
+        return value
+    if type(value) is not bool:
+        raise ProtocolError("bad_field", f"{name} must be true or false, got {_kind_of(value)}")
+    return value
+
+
+def _kind_of(value: Any) -> str:
+    if value is None:
+        return "null"
+    return {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "an array",
+        dict: "an object",
+    }.get(type(value), type(value).__name__)
+
+
+def encode(msg: Message) -> bytes:
+    """One compact JSON object, ``type`` first. Raises ValueError on a non-finite float (a bug:
+    the sender must never put NaN on the wire)."""
+    d: dict[str, Any] = {"type": msg.TYPE}
+    d.update(asdict(msg))
+    for key, value in d.items():
+        if type(value) is float and not math.isfinite(value):
+            raise ValueError(f"refusing to encode non-finite {msg.TYPE}.{key}={value!r}")
+    return orjson.dumps(d)
+
+
+def encode_state(sender_state: TerminalState) -> bytes:
+    """Fast path for the 100-Hz packet (same bytes as ``encode(State.from_terminal_state(s))``)."""
+    s = sender_state
+    return orjson.dumps(
+        {
+            "type": "state",
+            "seq": s.seq,
+            "t": s.t_sent_s,
+            "x": s.proxy_x_m,
+            "v": s.proxy_v_m_s,
+            "bx": s.box_x_m,
+            "bv": s.box_v_m_s,
+            "f": s.handle_force_n,
+            "flags": s.flags,
+        }
+    )
+
+
+def decode(data: bytes | str, max_bytes: int = MAX_CLIENT_FRAME_BYTES) -> Message:
+    """Parse and validate one frame. Raises :class:`ProtocolError` on anything wrong."""
+    if len(data) > max_bytes:
+        raise ProtocolError("too_big", f"frame of {len(data)} bytes exceeds {max_bytes}")
+    try:
+        obj = orjson.loads(data)
+    except orjson.JSONDecodeError as exc:
+        raise ProtocolError("malformed", f"not valid JSON: {exc}") from None
+    if type(obj) is not dict:
+        raise ProtocolError("malformed", f"a message must be a JSON object, got {_kind_of(obj)}")
+    tag = obj.pop("type", None)
+    if type(tag) is not str:
+        raise ProtocolError("malformed", "a message needs a string 'type'")
+    schema = _SCHEMAS.get(tag)
+    if schema is None:
+        raise ProtocolError("unknown_type", f"unknown message type {tag[:40]!r}")
+    extra = obj.keys() - set(schema.names)
+    if extra:
+        raise ProtocolError("bad_field", f"{tag}: unknown field(s) {sorted(extra)[:5]}")
+    missing = schema.required - obj.keys()
+    if missing:
+        raise ProtocolError("bad_field", f"{tag}: missing field(s) {sorted(missing)}")
+    kwargs = {
+        name: _check(f"{tag}.{name}", kind, obj[name])
+        for name, kind in zip(schema.names, schema.kinds, strict=True)
+        if name in obj
+    }
+    msg: Message = schema.cls(**kwargs)
+    return msg

@@ -1,0 +1,5 @@
+"""``python -m haptinet``."""
+
+from haptinet.cli import main
+
+raise SystemExit(main())

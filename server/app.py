@@ -1,0 +1,77 @@
+"""The aiohttp application: the factory, startup/shutdown, and ``haptinet serve``.
+
+>>> app = make_app(Path(":memory:"))  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+from aiohttp import web
+
+from server import api, sockets
+from server.hub import Hub
+from server.keys import DATA_DIR, HUB, STORE
+from server.records import Store
+
+log = logging.getLogger("haptinet.server")
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8080
+DB_NAME = "haptinet.sqlite"
+
+
+def open_store(data_dir: Path) -> Store:
+    data_dir.mkdir(parents=True, exist_ok=True)
+    return Store(data_dir / DB_NAME)
+
+
+def make_app(data_dir: Path, store: Store | None = None) -> web.Application:
+    """The whole server as an aiohttp application (tests run it on an ephemeral port)."""
+    app = web.Application(client_max_size=api.MAX_BODY_BYTES)
+    app[DATA_DIR] = data_dir
+    st = store if store is not None else open_store(data_dir)
+    app[STORE] = st
+    hub = Hub(st)
+    app[HUB] = hub
+    api.add_routes(app)
+    app.router.add_get("/ws/terminal", sockets.terminal_socket)
+    app.router.add_get("/ws/view", sockets.view_socket)
+
+    async def lifecycle(app: web.Application) -> AsyncIterator[None]:
+        hub.start()
+        yield
+        await hub.shutdown()
+        st.close()
+
+    app.cleanup_ctx.append(lifecycle)
+    return app
+
+
+async def serve(
+    data_dir: Path,
+    host: str = DEFAULT_HOST,
+    port: int = DEFAULT_PORT,
+    ready: asyncio.Event | None = None,
+) -> None:
+    """Run until SIGINT/SIGTERM; on the way out every terminal gets STOP, then a closed socket."""
+    app = make_app(data_dir)
+    runner = web.AppRunner(app, handle_signals=False, shutdown_timeout=2.0)
+    await runner.setup()
+    site = web.TCPSite(runner, host, port)
+    await site.start()
+    log.info("HaptiNet server on http://%s:%d (data in %s)", host, port, data_dir)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    if ready is not None:
+        ready.set()
+    try:
+        await stop.wait()
+    finally:
+        await runner.cleanup()

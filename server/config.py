@@ -1,0 +1,167 @@
+"""A room's settings: what a therapist chooses when creating a room, validated in one place.
+
+Built from the JSON the API receives (:meth:`RoomConfig.from_json`) and stored with the room; every
+error names the field and what would be accepted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+from game.conditions import Condition
+from game.latency import LinkProfile, parse_profile
+from predictors.registry import PREDICTORS
+
+DropPolicy = Literal["continue", "pause"]
+MAX_USERS = 4
+
+
+class ConfigError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class RoomConfig:
+    name: str = "room"
+    users: int = 3
+    condition: Condition = Condition.HAPTIC
+    resistance_n: float = 10.0
+    predictor: str = "ilmp"
+    #: The link profile of every directed terminal-to-terminal link (parse_profile text).
+    latency: str = "0ms"
+    #: Per-pair overrides "i-j=profile" (both directions), e.g. the paper's intercity triad.
+    pair_latency: tuple[tuple[int, int, str], ...] = ()
+    seconds: float = 20.0
+    #: Trials to run; 0 means no limit (the demo's loop).
+    trials: int = 0
+    countdown_s: float = 3.0
+    #: Pause between trials when ``autostart`` runs them in a loop.
+    rest_s: float = 2.0
+    #: Start trials by themselves as soon as every terminal is present (the demo); otherwise the
+    #: therapist starts each one.
+    autostart: bool = False
+    #: A dropped terminal mid-trial: the trial goes on with its partners fading it out
+    #: ("continue"), or it ends as "paused" and the room waits for the terminal ("pause").
+    on_drop: DropPolicy = "continue"
+    reconnect_window_s: float = 30.0
+    trajectory: str = "multisine"
+    #: Trial k (1-based) uses target seed ``seed + k − 1``: trials differ, rooms are reproducible.
+    seed: int = 1
+    token_ttl_s: float = 12 * 3600.0
+    #: Patient code per slot ("" = none); pseudonymous codes only.
+    patients: tuple[str, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        _require(isinstance(self.name, str) and 0 < len(self.name) <= 80, "name", "1–80 characters")
+        _require(
+            type(self.users) is int and 1 <= self.users <= MAX_USERS, "users", f"1–{MAX_USERS}"
+        )
+        if self.condition is Condition.SOLO and self.users != 1:
+            raise ConfigError("users: the solo condition has exactly one user")
+        _finite(self.resistance_n, "resistance_n", 0.0, 60.0)
+        _require(self.predictor in PREDICTORS, "predictor", " | ".join(sorted(PREDICTORS)))
+        for text in (self.latency, *(p for _, _, p in self.pair_latency)):
+            try:
+                parse_profile(text)
+            except ValueError as exc:
+                raise ConfigError(f"latency: {exc}") from None
+        for i, j, _ in self.pair_latency:
+            _require(
+                0 <= i < self.users and 0 <= j < self.users and i != j,
+                "pair_latency",
+                "pairs of distinct slots",
+            )
+        _finite(self.seconds, "seconds", 2.0, 600.0)
+        _require(type(self.trials) is int and 0 <= self.trials <= 1000, "trials", "0–1000")
+        _finite(self.countdown_s, "countdown_s", 0.0, 30.0)
+        _finite(self.rest_s, "rest_s", 0.0, 600.0)
+        _require(isinstance(self.autostart, bool), "autostart", "true or false")
+        _require(self.on_drop in ("continue", "pause"), "on_drop", "continue | pause")
+        _finite(self.reconnect_window_s, "reconnect_window_s", 0.0, 3600.0)
+        _require(self.trajectory in ("multisine", "strokes"), "trajectory", "multisine | strokes")
+        _require(type(self.seed) is int and 0 <= self.seed < 2**31, "seed", "an integer ≥ 0")
+        _finite(self.token_ttl_s, "token_ttl_s", 60.0, 30 * 86400.0)
+        _require(
+            len(self.patients) in (0, self.users)
+            and all(isinstance(p, str) for p in self.patients),
+            "patients",
+            'one code (or "") per slot',
+        )
+
+    def link_profile(self, i: int, j: int) -> LinkProfile:
+        for a, b, text in self.pair_latency:
+            if {a, b} == {i, j}:
+                return parse_profile(text)
+        return parse_profile(self.latency)
+
+    def latency_label(self) -> str:
+        if not self.pair_latency:
+            return self.latency
+        pairs = ",".join(f"{i}-{j}={p}" for i, j, p in self.pair_latency)
+        return f"{self.latency};{pairs}"
+
+    def patient(self, slot: int) -> str | None:
+        return (self.patients[slot] or None) if self.patients else None
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["condition"] = self.condition.value
+        d["pair_latency"] = [list(p) for p in self.pair_latency]
+        d["patients"] = list(self.patients)
+        return d
+
+    @classmethod
+    def from_json(cls, data: Any) -> RoomConfig:
+        if not isinstance(data, dict):
+            raise ConfigError("a room config must be a JSON object")
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"unknown field(s) {unknown}; known: {sorted(known)}")
+        kw = dict(data)
+        if "condition" in kw:
+            if not isinstance(kw["condition"], str):
+                raise ConfigError("condition: solo | visual | haptic")
+            try:
+                kw["condition"] = Condition.parse(kw["condition"])
+            except ValueError as exc:
+                raise ConfigError(f"condition: {exc}") from None
+        for key in (
+            "resistance_n",
+            "seconds",
+            "countdown_s",
+            "rest_s",
+            "reconnect_window_s",
+            "token_ttl_s",
+        ):
+            if key in kw and type(kw[key]) is int:
+                kw[key] = float(kw[key])
+        if "pair_latency" in kw:
+            pl = kw["pair_latency"]
+            if not isinstance(pl, list) or not all(
+                isinstance(p, list)
+                and len(p) == 3
+                and type(p[0]) is int
+                and type(p[1]) is int
+                and isinstance(p[2], str)
+                for p in pl
+            ):
+                raise ConfigError("pair_latency: a list of [i, j, profile] triples")
+            kw["pair_latency"] = tuple((p[0], p[1], p[2]) for p in pl)
+        if "patients" in kw:
+            if not isinstance(kw["patients"], list):
+                raise ConfigError('patients: a list with one code (or "") per slot')
+            kw["patients"] = tuple(kw["patients"])
+        return cls(**kw)
+
+
+def _require(ok: bool, name: str, accepted: str) -> None:
+    if not ok:
+        raise ConfigError(f"{name}: expected {accepted}")
+
+
+def _finite(value: Any, name: str, lo: float, hi: float) -> None:
+    ok = type(value) in (int, float) and math.isfinite(value) and lo <= value <= hi
+    _require(ok, name, f"a number in [{lo:g}, {hi:g}]")

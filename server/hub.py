@@ -1,0 +1,348 @@
+"""The server's live state: rooms, connections, the clock, the records thread. The I/O shell.
+
+Rooms (``server.room``) are sans-IO; the hub calls their hooks with the server clock and then
+:meth:`Hub.drain` moves what they produced onto sockets (one writer task per connection, so a slow
+client never blocks the relay) and into the records (one DB thread, in order, so a trial's rows
+always follow its start). Every call into a room goes through :meth:`Hub.guard`: an exception in
+one room closes that room, records its trial as aborted, and leaves the server and the other rooms
+running.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import logging
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+from aiohttp import WSMsgType, web
+
+from server import auth
+from server.config import RoomConfig
+from server.records import Store, TokenRecord
+from server.room import RecordOp, Room, RoomError
+
+log = logging.getLogger("haptinet.server")
+T = TypeVar("T")
+
+#: A connection whose unsent frames pile up beyond this is too slow to be useful (and would eat
+#: memory): it is closed. A terminal normally has < 5 queued.
+MAX_QUEUED_FRAMES = 2000
+TICK_S = 0.010
+#: The server clock starts here so that no client can get away with assuming it equals its own.
+SERVER_CLOCK_ORIGIN_S = 1000.0
+
+
+class ServerClock:
+    """Monotonic seconds with an arbitrary origin: the clock every wire time refers to."""
+
+    def __init__(self) -> None:
+        self.offset_s = SERVER_CLOCK_ORIGIN_S - time.monotonic()
+        self._wall_minus_server_s = time.time() - self.now()
+
+    def now(self) -> float:
+        return time.monotonic() + self.offset_s
+
+    def wall(self, t_server_s: float) -> float:
+        """The Unix time of a server time (for dates in the records)."""
+        return t_server_s + self._wall_minus_server_s
+
+    def loop_time(self, t_server_s: float) -> float:
+        """``loop.time()`` is ``time.monotonic()``: the event loop's time of a server time."""
+        return t_server_s - self.offset_s
+
+
+@dataclass
+class Conn:
+    key: int
+    ws: web.WebSocketResponse
+    role: str = ""
+    room_id: str | None = None
+    slot: int = -1
+    queue: asyncio.Queue[tuple[bytes, int | None]] = field(default_factory=asyncio.Queue)
+    writer: asyncio.Task[None] | None = None
+    closing: bool = False
+
+
+@dataclass
+class Tokens:
+    terminals: list[str]
+    patients: list[str]
+    viewer: str
+
+
+class Hub:
+    def __init__(self, store: Store) -> None:
+        self.store = store
+        self.clock = ServerClock()
+        self.rooms: dict[str, Room] = {}
+        self.conns: dict[int, Conn] = {}
+        self._keys = itertools.count(1)
+        self._db = ThreadPoolExecutor(max_workers=1, thread_name_prefix="haptinet-db")
+        #: (room id, trial number) → records trial id; touched only by the DB thread.
+        self._trial_ids: dict[tuple[str, int], int] = {}
+        #: token hash → its record, for live rooms (also persisted; the hub answers hellos from
+        #: memory so a join never waits for the disk).
+        self.tokens: dict[str, TokenRecord] = {}
+        self._relay_timers: dict[str, tuple[float, asyncio.TimerHandle]] = {}
+        self._ticker: asyncio.Task[None] | None = None
+        self.crashes = 0
+
+    # -- records thread --------------------------------------------------------------------------
+
+    async def db(self, fn: Callable[..., T], *args: Any) -> T:
+        return await asyncio.get_running_loop().run_in_executor(self._db, fn, *args)
+
+    def _submit_records(self, ops: list[RecordOp]) -> None:
+        if ops:
+            self._db.submit(self._apply_records, ops)
+
+    def _apply_records(self, ops: list[RecordOp]) -> None:
+        for op in ops:
+            try:
+                key = (op.room_id, op.number)
+                if op.kind == "trial_start":
+                    payload = dict(op.payload)
+                    # Records keep wall-clock dates; the room speaks server-clock seconds.
+                    payload["started_s"] = self.clock.wall(payload["started_s"])
+                    rec = self.store.start_trial(op.room_id, **payload)
+                    self._trial_ids[key] = rec.id
+                elif op.kind == "log":
+                    self.store.append_log(self._trial_ids[key], op.payload)
+                elif op.kind == "frames":
+                    self.store.append_frames(self._trial_ids[key], op.payload)
+                elif op.kind == "trial_end":
+                    ended_s, status, room_m, user_m = op.payload
+                    self.store.finish_trial(
+                        self._trial_ids[key], self.clock.wall(ended_s), status, room_m, user_m
+                    )
+            except Exception:  # a records failure must not kill the DB thread for everyone
+                log.exception(
+                    "records: %s for room %s trial %s failed", op.kind, op.room_id, op.number
+                )
+
+    async def flush_records(self) -> None:
+        """Wait until every record handed to the DB thread so far is written."""
+        await self.db(lambda: None)
+
+    # -- rooms -----------------------------------------------------------------------------------
+
+    def create_room(self, config: RoomConfig, therapist_id: int | None) -> tuple[Room, Tokens]:
+        room_id = auth.new_token()[:10].replace("-", "x").replace("_", "y")
+        now = self.clock.now()
+        room = Room(room_id, config, now, link_seed=len(self.rooms) + 1)
+        self.rooms[room_id] = room
+        expires = time.time() + config.token_ttl_s
+        tokens = Tokens(
+            terminals=[auth.new_token() for _ in range(config.users)],
+            patients=[auth.new_token() for _ in range(config.users)],
+            viewer=auth.new_token(),
+        )
+        records: list[TokenRecord] = []
+        for role, slot, tok in (
+            *(("terminal", i, t) for i, t in enumerate(tokens.terminals)),
+            *(("patient", i, t) for i, t in enumerate(tokens.patients)),
+            ("viewer", -1, tokens.viewer),
+        ):
+            rec = TokenRecord(room_id, role, slot, expires)
+            self.tokens[auth.token_hash(tok)] = rec
+            records.append(rec)
+        hashes = [auth.token_hash(t) for t in (*tokens.terminals, *tokens.patients, tokens.viewer)]
+
+        def persist() -> None:
+            self.store.add_room(room_id, config.name, config.to_json(), therapist_id, time.time())
+            for h, rec in zip(hashes, records, strict=True):
+                self.store.add_token(h, rec.room_id, rec.role, rec.slot, rec.expires_s)
+
+        self._db.submit(persist)
+        return room, tokens
+
+    def lookup_token(self, token: str) -> TokenRecord | None:
+        rec = self.tokens.get(auth.token_hash(token))
+        if rec is None or rec.expires_s < time.time():
+            return None
+        return rec
+
+    def guard(self, room: Room, fn: Callable[..., T], *args: Any) -> T | None:
+        """Run ``fn(*args)`` (a room hook); an exception closes this room only. RoomError passes
+        through, after the room's outputs are drained."""
+        try:
+            result = fn(*args)
+        except RoomError:
+            self.drain(room)
+            raise
+        except Exception as exc:
+            self.crash_room(room, exc)
+            return None
+        self.drain(room)
+        return result
+
+    def crash_room(self, room: Room, exc: BaseException) -> None:
+        self.crashes += 1
+        log.error("room %s failed and is closed: %r", room.id, exc, exc_info=exc)
+        trial = room.trial
+        try:
+            room.close(self.clock.now(), f"internal error: {type(exc).__name__}")
+        except Exception:
+            log.exception("room %s: closing after a failure failed too", room.id)
+            room.outbox.clear()
+            room.records.clear()
+            for s in room.slots:
+                if s.key is not None:
+                    room.to_close.append(
+                        (
+                            s.key,
+                            1011,
+                            b'{"type":"error","code":"room_closed","message":"internal error"}',
+                        )
+                    )
+        if trial is not None and not any(op.kind == "trial_end" for op in room.records):
+            room.records.append(
+                RecordOp("trial_end", room.id, trial.number, (self.clock.now(), "aborted", {}, []))
+            )
+        self.drain(room)
+        self._forget_room(room)
+
+    def close_room(self, room: Room, reason: str) -> None:
+        self.guard(room, room.close, self.clock.now(), reason)
+        self._forget_room(room)
+
+    def _forget_room(self, room: Room) -> None:
+        self.rooms.pop(room.id, None)
+        for h in [h for h, rec in self.tokens.items() if rec.room_id == room.id]:
+            del self.tokens[h]
+        timer = self._relay_timers.pop(room.id, None)
+        if timer:
+            timer[1].cancel()
+        rid = room.id
+        self._db.submit(lambda: self.store.close_room(rid, time.time()))
+
+    # -- moving bytes ----------------------------------------------------------------------------
+
+    def drain(self, room: Room) -> None:
+        if room.outbox:
+            conns = self.conns
+            for key, frame in room.outbox:
+                c = conns.get(key)
+                if c is not None:
+                    self.send(c, frame)
+            room.outbox.clear()
+        if room.to_close:
+            for key, code, frame in room.to_close:
+                c = self.conns.get(key)
+                if c is not None:
+                    self.close_conn(c, code, frame)
+            room.to_close.clear()
+        if room.records:
+            self._submit_records(room.records)
+            room.records = []
+        self._schedule_relay(room)
+
+    def send(self, c: Conn, frame: bytes) -> None:
+        if c.closing:
+            return
+        if c.queue.qsize() > MAX_QUEUED_FRAMES:
+            self.close_conn(
+                c,
+                1008,
+                b'{"type":"error","code":"flood","message":'
+                b'"client too slow: outbound queue overflow"}',
+            )
+            return
+        c.queue.put_nowait((frame, None))
+
+    def close_conn(self, c: Conn, code: int, error_frame: bytes | None) -> None:
+        if c.closing:
+            return
+        c.closing = True
+        if error_frame is not None:
+            c.queue.put_nowait((error_frame, None))
+        c.queue.put_nowait((b"", code))
+
+    def add_conn(self, ws: web.WebSocketResponse) -> Conn:
+        c = Conn(next(self._keys), ws)
+        c.writer = asyncio.get_running_loop().create_task(self._writer(c))
+        self.conns[c.key] = c
+        return c
+
+    async def remove_conn(self, c: Conn) -> None:
+        self.conns.pop(c.key, None)
+        if c.writer is not None and not c.writer.done():
+            if not c.closing:
+                c.closing = True
+                c.queue.put_nowait((b"", 1000))
+            try:
+                await asyncio.wait_for(c.writer, 2.0)
+            except (TimeoutError, asyncio.CancelledError):
+                c.writer.cancel()
+
+    async def _writer(self, c: Conn) -> None:
+        ws = c.ws
+        q = c.queue
+        try:
+            while True:
+                frame, close_code = await q.get()
+                if close_code is not None:
+                    await ws.close(code=close_code)
+                    return
+                await ws.send_frame(frame, WSMsgType.TEXT)
+        except (ConnectionError, RuntimeError, asyncio.CancelledError):
+            return
+
+    # -- relay timing ----------------------------------------------------------------------------
+
+    def _schedule_relay(self, room: Room) -> None:
+        due = room.next_due()
+        if due is None:
+            return
+        current = self._relay_timers.get(room.id)
+        if current is not None and current[0] <= due:
+            return
+        if current is not None:
+            current[1].cancel()
+        loop = asyncio.get_running_loop()
+        handle = loop.call_at(self.clock.loop_time(due), self._relay_due, room)
+        self._relay_timers[room.id] = (due, handle)
+
+    def _relay_due(self, room: Room) -> None:
+        self._relay_timers.pop(room.id, None)
+        if room.id in self.rooms:
+            self.guard(room, room.poll, self.clock.now())
+
+    # -- the 100 Hz tick -------------------------------------------------------------------------
+
+    def start(self) -> None:
+        self._ticker = asyncio.get_running_loop().create_task(self._tick_forever())
+
+    async def _tick_forever(self) -> None:
+        next_t = time.monotonic()
+        while True:
+            next_t += TICK_S
+            delay = next_t - time.monotonic()
+            if delay < -0.1:
+                next_t = time.monotonic()  # a long stall: do not fire a burst of catch-up ticks
+            await asyncio.sleep(max(0.0, delay))
+            now = self.clock.now()
+            for room in list(self.rooms.values()):
+                self.guard(room, room.tick, now)
+
+    async def shutdown(self) -> None:
+        if self._ticker is not None:
+            self._ticker.cancel()
+        now = self.clock.now()
+        for room in list(self.rooms.values()):
+            if room.trial is not None:
+                # Motors off first, then the trial is recorded as stopped by the shutdown.
+                self.guard(room, room.stop, now, "server shutting down")
+        err = b'{"type":"error","code":"server_shutdown","message":"the server is stopping"}'
+        for c in list(self.conns.values()):
+            self.close_conn(c, 1001, err)
+        writers = [c.writer for c in self.conns.values() if c.writer is not None]
+        if writers:
+            await asyncio.wait(writers, timeout=2.0)
+        await self.flush_records()
+        self._db.shutdown(wait=True)

@@ -1,0 +1,14 @@
+"""Typed keys of the aiohttp application's shared state (aiohttp's ``web.AppKey``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from aiohttp import web
+
+from server.hub import Hub
+from server.records import Store
+
+HUB: web.AppKey[Hub] = web.AppKey("hub", Hub)
+STORE: web.AppKey[Store] = web.AppKey("store", Store)
+DATA_DIR: web.AppKey[Path] = web.AppKey("data_dir", Path)

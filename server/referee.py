@@ -1,0 +1,169 @@
+"""The referee of one trial: the target, the falling items, catches, score and metrics (DESIGN §6).
+
+Sans-IO: terminals' states come in through :meth:`Referee.observe` with the game time they were
+received at, and :meth:`Referee.advance` steps the pymunk catch field at a fixed 10 ms up to a
+game time. The referee's box is the mean of the latest replica from each terminal — what the
+shared score is defined on — and its metrics use the same definitions (``game.metrics``) as the
+headless runner's, sampled at the referee's 100 Hz instead of 1 kHz.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from game import metrics
+from game.catching import CatchField, CatchSpec
+from game.params import T_NET_S, WorldParams
+from game.trajectory import Trajectory
+
+#: Samples before this are not analysed (as in the headless runner): people start from rest.
+WARMUP_S = 1.0
+
+
+class RefereeEvent(NamedTuple):
+    kind: str  # "catch" | "miss"
+    game_t_s: float
+    score: float
+    caught: int
+    dropped: int
+
+
+class Frame(NamedTuple):
+    game_t_s: float
+    target_x_m: float
+    box_x_m: float
+    box_v_m_s: float
+    caught: int
+    dropped: int
+    forces_n: tuple[float, ...]
+    replicas_m: tuple[float, ...]
+
+
+class Referee:
+    def __init__(
+        self,
+        users: int,
+        target: Trajectory,
+        seconds: float,
+        resistance_n: float,
+        seed: int,
+        world: WorldParams | None = None,
+        tick_s: float = T_NET_S,
+    ) -> None:
+        self.users = users
+        self.target = target
+        self.seconds = seconds
+        self.resistance_n = resistance_n
+        self.tick_s = tick_s
+        w = world or WorldParams()
+        self.field = CatchField(CatchSpec(box_half_width_m=w.box_half_width_m), target, seed)
+        x0 = target.position(0.0)
+        self._replica = [x0] * users
+        self._replica_v = [0.0] * users
+        self._force = [0.0] * users
+        self._seen = [False] * users
+        self._t = 0.0  # game time the field has been stepped to
+        self.frames: list[Frame] = []
+        self._unsaved = 0
+
+    @property
+    def game_t_s(self) -> float:
+        return self._t
+
+    @property
+    def done(self) -> bool:
+        return self._t >= self.seconds - 1e-9
+
+    @property
+    def replicas(self) -> list[float]:
+        """Each terminal's latest box replica O_i (m)."""
+        return list(self._replica)
+
+    def observe(self, slot: int, box_x_m: float, box_v_m_s: float, force_n: float) -> None:
+        self._replica[slot] = box_x_m
+        self._replica_v[slot] = box_v_m_s
+        self._force[slot] = force_n
+        self._seen[slot] = True
+
+    def box(self) -> tuple[float, float]:
+        """Mean of the terminals' latest replicas (the shared box the score is defined on)."""
+        idx = [i for i in range(self.users) if self._seen[i]] or list(range(self.users))
+        n = len(idx)
+        return (
+            sum(self._replica[i] for i in idx) / n,
+            sum(self._replica_v[i] for i in idx) / n,
+        )
+
+    def advance(self, game_t_s: float) -> list[RefereeEvent]:
+        """Step the field in fixed ticks up to ``game_t_s`` (never past the trial's end)."""
+        events: list[RefereeEvent] = []
+        end = min(game_t_s, self.seconds)
+        f = self.field
+        while self._t + self.tick_s <= end + 1e-9:
+            caught, dropped = f.caught, f.dropped
+            box_x, box_v = self.box()
+            f.step(self._t, self.tick_s, box_x)
+            self._t += self.tick_s
+            if f.caught > caught:
+                events.append(RefereeEvent("catch", self._t, f.score, f.caught, f.dropped))
+            elif f.missed > dropped - caught:
+                events.append(RefereeEvent("miss", self._t, f.score, f.caught, f.dropped))
+            self.frames.append(
+                Frame(
+                    self._t,
+                    self.target.position(self._t),
+                    box_x,
+                    box_v,
+                    f.caught,
+                    f.dropped,
+                    tuple(self._force),
+                    tuple(self._replica),
+                )
+            )
+        return events
+
+    def take_frames(self) -> list[Frame]:
+        """Frames not yet handed out (the server writes them to the records about once a second)."""
+        out = self.frames[self._unsaved :]
+        self._unsaved = len(self.frames)
+        return out
+
+    def metrics(self) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+        """Room metrics and per-user metrics, as the headless runner defines them."""
+        f = self.field
+        room: dict[str, Any] = {
+            "score": f.score,
+            "caught": f.caught,
+            "dropped": f.dropped,
+            "analysed_s": 0.0,
+        }
+        frames = [fr for fr in self.frames if fr.game_t_s >= WARMUP_S]
+        users: list[dict[str, Any]] = [{} for _ in range(self.users)]
+        if not frames:
+            return room, users
+        box = np.array([fr.box_x_m for fr in frames])
+        box_v = np.array([fr.box_v_m_s for fr in frames])
+        target = np.array([fr.target_x_m for fr in frames])
+        forces = np.array([fr.forces_n for fr in frames])
+        applied = metrics.applied_force_n(forces)
+        steady = metrics.steady_mask(box_v, self.tick_s)
+        R = self.resistance_n
+        steady_force = metrics.resultant_force_n(forces[steady]) if steady.any() else None
+        room.update(
+            analysed_s=len(frames) * self.tick_s,
+            tracking_mae_cm=metrics.tracking_mae_cm(box, target),
+            resultant_force_n=metrics.resultant_force_n(forces),
+            steady_resultant_force_n=steady_force,
+            steady_fraction=float(np.mean(steady)),
+            force_error_vs_target_pct=(
+                metrics.force_error_pct(steady_force, R)
+                if R > 0 and steady_force is not None
+                else None
+            ),
+        )
+        effort = metrics.normalised_effort(applied, R) if R > 0 else [None] * self.users
+        for i in range(self.users):
+            users[i] = {"applied_force_n": applied[i], "normalised_effort": effort[i]}
+        return room, users

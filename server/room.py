@@ -1,0 +1,540 @@
+"""A room: its lifecycle, its terminals, the relay between them and the referee. Sans-IO.
+
+Theory of operation. The aiohttp shell (``server.hub``) owns the sockets and the clock; it calls the
+room's hooks with the server time and drains three outputs after each call:
+
+* ``outbox`` — ``(connection key, frame bytes)`` to send, in order;
+* ``to_close`` — ``(connection key, close code, Error frame)`` connections to end;
+* ``records`` — :class:`RecordOp` for the trial records (written by the shell's DB thread).
+
+Hooks follow Colyseus's vocabulary: :meth:`on_join` (a terminal's hello was accepted),
+:meth:`on_drop` (its socket went away unplanned; the slot is held for the reconnect window),
+:meth:`on_reconnect` (it came back in time), :meth:`on_leave` (gone for good). The relay delays each
+directed link i→j by the room's emulated profile (``game.latency.Link``); :meth:`poll` hands out
+what is due and :meth:`next_due` says when to call it next. :meth:`tick` (100 Hz) advances the
+referee, ends trials, runs the autostart loop and expires reconnect windows.
+
+The lifecycle is the table :data:`TRANSITIONS`; :meth:`_go` refuses anything not in it.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, NamedTuple
+
+import orjson
+
+from game import protocol as p
+from game.latency import Link
+from game.trajectory import make_trajectory
+from server.config import RoomConfig
+from server.records import FrameRow, LogRow
+from server.referee import Referee
+
+
+class RoomState(StrEnum):
+    CREATED = "created"
+    LOBBY = "lobby"  # waiting for terminals
+    READY = "ready"  # every terminal present; a trial may start
+    RUNNING = "running"  # a trial (countdown included) is in progress
+    RESULTS = "results"  # a trial ended; the next one may start once everyone is present
+    CLOSED = "closed"
+
+
+S = RoomState
+#: The lifecycle: (state, event) → next state. Anything else raises :class:`RoomError`.
+TRANSITIONS: dict[tuple[RoomState, str], RoomState] = {
+    (S.CREATED, "open"): S.LOBBY,
+    (S.LOBBY, "all_present"): S.READY,
+    (S.READY, "someone_missing"): S.LOBBY,
+    (S.READY, "start"): S.RUNNING,
+    (S.RESULTS, "start"): S.RUNNING,
+    (S.RUNNING, "complete"): S.RESULTS,
+    (S.RUNNING, "stop"): S.RESULTS,
+    (S.RUNNING, "pause"): S.LOBBY,
+    **{(s, "close"): S.CLOSED for s in (S.CREATED, S.LOBBY, S.READY, S.RUNNING, S.RESULTS)},
+}
+
+#: Partner packets due within this of now go out in the same batch: the event loop's timers
+#: resolve to ~1 ms anyway, and batching keeps one timer per room instead of one per packet.
+RELAY_BATCH_S = 0.0005
+#: Viewers get the referee's state at this rate (DESIGN §6: 30–60 Hz).
+VIEW_PERIOD_S = 1.0 / 30.0
+#: Trial records are handed to the DB thread this often: a crash loses at most this much.
+FLUSH_PERIOD_S = 1.0
+
+
+class RoomError(Exception):
+    """A request the room cannot honour now (the message says why); nothing was changed."""
+
+
+class RecordOp(NamedTuple):
+    kind: str  # "trial_start" | "log" | "frames" | "trial_end"
+    room_id: str
+    number: int
+    payload: Any
+
+
+@dataclass
+class Slot:
+    index: int
+    key: int | None = None  # connection key while connected
+    client: str = ""
+    device: str = ""
+    dropped_at_s: float | None = None
+    ever_joined: bool = False
+    packets: int = 0
+    last_rx_s: float | None = None
+    report: dict[str, Any] = field(default_factory=dict)
+    reports: list[dict[str, Any]] = field(default_factory=list)  # this trial's, for metrics
+    stopped_ack_s: float | None = None
+    reconnects: int = 0
+
+    @property
+    def present(self) -> bool:
+        return self.key is not None
+
+
+@dataclass
+class Trial:
+    number: int
+    start: list[p.Start]  # one per slot
+    t0_s: float
+    referee: Referee
+    log: list[LogRow] = field(default_factory=list)
+    last_flush_s: float = 0.0
+    stop_sent_s: float | None = None
+
+
+class Room:
+    def __init__(self, room_id: str, config: RoomConfig, now_s: float, link_seed: int = 0) -> None:
+        self.id = room_id
+        self.config = config
+        self.state = RoomState.CREATED
+        self.created_s = now_s
+        self.slots = [Slot(i) for i in range(config.users)]
+        self.viewers: set[int] = set()
+        self.outbox: list[tuple[int, bytes]] = []
+        self.to_close: list[tuple[int, int, bytes]] = []
+        self.records: list[RecordOp] = []
+        self.trial: Trial | None = None
+        self.trials_done = 0
+        self.last_trial_end_s: float | None = None
+        self.last_result: dict[str, Any] | None = None
+        #: The autostart loop runs until a STOP (a therapist's STOP must not be undone by a timer).
+        self.autostart = config.autostart
+        self.closed_reason = ""
+        n = config.users
+        self._links: dict[tuple[int, int], Link[bytes]] = {
+            (i, j): Link(config.link_profile(i, j), link_seed * 1000 + i * 10 + j)
+            for i in range(n)
+            for j in range(n)
+            if i != j
+        }
+        self._zero_delay = {
+            k: lk.profile.delay_ms == 0 and lk.profile.jitter_ms == 0 and lk.profile.loss == 0
+            for k, lk in self._links.items()
+        }
+        self._last_view_s = -math.inf
+        self._go("open")
+
+    # -- lifecycle -------------------------------------------------------------------------------
+
+    def _go(self, event: str) -> None:
+        nxt = TRANSITIONS.get((self.state, event))
+        if nxt is None:
+            raise RoomError(f"cannot {event} a room that is {self.state.value}")
+        self.state = nxt
+
+    @property
+    def all_present(self) -> bool:
+        return all(s.present for s in self.slots)
+
+    def _presence_changed(self) -> None:
+        if self.state is S.LOBBY and self.all_present:
+            self._go("all_present")
+        elif self.state is S.READY and not self.all_present:
+            self._go("someone_missing")
+
+    # -- hooks -----------------------------------------------------------------------------------
+
+    def on_join(
+        self, slot: int, key: int, now_s: float, client: str = "", device: str = ""
+    ) -> None:
+        """A terminal's hello was accepted for ``slot``. Joining a held slot is a reconnect."""
+        if self.state is S.CLOSED:
+            raise RoomError("the room is closed")
+        s = self.slots[slot]
+        if s.key is not None and s.key != key:
+            # The same slot connected again (e.g. the agent restarted): the newer one wins.
+            self.to_close.append(
+                (s.key, 4000, p.encode(p.Error("replaced", "this slot connected again elsewhere")))
+            )
+        was_dropped = s.dropped_at_s is not None
+        s.key = key
+        s.client, s.device = client, device
+        if was_dropped:
+            self.on_reconnect(slot, now_s)
+        else:
+            s.ever_joined = True
+            self._presence_changed()
+
+    def on_reconnect(self, slot: int, now_s: float) -> None:
+        s = self.slots[slot]
+        s.dropped_at_s = None
+        s.reconnects += 1
+        self._event_to_all("partner_back", slot)
+        if self.trial is not None and s.key is not None:
+            # Rejoin the running trial: same number, same t0; the agent resumes at game time now.
+            self.outbox.append((s.key, p.encode(self.trial.start[slot])))
+        self._presence_changed()
+
+    def on_drop(self, slot: int, key: int, now_s: float) -> None:
+        """The terminal's socket closed without a goodbye. Its slot is held for reconnecting."""
+        s = self.slots[slot]
+        if s.key != key:
+            return  # an old, replaced connection closing: nothing to do
+        s.key = None
+        s.dropped_at_s = now_s
+        self._event_to_all("partner_dropped", slot)
+        if self.trial is not None and self.config.on_drop == "pause":
+            self._finish(now_s, "paused")
+            self._go("pause")
+        else:
+            self._presence_changed()
+
+    def on_leave(self, slot: int, now_s: float) -> None:
+        """Gone for good (its reconnect window expired): the slot is free for a new join."""
+        s = self.slots[slot]
+        s.dropped_at_s = None
+        s.key = None
+        self._presence_changed()
+
+    def on_state(self, slot: int, msg: p.State, now_s: float) -> None:
+        s = self.slots[slot]
+        s.packets += 1
+        s.last_rx_s = now_s
+        trial = self.trial
+        if trial is None:
+            return  # between trials a terminal may idle-publish; nothing to relay or record
+        game_t = msg.t - trial.t0_s
+        trial.referee.observe(slot, msg.bx, msg.bv, msg.f)
+        trial.log.append(
+            LogRow(
+                slot, msg.seq, msg.t, game_t, now_s, msg.x, msg.v, msg.bx, msg.bv, msg.f, msg.flags
+            )
+        )
+        if self.config.users == 1:
+            return
+        frame = p.encode(
+            p.Partner(slot, msg.seq, msg.t, msg.x, msg.v, msg.bx, msg.bv, msg.f, msg.flags, now_s)
+        )
+        for j, other in enumerate(self.slots):
+            if j == slot:
+                continue
+            if self._zero_delay[(slot, j)]:
+                if other.key is not None:
+                    self.outbox.append((other.key, frame))
+            else:
+                self._links[(slot, j)].send(now_s, frame)
+
+    def on_report(self, slot: int, msg: p.Report, now_s: float) -> None:
+        d = {
+            "loop_p50_ms": msg.loop_p50_ms,
+            "loop_p99_ms": msg.loop_p99_ms,
+            "loop_max_ms": msg.loop_max_ms,
+            "late_ticks": msg.late_ticks,
+            "link_delay_ms": msg.link_delay_ms if msg.link_delay_ms >= 0 else None,
+            "rtt_ms": msg.rtt_ms if msg.rtt_ms >= 0 else None,
+            "flags": msg.flags,
+            "enabled": msg.enabled,
+            "t_s": now_s,
+        }
+        s = self.slots[slot]
+        s.report = d
+        if self.trial is not None:
+            s.reports.append(d)
+
+    def on_stopped(self, slot: int, msg: p.Stopped, now_s: float) -> None:
+        self.slots[slot].stopped_ack_s = msg.t
+
+    def add_viewer(self, key: int) -> None:
+        if self.state is S.CLOSED:
+            raise RoomError("the room is closed")
+        self.viewers.add(key)
+
+    def remove_viewer(self, key: int) -> None:
+        self.viewers.discard(key)
+
+    # -- therapist actions -----------------------------------------------------------------------
+
+    def start_trial(self, now_s: float) -> int:
+        """Begin the next trial (countdown first). Returns its number."""
+        if self.state not in (S.READY, S.RESULTS):
+            raise RoomError(
+                f"cannot start a trial while the room is {self.state.value}"
+                + (": waiting for terminals" if self.state is S.LOBBY else "")
+            )
+        if not self.all_present:
+            missing = [s.index for s in self.slots if not s.present]
+            raise RoomError(f"cannot start: terminal slot(s) {missing} not connected")
+        cfg = self.config
+        if cfg.trials and self.trials_done >= cfg.trials:
+            raise RoomError(f"all {cfg.trials} trials of this room are done")
+        self._go("start")
+        number = self.trials_done + 1
+        traj_seed = cfg.seed + number - 1
+        target = make_trajectory(cfg.trajectory, traj_seed, cfg.seconds + 5.0)
+        t0 = now_s + cfg.countdown_s
+        x0 = target.position(0.0)
+        starts = [
+            p.Start(
+                number,
+                t0,
+                cfg.seconds,
+                cfg.condition.value,
+                cfg.users,
+                i,
+                cfg.resistance_n,
+                cfg.predictor,
+                cfg.trajectory,
+                traj_seed,
+                x0,
+            )
+            for i in range(cfg.users)
+        ]
+        referee = Referee(cfg.users, target, cfg.seconds, cfg.resistance_n, traj_seed)
+        self.trial = Trial(number, starts, t0, referee, last_flush_s=now_s)
+        for s in self.slots:
+            s.stopped_ack_s = None
+            s.reports = []
+            if s.key is not None:
+                self.outbox.append((s.key, p.encode(starts[s.index])))
+        self.records.append(
+            RecordOp(
+                "trial_start",
+                self.id,
+                number,
+                {
+                    "number": number,
+                    "condition": cfg.condition.value,
+                    "resistance_n": cfg.resistance_n,
+                    "predictor": cfg.predictor,
+                    "latency_profile": cfg.latency_label(),
+                    "users": cfg.users,
+                    "seconds": cfg.seconds,
+                    "trajectory": cfg.trajectory,
+                    "trajectory_seed": traj_seed,
+                    "started_s": now_s,
+                    "patients": [cfg.patient(i) for i in range(cfg.users)],
+                },
+            )
+        )
+        return number
+
+    def stop(self, now_s: float, reason: str = "STOP pressed") -> None:
+        """STOP: every terminal's motors off now. Sent at once, never through the emulated delay."""
+        if self.state is S.CLOSED:
+            raise RoomError("the room is closed")
+        frame = p.encode(p.Stop(reason))
+        for s in self.slots:
+            if s.key is not None:
+                self.outbox.append((s.key, frame))
+        self.autostart = False
+        if self.trial is not None:
+            self.trial.stop_sent_s = now_s
+            self._finish(now_s, "stopped")
+            self._go("stop")
+
+    def resume_autostart(self) -> None:
+        self.autostart = self.config.autostart
+
+    def close(self, now_s: float, reason: str = "closed by the therapist") -> None:
+        if self.state is S.CLOSED:
+            return
+        if self.trial is not None:
+            self.stop(now_s, reason)
+        self._go("close")
+        self.closed_reason = reason
+        err = p.encode(p.Error("room_closed", reason))
+        for s in self.slots:
+            if s.key is not None:
+                self.to_close.append((s.key, 4001, err))
+                s.key = None
+        for v in self.viewers:
+            self.to_close.append((v, 4001, err))
+        self.viewers.clear()
+
+    # -- time ------------------------------------------------------------------------------------
+
+    def next_due(self) -> float | None:
+        due = [t for lk in self._links.values() if (t := lk.next_arrival()) is not None]
+        return min(due) if due else None
+
+    def poll(self, now_s: float) -> None:
+        """Move relayed packets that are due to the outbox."""
+        limit = now_s + RELAY_BATCH_S
+        for (_i, j), link in self._links.items():
+            if link.in_flight:
+                key = self.slots[j].key
+                for frame in link.deliver(limit):
+                    if key is not None:
+                        self.outbox.append((key, frame))
+
+    def tick(self, now_s: float) -> None:
+        cfg = self.config
+        for s in self.slots:
+            if s.dropped_at_s is not None and now_s - s.dropped_at_s > cfg.reconnect_window_s:
+                self.on_leave(s.index, now_s)
+        trial = self.trial
+        if trial is not None:
+            events = trial.referee.advance(now_s - trial.t0_s)
+            for ev in events:
+                self._broadcast(
+                    p.encode(p.Event(ev.kind, trial.number, ev.score, ev.caught, ev.dropped))
+                )
+            if now_s - trial.last_flush_s >= FLUSH_PERIOD_S:
+                self._flush(now_s)
+            if trial.referee.done:
+                self._finish(now_s, "complete")
+                self._go("complete")
+        elif (
+            self.autostart
+            and self.state in (S.READY, S.RESULTS)
+            and self.all_present
+            and (not cfg.trials or self.trials_done < cfg.trials)
+            and (self.last_trial_end_s is None or now_s - self.last_trial_end_s >= cfg.rest_s)
+        ):
+            self.start_trial(now_s)
+        if self.viewers and now_s - self._last_view_s >= VIEW_PERIOD_S:
+            self._last_view_s = now_s
+            frame = orjson.dumps(self.view_frame(now_s))
+            for v in self.viewers:
+                self.outbox.append((v, frame))
+
+    # -- internals -------------------------------------------------------------------------------
+
+    def _flush(self, now_s: float) -> None:
+        trial = self.trial
+        if trial is None:
+            return
+        trial.last_flush_s = now_s
+        if trial.log:
+            self.records.append(RecordOp("log", self.id, trial.number, trial.log))
+            trial.log = []
+        frames = trial.referee.take_frames()
+        if frames:
+            rows = [
+                FrameRow(f.game_t_s, f.target_x_m, f.box_x_m, f.caught, f.dropped) for f in frames
+            ]
+            self.records.append(RecordOp("frames", self.id, trial.number, rows))
+
+    def _finish(self, now_s: float, status: str) -> None:
+        trial = self.trial
+        assert trial is not None
+        self._flush(now_s)
+        room_m, user_m = trial.referee.metrics()
+        for s in self.slots:
+            lat = [r["loop_p99_ms"] for r in s.reports]
+            delay = [r["link_delay_ms"] for r in s.reports if r["link_delay_ms"] is not None]
+            user_m[s.index]["loop_p99_ms"] = max(lat) if lat else None
+            user_m[s.index]["link_delay_ms"] = statistics.fmean(delay) if delay else None
+            user_m[s.index]["packets"] = s.packets
+        self.records.append(
+            RecordOp("trial_end", self.id, trial.number, (now_s, status, room_m, user_m))
+        )
+        end = p.encode(p.End(trial.number, status))
+        for s in self.slots:
+            if s.key is not None:
+                self.outbox.append((s.key, end))
+        self.last_result = {
+            "trial": trial.number,
+            "status": status,
+            "room": room_m,
+            "users": user_m,
+        }
+        self.trial = None
+        self.trials_done += 1
+        self.last_trial_end_s = now_s
+
+    def _event_to_all(self, kind: str, slot: int) -> None:
+        trial = self.trial
+        f = trial.referee.field if trial else None
+        msg = p.Event(
+            kind,
+            trial.number if trial else 0,
+            f.score if f else 0.0,
+            f.caught if f else 0,
+            f.dropped if f else 0,
+            slot,
+        )
+        self._broadcast(p.encode(msg))
+
+    def _broadcast(self, frame: bytes) -> None:
+        for s in self.slots:
+            if s.key is not None:
+                self.outbox.append((s.key, frame))
+        for v in self.viewers:
+            self.outbox.append((v, frame))
+
+    def view_frame(self, now_s: float) -> dict[str, Any]:
+        """What a viewer draws: the referee's state (the ``frame`` message of docs/protocol.md)."""
+        trial = self.trial
+        d: dict[str, Any] = {"type": "frame", "t": now_s, "state": self.state.value}
+        if trial is None:
+            return d
+        ref = trial.referee
+        box_x, _ = ref.box()
+        d.update(
+            trial=trial.number,
+            game_t=now_s - trial.t0_s,
+            seconds=ref.seconds,
+            target_x=ref.target.position(max(0.0, ref.game_t_s)),
+            box_x=box_x,
+            replicas=ref.replicas,
+            items=[list(it) for it in ref.field.items],
+            score=ref.field.score,
+            caught=ref.field.caught,
+            dropped=ref.field.dropped,
+        )
+        return d
+
+    def status(self, now_s: float) -> dict[str, Any]:
+        """The room as the API and the lobby show it."""
+        trial = self.trial
+        return {
+            "id": self.id,
+            "name": self.config.name,
+            "state": self.state.value,
+            "config": self.config.to_json(),
+            "trials_done": self.trials_done,
+            "autostart": self.autostart,
+            "trial": (
+                {
+                    "number": trial.number,
+                    "game_t_s": now_s - trial.t0_s,
+                    "score": trial.referee.field.score,
+                }
+                if trial
+                else None
+            ),
+            "last_result": self.last_result,
+            "terminals": [
+                {
+                    "slot": s.index,
+                    "connected": s.present,
+                    "dropped_s_ago": (now_s - s.dropped_at_s) if s.dropped_at_s else None,
+                    "client": s.client,
+                    "device": s.device,
+                    "packets": s.packets,
+                    "reconnects": s.reconnects,
+                    "report": s.report,
+                    "stopped_ack_s": s.stopped_ack_s,
+                }
+                for s in self.slots
+            ],
+            "viewers": len(self.viewers),
+        }

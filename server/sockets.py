@@ -1,0 +1,196 @@
+"""WebSocket endpoints: ``/ws/terminal`` for device agents, ``/ws/view`` for patient pages and
+viewers. Each bad frame gets an ``error`` with a code and a sentence, then a closed connection;
+the room and its other users go on (docs/protocol.md, "Errors and closing").
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from aiohttp import WSMsgType, web
+
+from game import protocol as p
+from server.hub import Conn, Hub
+from server.keys import HUB
+from server.room import Room, RoomError
+
+log = logging.getLogger("haptinet.server")
+
+HELLO_TIMEOUT_S = 5.0
+#: A terminal sends ~102 frames/s (states, pings, reports); four times that is a flood.
+FLOOD_FRAMES_PER_S = 400
+#: aiohttp closes with 1009 by itself beyond this; up to it we answer ``too_big`` ourselves.
+TRANSPORT_MAX_BYTES = 65536
+
+CLOSE_CODES: dict[str, int] = {
+    "malformed": 1007,
+    "bad_field": 1007,
+    "unknown_type": 1008,
+    "too_big": 1009,
+    "version": 1002,
+    "auth": 1008,
+    "unexpected": 1008,
+    "flood": 1008,
+}
+
+
+class _Reject(Exception):
+    def __init__(self, code: p.ErrorCode, message: str) -> None:
+        super().__init__(message)
+        self.code: p.ErrorCode = code
+        self.message = message
+
+
+class _Flood:
+    def __init__(self, limit: int) -> None:
+        self.limit = limit
+        self.window_start = time.monotonic()
+        self.count = 0
+
+    def hit(self) -> bool:
+        now = time.monotonic()
+        if now - self.window_start >= 1.0:
+            self.window_start = now
+            self.count = 0
+        self.count += 1
+        return self.count > self.limit
+
+
+async def _next(
+    ws: web.WebSocketResponse, flood: _Flood, timeout: float | None
+) -> p.Message | None:
+    """The next valid message, None when the client closed; :class:`_Reject` if it was bad."""
+    try:
+        msg = await ws.receive(timeout=timeout)
+    except TimeoutError:
+        raise _Reject("unexpected", f"no hello within {HELLO_TIMEOUT_S:g} s") from None
+    if msg.type in (WSMsgType.CLOSE, WSMsgType.CLOSING, WSMsgType.CLOSED):
+        return None
+    if msg.type is WSMsgType.ERROR:
+        return None
+    if flood.hit():
+        raise _Reject("flood", f"more than {flood.limit} frames in one second")
+    if msg.type is WSMsgType.BINARY:
+        raise _Reject("malformed", "binary frames are not part of the protocol; send JSON text")
+    if msg.type is not WSMsgType.TEXT:
+        return None
+    data = msg.data
+    try:
+        return p.decode(data)
+    except p.ProtocolError as exc:
+        raise _Reject(exc.code, exc.reason) from None
+
+
+async def _reject(hub: Hub, c: Conn, code: p.ErrorCode, message: str) -> None:
+    hub.close_conn(c, CLOSE_CODES.get(code, 1008), p.encode(p.Error(code, message)))
+
+
+async def _hello(hub: Hub, c: Conn, flood: _Flood, endpoint: str) -> tuple[p.Hello, Room, int, str]:
+    msg = await _next(c.ws, flood, HELLO_TIMEOUT_S)
+    if msg is None:
+        raise _Reject("unexpected", "closed before hello")
+    if not isinstance(msg, p.Hello):
+        raise _Reject("unexpected", f"the first message must be hello, got {msg.TYPE}")
+    if msg.protocol != p.PROTOCOL_VERSION:
+        raise _Reject(
+            "version",
+            f"this server speaks protocol {p.PROTOCOL_VERSION}, the client {msg.protocol}",
+        )
+    rec = hub.lookup_token(msg.token)
+    if rec is None:
+        raise _Reject("auth", "unknown or expired token")
+    allowed = ("terminal",) if endpoint == "terminal" else ("patient", "viewer")
+    if rec.role not in allowed:
+        raise _Reject("auth", f"a {rec.role} token cannot open /ws/{endpoint}")
+    room = hub.rooms.get(rec.room_id)
+    if room is None:
+        raise _Reject("auth", "the room of this token is closed")
+    return msg, room, rec.slot, rec.role
+
+
+async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
+    hub = request.app[HUB]
+    ws = web.WebSocketResponse(
+        max_msg_size=TRANSPORT_MAX_BYTES, compress=False, decode_text=False, autoping=True
+    )
+    await ws.prepare(request)
+    c = hub.add_conn(ws)
+    flood = _Flood(FLOOD_FRAMES_PER_S)
+    room: Room | None = None
+    slot = -1
+    try:
+        hello, room, slot, role = await _hello(hub, c, flood, "terminal")
+        c.role, c.room_id, c.slot = role, room.id, slot
+        now = hub.clock.now()
+        hub.send(
+            c, p.encode(p.Welcome(p.PROTOCOL_VERSION, room.id, role, slot, room.config.users, now))
+        )
+        hub.guard(room, room.on_join, slot, c.key, now, hello.client, hello.device)
+        while not c.closing:
+            msg = await _next(ws, flood, None)
+            if msg is None:
+                break
+            now = hub.clock.now()
+            if room.id not in hub.rooms:
+                break
+            if isinstance(msg, p.State):
+                hub.guard(room, room.on_state, slot, msg, now)
+            elif isinstance(msg, p.Ping):
+                hub.send(c, p.encode(p.Pong(msg.id, msg.t0, now, hub.clock.now())))
+            elif isinstance(msg, p.Report):
+                hub.guard(room, room.on_report, slot, msg, now)
+            elif isinstance(msg, p.Stopped):
+                hub.guard(room, room.on_stopped, slot, msg, now)
+            else:
+                raise _Reject("unexpected", f"a terminal does not send {msg.TYPE}")
+    except _Reject as rej:
+        log.info("terminal connection %s rejected: [%s] %s", c.key, rej.code, rej.message)
+        await _reject(hub, c, rej.code, rej.message)
+    except RoomError as exc:
+        await _reject(hub, c, "unexpected", str(exc))
+    finally:
+        if room is not None and slot >= 0 and room.id in hub.rooms:
+            hub.guard(room, room.on_drop, slot, c.key, hub.clock.now())
+        await hub.remove_conn(c)
+    return ws
+
+
+async def view_socket(request: web.Request) -> web.WebSocketResponse:
+    """Patient pages and viewers: read-only. They get frames at 30 Hz and events; anything but
+    ping from them is refused."""
+    hub = request.app[HUB]
+    ws = web.WebSocketResponse(max_msg_size=TRANSPORT_MAX_BYTES, compress=False, decode_text=False)
+    await ws.prepare(request)
+    c = hub.add_conn(ws)
+    flood = _Flood(FLOOD_FRAMES_PER_S)
+    room: Room | None = None
+    try:
+        _hello_msg, room, slot, role = await _hello(hub, c, flood, "view")
+        c.role, c.room_id, c.slot = role, room.id, slot
+        hub.send(
+            c,
+            p.encode(
+                p.Welcome(
+                    p.PROTOCOL_VERSION, room.id, role, slot, room.config.users, hub.clock.now()
+                )
+            ),
+        )
+        hub.guard(room, room.add_viewer, c.key)
+        while not c.closing:
+            msg = await _next(ws, flood, None)
+            if msg is None:
+                break
+            if isinstance(msg, p.Ping):
+                hub.send(c, p.encode(p.Pong(msg.id, msg.t0, hub.clock.now(), hub.clock.now())))
+            else:
+                raise _Reject("unexpected", f"a {role} is read-only and cannot send {msg.TYPE}")
+    except _Reject as rej:
+        await _reject(hub, c, rej.code, rej.message)
+    except RoomError as exc:
+        await _reject(hub, c, "unexpected", str(exc))
+    finally:
+        if room is not None:
+            room.remove_viewer(c.key)
+        await hub.remove_conn(c)
+    return ws

@@ -1,0 +1,598 @@
+"""The SQLite records: WAL, schema migrations, validation, trials written while they run, CSV."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import math
+import sqlite3
+import threading
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import pytest
+
+from server import records
+from server.records import FrameRow, LogRow, RecordsError, Store, TokenRecord, TrialRecord
+
+
+def _h(label: str) -> str:
+    """A token hash as the server would store it (computed here, not by server.auth)."""
+    return hashlib.sha256(label.encode()).hexdigest()
+
+
+@pytest.fixture
+def store() -> Iterator[Store]:
+    s = Store(":memory:")
+    yield s
+    s.close()
+
+
+def _room(store: Store, room_id: str = "r1", created_s: float = 1.0) -> None:
+    store.add_room(room_id, f"room {room_id}", {"users": 3}, None, created_s)
+
+
+def _start(
+    store: Store,
+    room_id: str = "r1",
+    patients: Sequence[str | None] = (),
+    users: int = 3,
+    number: int = 1,
+    started_s: float = 10.0,
+) -> TrialRecord:
+    return store.start_trial(
+        room_id,
+        number,
+        "haptic",
+        10.0,
+        "cvmp",
+        "intercity-ab",
+        users,
+        20.0,
+        "multisine",
+        7,
+        started_s,
+        patients,
+    )
+
+
+def _log_rows(n: int, users: int = 3, start_seq: int = 0) -> list[LogRow]:
+    # Awkward floats on purpose: only an exact (repr) round trip keeps these bit for bit.
+    rows = []
+    for k in range(start_seq, start_seq + n):
+        t = k / 100 + 1e-9 / 3
+        rows.append(
+            LogRow(
+                slot=k % users,
+                seq=k,
+                t_s=1_700_000_000.0 + t,
+                game_t_s=t,
+                rx_s=1_700_000_000.0 + t + 0.0345,
+                x_m=math.sin(k) * 0.3,
+                v_m_s=math.cos(k) / 7,
+                box_x_m=0.1 + 0.2 * k / 3,
+                box_v_m_s=-5e-324 if k == 1 else 1e-300 * k,
+                force_n=math.pi * k / 11,
+                flags=k % 4,
+            )
+        )
+    return rows
+
+
+# --- the database file ----------------------------------------------------------------------
+
+
+def test_file_database_is_wal_with_parent_dirs_created(tmp_path: Path) -> None:
+    path = tmp_path / "deep" / "er" / "records.db"
+    with Store(path) as s:
+        assert path.exists()
+        raw = sqlite3.connect(path)
+        assert raw.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+        raw.close()
+        conn = s._conn
+        assert conn is not None
+        assert conn.execute("PRAGMA foreign_keys").fetchone()[0] == 1
+        assert conn.execute("PRAGMA synchronous").fetchone()[0] == 1  # NORMAL
+
+
+def test_new_database_is_at_schema_version_1(tmp_path: Path) -> None:
+    path = tmp_path / "r.db"
+    with Store(path) as s:
+        assert s.schema_version == 1
+    assert records.SCHEMA_VERSION == 1
+    raw = sqlite3.connect(path)
+    assert raw.execute("SELECT version FROM schema_version").fetchall() == [(1,)]
+    raw.close()
+
+
+def _columns(path: Path, table: str) -> list[str]:
+    raw = sqlite3.connect(path)
+    names = [row[1] for row in raw.execute(f"PRAGMA table_info({table})")]
+    raw.close()
+    return names
+
+
+def test_old_database_is_upgraded_in_place(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "r.db"
+    with Store(path) as s:
+        s.add_patient("P01", None, "left hemiparesis", 1.0)
+    v2 = """
+        -- a hypothetical later issue: which clinic site a patient trains at
+        ALTER TABLE patients ADD COLUMN site TEXT NOT NULL DEFAULT 'unknown';
+        CREATE INDEX patients_site ON patients(site);
+    """
+    monkeypatch.setattr(records, "MIGRATIONS", [*records.MIGRATIONS, (2, v2)])
+    with Store(path) as s:
+        assert s.schema_version == 2
+        patient = s.patient("P01")
+        assert patient is not None and patient.notes == "left hemiparesis"
+    assert "site" in _columns(path, "patients")
+    raw = sqlite3.connect(path)
+    assert raw.execute("SELECT site FROM patients WHERE code = 'P01'").fetchone() == ("unknown",)
+    raw.close()
+    # Reopening does not apply version 2 again (it would fail on the duplicate column).
+    with Store(path) as s:
+        assert s.schema_version == 2
+
+
+def test_migration_splits_statements_by_sqlite_grammar(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    v2 = """
+        CREATE TABLE audit (note TEXT NOT NULL);
+        INSERT INTO audit VALUES ('semi;colon');
+        CREATE TRIGGER patients_audit AFTER INSERT ON patients
+        BEGIN
+            INSERT INTO audit VALUES ('new;' || NEW.code);
+        END;
+    """
+    monkeypatch.setattr(records, "MIGRATIONS", [*records.MIGRATIONS, (2, v2)])
+    path = tmp_path / "r.db"
+    with Store(path) as s:
+        s.add_patient("P07", None, "", 1.0)
+    raw = sqlite3.connect(path)
+    assert raw.execute("SELECT note FROM audit ORDER BY rowid").fetchall() == [
+        ("semi;colon",),
+        ("new;P07",),
+    ]
+    raw.close()
+
+
+def test_failed_migration_is_rolled_back(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "r.db"
+    Store(path).close()
+    bad = "ALTER TABLE patients ADD COLUMN site TEXT; SELECT * FROM no_such_table;"
+    monkeypatch.setattr(records, "MIGRATIONS", [*records.MIGRATIONS, (2, bad)])
+    with pytest.raises(RecordsError, match=r"schema version 2 failed.*left at version 1"):
+        Store(path)
+    assert "site" not in _columns(path, "patients")
+    raw = sqlite3.connect(path)
+    assert raw.execute("SELECT version FROM schema_version").fetchall() == [(1,)]
+    raw.close()
+
+
+def test_database_newer_than_the_code_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "r.db"
+    Store(path).close()
+    raw = sqlite3.connect(path)
+    raw.execute("UPDATE schema_version SET version = 99")
+    raw.commit()
+    raw.close()
+    with pytest.raises(RecordsError, match=r"schema version 99.*up to 1; upgrade HaptiNet"):
+        Store(path)
+    raw = sqlite3.connect(path)
+    assert raw.execute("SELECT version FROM schema_version").fetchall() == [(99,)]
+    raw.close()
+
+
+def test_a_file_that_is_not_a_database_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "r.db"
+    path.write_bytes(b"definitely not sqlite " * 100)
+    with pytest.raises(RecordsError, match="not a usable records database"):
+        Store(path)
+
+
+def test_closed_store_refuses_calls() -> None:
+    s = Store(":memory:")
+    s.close()
+    s.close()  # twice is fine
+    with pytest.raises(RecordsError, match="closed"):
+        s.list_patients()
+
+
+def test_usable_from_a_worker_thread(tmp_path: Path) -> None:
+    # The server creates the Store on one thread and uses it from its records worker thread.
+    s = Store(tmp_path / "r.db")
+    errors: list[BaseException] = []
+
+    def work() -> None:
+        try:
+            s.add_patient("P01", None, "", 1.0)
+        except BaseException as e:
+            errors.append(e)
+
+    worker = threading.Thread(target=work)
+    worker.start()
+    worker.join()
+    assert errors == []
+    assert s.patient("P01") is not None
+    s.close()
+
+
+# --- therapists and sessions ----------------------------------------------------------------
+
+
+def test_therapists_unique_and_validated(store: Store) -> None:
+    t = store.add_therapist("dr.ana", "scrypt$hash", 5.0)
+    assert store.therapist("dr.ana") == t
+    assert store.therapist_by_id(t.id) == t
+    assert store.therapist("nobody") is None
+    with pytest.raises(RecordsError, match=r"'dr\.ana' already exists"):
+        store.add_therapist("dr.ana", "other", 6.0)
+    for bad in ("", "has space", "x" * 65, "semi;colon"):
+        with pytest.raises(RecordsError, match="1–64 characters"):
+            store.add_therapist(bad, "h", 1.0)
+
+
+def test_set_password(store: Store) -> None:
+    store.add_therapist("ana", "old", 1.0)
+    store.set_password("ana", "new")
+    therapist = store.therapist("ana")
+    assert therapist is not None and therapist.password_hash == "new"
+    with pytest.raises(RecordsError, match="unknown therapist 'bob'"):
+        store.set_password("bob", "x")
+
+
+def test_session_expiry_and_logout(store: Store) -> None:
+    t = store.add_therapist("ana", "h", 1.0)
+    store.add_session(_h("s1"), t.id, expires_s=100.0)
+    assert store.session(_h("s1"), now_s=99.9) == t
+    assert store.session(_h("s1"), now_s=100.0) is None  # expired at its expiry time
+    assert store.session(_h("unknown"), now_s=0.0) is None
+    store.delete_session(_h("s1"))
+    assert store.session(_h("s1"), now_s=0.0) is None
+
+
+def test_sessions_store_only_hashes(store: Store) -> None:
+    t = store.add_therapist("ana", "h", 1.0)
+    raw_token = "Xc9u2Q_t0kEn-looks-like-token_urlsafe-out"
+    with pytest.raises(RecordsError, match="SHA-256"):
+        store.add_session(raw_token, t.id, 100.0)
+    with pytest.raises(RecordsError, match="unknown therapist id 999"):
+        store.add_session(_h("s"), 999, 100.0)
+
+
+def test_purge_expired_counts_sessions_and_tokens(store: Store) -> None:
+    t = store.add_therapist("ana", "h", 1.0)
+    _room(store)
+    store.add_session(_h("s10"), t.id, 10.0)
+    store.add_session(_h("s20"), t.id, 20.0)
+    store.add_token(_h("k10"), "r1", "terminal", 0, 10.0)
+    store.add_token(_h("k30"), "r1", "viewer", -1, 30.0)
+    assert store.purge_expired(15.0) == 2
+    assert store.session(_h("s20"), 16.0) == t
+    assert store.token(_h("k10")) is None
+    assert store.token(_h("k30")) is not None
+
+
+def test_delete_sessions_logs_out_everywhere(store: Store) -> None:
+    t = store.add_therapist("ana", "h", 1.0)
+    store.add_session(_h("a"), t.id, 100.0)
+    store.add_session(_h("b"), t.id, 100.0)
+    assert store.delete_sessions(t.id) == 2
+    assert store.session(_h("a"), 0.0) is None
+
+
+# --- patients -------------------------------------------------------------------------------
+
+
+def test_patients_unique(store: Store) -> None:
+    p = store.add_patient("P01", None, "", 1.0)
+    assert store.patient("P01") == p
+    with pytest.raises(RecordsError, match="patient code 'P01' already exists"):
+        store.add_patient("P01", None, "again", 2.0)
+
+
+@pytest.mark.parametrize(
+    "code", ["", "P", "-P01", "_P01", "P 01", "Jane Doe", "P01\n", "x" * 33, "Pé01", "P.01"]
+)
+def test_bad_patient_code_is_rejected_naming_the_rule(store: Store, code: str) -> None:
+    with pytest.raises(RecordsError, match=r"pseudonymous code.*2–32 characters") as info:
+        store.add_patient(code, None, "", 1.0)
+    assert "starting with a letter or digit" in str(info.value)
+    assert store.list_patients() == []
+
+
+@pytest.mark.parametrize("code", ["P01", "ab", "9z", "s1_b-2", "A" * 32])
+def test_good_patient_codes_are_accepted(store: Store, code: str) -> None:
+    assert store.add_patient(code, None, "", 1.0).code == code
+
+
+def test_patient_update_list_and_therapist_link(store: Store) -> None:
+    t = store.add_therapist("ana", "h", 1.0)
+    store.add_patient("P02", t.id, "", 1.0)
+    store.add_patient("P01", None, "first", 2.0)
+    updated = store.update_patient("P02", "prefers left hand")
+    assert updated.notes == "prefers left hand" and updated.therapist_id == t.id
+    assert [p.code for p in store.list_patients()] == ["P01", "P02"]
+    assert store.patient("P02") == updated
+    with pytest.raises(RecordsError, match="unknown patient code 'P09'"):
+        store.update_patient("P09", "x")
+    with pytest.raises(RecordsError, match="unknown therapist id 42"):
+        store.add_patient("P03", 42, "", 1.0)
+
+
+# --- rooms and tokens -----------------------------------------------------------------------
+
+
+def test_rooms_round_trip_and_list_newest_first(store: Store) -> None:
+    config = {"users": 3, "predictor": "ilmp", "link": {"delay_ms": 30.0, "loss": 0.01}}
+    made = store.add_room("a", "Monday", config, None, 1.0)
+    store.add_room("b", "Tuesday", {}, None, 2.0)
+    store.add_room("c", "Wednesday", {}, None, 3.0)
+    room = store.room("a")
+    assert room == made and room is not None and room.config == config
+    assert store.room("zzz") is None
+    store.close_room("b", 5.0)
+    store.close_room("b", 9.0)
+    closed = store.room("b")
+    assert closed is not None and closed.closed_s == 5.0  # the first close is kept
+    assert [r.id for r in store.list_rooms()] == ["c", "b", "a"]
+    assert [r.id for r in store.list_rooms(include_closed=False)] == ["c", "a"]
+    with pytest.raises(RecordsError, match="room 'a' already exists"):
+        store.add_room("a", "again", {}, None, 4.0)
+    with pytest.raises(RecordsError, match="JSON"):
+        store.add_room("d", "bad", {"x": object()}, None, 4.0)
+    with pytest.raises(RecordsError, match="JSON"):
+        store.add_room("d", "bad", {"x": math.nan}, None, 4.0)
+    with pytest.raises(RecordsError, match="unknown room 'nope'"):
+        store.close_room("nope", 1.0)
+
+
+def test_token_lookup_and_revocation(store: Store) -> None:
+    _room(store)
+    store.add_token(_h("t0"), "r1", "terminal", 0, 50.0)
+    store.add_token(_h("t1"), "r1", "patient", 1, 5.0)
+    assert store.token(_h("t0")) == TokenRecord("r1", "terminal", 0, 50.0)
+    # Expired tokens are still returned; the caller compares expires_s with its clock.
+    assert store.token(_h("t1")) == TokenRecord("r1", "patient", 1, 5.0)
+    assert store.token(_h("other")) is None
+    with pytest.raises(RecordsError, match="already exists"):
+        store.add_token(_h("t0"), "r1", "terminal", 2, 50.0)
+    with pytest.raises(RecordsError, match="unknown room 'r9'"):
+        store.add_token(_h("t9"), "r9", "terminal", 0, 50.0)
+    with pytest.raises(RecordsError, match="SHA-256"):
+        store.add_token("raw-token", "r1", "terminal", 0, 50.0)
+    store.revoke_tokens("r1")
+    assert store.token(_h("t0")) is None and store.token(_h("t1")) is None
+
+
+def test_closing_a_room_revokes_and_refuses_tokens(store: Store) -> None:
+    _room(store)
+    store.add_token(_h("t0"), "r1", "terminal", 0, 50.0)
+    store.close_room("r1", 2.0)
+    assert store.token(_h("t0")) is None
+    with pytest.raises(RecordsError, match="closed"):
+        store.add_token(_h("t1"), "r1", "terminal", 0, 50.0)
+    with pytest.raises(RecordsError, match="closed"):
+        _start(store)
+
+
+# --- trials ---------------------------------------------------------------------------------
+
+
+def test_start_trial_records_settings_and_seats(store: Store) -> None:
+    _room(store)
+    store.add_patient("P01", None, "", 1.0)
+    store.add_patient("P02", None, "", 1.0)
+    trial = _start(store, patients=["P02", None, "P01"])
+    assert trial.status == "running" and trial.ended_s is None
+    assert trial.patients == ("P02", None, "P01")
+    assert (trial.condition, trial.resistance_n, trial.predictor) == ("haptic", 10.0, "cvmp")
+    assert (trial.latency_profile, trial.users, trial.seconds) == ("intercity-ab", 3, 20.0)
+    assert (trial.trajectory, trial.trajectory_seed, trial.started_s) == ("multisine", 7, 10.0)
+    assert store.trial(trial.id) == trial
+    assert store.trial(trial.id + 1000) is None
+    # Fewer codes than users: the rest of the slots have no patient.
+    assert _start(store, patients=["P01"], number=2).patients == ("P01", None, None)
+
+
+def test_start_trial_with_unknown_patient_raises_and_records_nothing(store: Store) -> None:
+    _room(store)
+    store.add_patient("P01", None, "", 1.0)
+    with pytest.raises(RecordsError, match="unknown patient code 'P99'"):
+        _start(store, patients=["P01", "P99"])
+    with pytest.raises(RecordsError, match="slot 0 and slot 2"):
+        _start(store, patients=["P01", None, "P01"])
+    with pytest.raises(RecordsError, match="unknown room 'r5'"):
+        _start(store, room_id="r5")
+    with pytest.raises(RecordsError, match="4 patients"):
+        _start(store, patients=[None, None, None, None])
+    assert store.list_trials() == []
+
+
+def test_log_written_while_running_survives_close_and_reopen(tmp_path: Path) -> None:
+    path = tmp_path / "records.db"
+    s = Store(path)
+    _room(s)
+    trial = _start(s)
+    first, second = _log_rows(300), _log_rows(300, start_seq=300)
+    frames = [
+        FrameRow(k / 100, 0.3 * math.sin(k / 50), 0.1 + k / 7e3, k // 90, k // 80)
+        for k in range(200)
+    ]
+    s.append_log(trial.id, first)
+    s.append_frames(trial.id, frames)
+    s.append_log(trial.id, second)
+    s.close()  # as a crash would: no finish_trial
+
+    with Store(path) as s:
+        again = s.trial(trial.id)
+        assert again is not None and again.status == "running" and again.ended_s is None
+        assert s.trial_log(trial.id) == first + second
+        assert s.trial_frames(trial.id) == frames
+        assert s.abort_unfinished(99.0) == [trial.id]
+        aborted = s.trial(trial.id)
+        assert aborted is not None and aborted.status == "aborted" and aborted.ended_s == 99.0
+        assert len(s.trial_log(trial.id)) == 600
+
+
+def test_a_bad_row_rejects_the_batch_with_a_clear_message(store: Store) -> None:
+    _room(store)
+    trial = _start(store, users=2)
+    good = _log_rows(5, users=2)
+    with pytest.raises(RecordsError, match="row 3 x_m must be finite"):
+        store.append_log(trial.id, [*good[:3], good[3]._replace(x_m=math.nan), good[4]])
+    with pytest.raises(RecordsError, match="slot 2"):
+        store.append_log(trial.id, [good[0]._replace(slot=2)])
+    with pytest.raises(RecordsError, match="row 0 seq must be an integer"):
+        store.append_log(trial.id, [good[0]._replace(seq=1.5)])  # type: ignore[arg-type]
+    with pytest.raises(RecordsError, match="unknown trial 999"):
+        store.append_log(999, good)
+    assert store.trial_log(trial.id) == []
+    store.append_log(trial.id, [])  # an empty batch is fine
+    store.append_log(trial.id, good)
+    assert store.trial_log(trial.id) == good
+
+
+def test_trial_csv_round_trips_exactly(store: Store) -> None:
+    _room(store)
+    store.add_patient("P01", None, "", 1.0)
+    store.add_patient("P03", None, "", 1.0)
+    trial = _start(store, patients=["P01", None, "P03"])
+    rows = _log_rows(60)
+    store.append_log(trial.id, rows)
+    text = store.trial_csv(trial.id)
+    reader = csv.DictReader(io.StringIO(text))
+    assert reader.fieldnames == [
+        "trial_id", "slot", "patient", "seq", "t_s", "game_t_s", "rx_s",
+        "x_m", "v_m_s", "box_x_m", "box_v_m_s", "force_n", "flags",
+    ]  # fmt: skip
+    parsed = list(reader)
+    assert len(parsed) == len(rows)
+    seat = {0: "P01", 1: "", 2: "P03"}
+    for cells, row in zip(parsed, rows, strict=True):
+        assert int(cells["trial_id"]) == trial.id
+        assert cells["patient"] == seat[row.slot]
+        for name in LogRow._fields:
+            expected = getattr(row, name)
+            value = int(cells[name]) if isinstance(expected, int) else float(cells[name])
+            assert value == expected, name  # exact float equality, not approx
+    assert math.copysign(1.0, float(parsed[1]["box_v_m_s"])) == -1.0  # the -5e-324 row
+    with pytest.raises(RecordsError, match="unknown trial"):
+        store.trial_csv(trial.id + 1)
+
+
+def test_finish_trial_and_metrics_round_trip(store: Store) -> None:
+    _room(store)
+    store.add_patient("P01", None, "", 1.0)
+    trial = _start(store, patients=[None, "P01"], users=2)
+    during = store.trial_metrics(trial.id)
+    assert during == {
+        "room": {},
+        "users": [{"slot": 0, "patient": None}, {"slot": 1, "patient": "P01"}],
+    }
+    done = store.finish_trial(
+        trial.id,
+        30.5,
+        "complete",
+        {"score": 87.5, "caught": 7, "dropped": 8, "tracking_mae_cm": None},
+        [{"applied_force_n": 3.25, "normalised_effort": math.nan}, {"applied_force_n": 0.1}],
+    )
+    assert done.status == "complete" and done.ended_s == 30.5
+    assert store.trial(trial.id) == done
+    assert store.trial_metrics(trial.id) == {
+        "room": {"score": 87.5, "caught": 7.0, "dropped": 8.0, "tracking_mae_cm": None},
+        "users": [
+            {"slot": 0, "patient": None, "applied_force_n": 3.25, "normalised_effort": None},
+            {"slot": 1, "patient": "P01", "applied_force_n": 0.1},
+        ],
+    }
+    with pytest.raises(RecordsError, match="already finished"):
+        store.finish_trial(trial.id, 31.0, "stopped", {}, [])
+
+
+def test_finish_trial_refuses_bad_input(store: Store) -> None:
+    _room(store)
+    trial = _start(store, users=1)
+    with pytest.raises(RecordsError, match="finishes as one of"):
+        store.finish_trial(trial.id, 1.0, "running", {}, [])
+    with pytest.raises(RecordsError, match="finishes as one of"):
+        store.finish_trial(trial.id, 1.0, "done", {}, [])
+    with pytest.raises(RecordsError, match="2 users' metrics"):
+        store.finish_trial(trial.id, 1.0, "complete", {}, [{}, {}])
+    with pytest.raises(RecordsError, match="reserved"):
+        store.finish_trial(trial.id, 1.0, "complete", {}, [{"patient": 1.0}])
+    with pytest.raises(RecordsError, match="number or None"):
+        store.finish_trial(trial.id, 1.0, "complete", {"score": "high"}, [])  # type: ignore[dict-item]
+    with pytest.raises(RecordsError, match="unknown trial 77"):
+        store.finish_trial(77, 1.0, "complete", {}, [])
+    again = store.trial(trial.id)
+    assert again is not None and again.status == "running"
+    assert store.trial_metrics(trial.id)["room"] == {}
+
+
+def test_list_trials_filters_oldest_first(store: Store) -> None:
+    _room(store, "r1")
+    _room(store, "r2")
+    store.add_patient("P01", None, "", 1.0)
+    late = _start(store, "r1", patients=["P01"], started_s=30.0)
+    early = _start(store, "r2", patients=[None, "P01"], started_s=10.0)
+    other = _start(store, "r1", started_s=20.0)
+    assert [t.id for t in store.list_trials()] == [early.id, other.id, late.id]
+    assert [t.id for t in store.list_trials(room_id="r1")] == [other.id, late.id]
+    assert [t.id for t in store.list_trials(patient="P01")] == [early.id, late.id]
+    assert [t.id for t in store.list_trials(room_id="r1", patient="P01")] == [late.id]
+    assert store.list_trials(patient="P77") == []
+
+
+def test_patient_csv_one_row_per_trial_sat_in(store: Store) -> None:
+    _room(store)
+    store.add_patient("P01", None, "", 1.0)
+    store.add_patient("P02", None, "", 1.0)
+    t1 = _start(store, patients=["P01", "P02"], users=2, number=1, started_s=10.0)
+    t2 = _start(store, patients=[None, "P02"], users=2, number=2, started_s=40.0)
+    t3 = _start(store, patients=[None, None, "P01"], users=3, number=3, started_s=70.0)
+    store.finish_trial(
+        t1.id,
+        30.0,
+        "complete",
+        {"score": 62.5, "caught": 5, "dropped": 8, "tracking_mae_cm": None, "zeta": 1.5},
+        [
+            {"applied_force_n": 4.75, "normalised_effort": None, "alpha": 2.0},
+            {"applied_force_n": 9.0, "normalised_effort": 0.5},
+        ],
+    )
+    store.finish_trial(t2.id, 60.0, "stopped", {"score": 10.0}, [{}, {"applied_force_n": 1.0}])
+
+    reader = csv.DictReader(io.StringIO(store.patient_csv("P01")))
+    assert reader.fieldnames == [
+        "trial_id", "room_id", "number", "started_s", "condition", "resistance_n", "predictor",
+        "latency_profile", "users", "seconds", "status", "slot",
+        "room_score", "room_caught", "room_dropped", "room_tracking_mae_cm",
+        "room_resultant_force_n", "user_applied_force_n", "user_normalised_effort",
+        "room_zeta", "user_alpha",
+    ]  # fmt: skip
+    rows = list(reader)
+    assert [(int(r["trial_id"]), int(r["slot"])) for r in rows] == [(t1.id, 0), (t3.id, 2)]
+    first, third = rows
+    assert (first["room_id"], first["number"], first["status"]) == ("r1", "1", "complete")
+    assert float(first["started_s"]) == 10.0 and float(first["resistance_n"]) == 10.0
+    assert float(first["room_score"]) == 62.5
+    assert float(first["room_caught"]) == 5 and float(first["room_dropped"]) == 8
+    assert first["room_tracking_mae_cm"] == ""  # a None metric is an empty cell
+    assert first["room_resultant_force_n"] == ""  # never recorded: empty too
+    assert float(first["user_applied_force_n"]) == 4.75  # slot 0's, not slot 1's 9.0
+    assert first["user_normalised_effort"] == ""
+    assert float(first["user_alpha"]) == 2.0 and float(first["room_zeta"]) == 1.5
+    assert third["status"] == "running"
+    assert all(third[c] == "" for c in reader.fieldnames[12:])
+
+    p2 = list(csv.DictReader(io.StringIO(store.patient_csv("P02"))))
+    assert [(int(r["trial_id"]), r["user_applied_force_n"]) for r in p2] == [
+        (t1.id, "9.0"),
+        (t2.id, "1.0"),
+    ]
+    with pytest.raises(RecordsError, match="unknown patient code 'P55'"):
+        store.patient_csv("P55")

@@ -1,0 +1,205 @@
+"""The room as a sans-IO state machine: lifecycle, relay delay, STOP, drops — no sockets."""
+
+from __future__ import annotations
+
+import orjson
+import pytest
+
+from game import protocol as p
+from server.config import ConfigError, RoomConfig
+from server.room import TRANSITIONS, Room, RoomError, RoomState
+
+
+def _room(**kw: object) -> Room:
+    base: dict[str, object] = {"users": 3, "countdown_s": 0.0, "seconds": 3.0, "predictor": "cvmp"}
+    base.update(kw)
+    return Room("r1", RoomConfig(**base), now_s=1000.0)  # type: ignore[arg-type]
+
+
+def _sent(room: Room) -> list[tuple[int, dict[str, object]]]:
+    out = [(k, orjson.loads(b)) for k, b in room.outbox]
+    room.outbox.clear()
+    return out
+
+
+def _join_all(room: Room, t: float = 1000.0) -> None:
+    for i in range(room.config.users):
+        room.on_join(i, 100 + i, t)
+
+
+def test_lifecycle_table_has_no_way_out_of_closed() -> None:
+    assert not [k for k in TRANSITIONS if k[0] is RoomState.CLOSED]
+    for state in RoomState:
+        if state is not RoomState.CLOSED:
+            assert TRANSITIONS.get((state, "close")) is RoomState.CLOSED
+
+
+def test_room_is_ready_only_when_every_terminal_is_present() -> None:
+    room = _room()
+    assert room.state is RoomState.LOBBY
+    room.on_join(0, 100, 1000.0)
+    room.on_join(1, 101, 1000.0)
+    with pytest.raises(RoomError, match="waiting for terminals"):
+        room.start_trial(1000.0)
+    room.on_join(2, 102, 1000.0)
+    assert room.state is RoomState.READY
+    room.on_drop(1, 101, 1000.1)
+    assert room.state is RoomState.LOBBY
+
+
+def test_start_sends_each_terminal_its_slot_and_a_common_t0() -> None:
+    room = _room(countdown_s=3.0)
+    _join_all(room)
+    _sent(room)
+    number = room.start_trial(1000.0)
+    starts = [m for _, m in _sent(room) if m["type"] == "start"]
+    assert number == 1 and room.state is RoomState.RUNNING
+    assert sorted(m["slot"] for m in starts) == [0, 1, 2]
+    assert {m["t0"] for m in starts} == {1003.0}
+    assert room.records[0].kind == "trial_start"
+
+
+def test_relay_waits_for_the_emulated_delay_of_each_link() -> None:
+    room = _room(latency="30ms", pair_latency=[[0, 2, "50ms"]])
+    _join_all(room)
+    room.start_trial(1000.0)
+    _sent(room)
+    room.on_state(0, p.State(1, 1000.0, 0.01, 0.0, 0.01, 0.0, 1.0, 0), 1000.0)
+    assert _sent(room) == []  # nothing goes out before the delay
+    assert room.next_due() == pytest.approx(1000.030)
+    room.poll(1000.029)
+    assert _sent(room) == []
+    room.poll(1000.0300)
+    got = _sent(room)
+    assert [(k, m["type"], m["slot"]) for k, m in got] == [(101, "partner", 0)]
+    room.poll(1000.0499)
+    assert [k for k, _ in _sent(room)] == [102]  # slot 2 is 50 ms away
+
+
+def test_a_terminal_never_receives_its_own_state() -> None:
+    room = _room()
+    _join_all(room)
+    room.start_trial(1000.0)
+    _sent(room)
+    room.on_state(1, p.State(1, 1000.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0), 1000.0)
+    assert sorted(k for k, _ in _sent(room)) == [100, 102]
+
+
+def test_stop_reaches_every_terminal_at_once_and_ends_the_autostart_loop() -> None:
+    room = _room(latency="50ms", autostart=True)
+    _join_all(room)
+    room.tick(1000.0)  # autostart
+    assert room.state is RoomState.RUNNING
+    _sent(room)
+    room.stop(1000.5)
+    stops = [k for k, m in _sent(room) if m["type"] == "stop"]
+    assert sorted(stops) == [100, 101, 102]  # no emulated delay on STOP
+    assert room.state is RoomState.RESULTS
+    assert room.records[-1].payload[1] == "stopped"
+    room.tick(1010.0)
+    assert room.state is RoomState.RESULTS  # a timer must not undo a therapist's STOP
+
+
+def test_trial_completes_with_metrics_and_the_loop_starts_the_next_after_rest() -> None:
+    room = _room(autostart=True, rest_s=1.0, seconds=2.0)
+    _join_all(room)
+    room.tick(1000.0)
+    t = 1000.0
+    for k in range(1, 220):
+        t = 1000.0 + k * 0.01
+        for i in range(3):
+            room.on_state(i, p.State(k, t, 0.0, 0.0, 0.0, 0.0, 2.0, 0), t)
+        room.tick(t)
+        if room.state is RoomState.RESULTS:
+            break
+    assert room.state is RoomState.RESULTS
+    end = room.records[-1]
+    assert end.kind == "trial_end" and end.payload[1] == "complete"
+    _, _, room_m, user_m = end.payload
+    assert [u["applied_force_n"] for u in user_m] == [2.0, 2.0, 2.0]
+    assert room_m["resultant_force_n"] == pytest.approx(6.0)
+    room.tick(t + 0.5)
+    assert room.state is RoomState.RESULTS
+    room.tick(t + 1.01)
+    assert room.state is RoomState.RUNNING and room.trial is not None
+    assert room.trial.number == 2
+
+
+def test_drop_pauses_or_continues_as_configured_and_reconnect_resumes() -> None:
+    paused = _room(on_drop="pause")
+    _join_all(paused)
+    paused.start_trial(1000.0)
+    paused.on_drop(1, 101, 1000.5)
+    assert paused.state is RoomState.LOBBY
+    assert paused.records[-1].payload[1] == "paused"
+
+    going = _room(on_drop="continue")
+    _join_all(going)
+    going.start_trial(1000.0)
+    _sent(going)
+    going.on_drop(1, 101, 1000.5)
+    assert going.state is RoomState.RUNNING
+    events = [m for _, m in _sent(going) if m["type"] == "event"]
+    assert {m["kind"] for m in events} == {"partner_dropped"}
+    going.on_join(1, 201, 1001.0)  # the same slot back on a new connection
+    got = _sent(going)
+    resumed = [m for k, m in got if k == 201 and m["type"] == "start"]
+    assert resumed and resumed[0]["trial"] == 1 and going.slots[1].reconnects == 1
+
+
+def test_reconnect_window_expiry_frees_the_slot() -> None:
+    room = _room(reconnect_window_s=5.0)
+    _join_all(room)
+    room.on_drop(2, 102, 1000.0)
+    room.tick(1004.0)
+    assert room.slots[2].dropped_at_s is not None
+    room.tick(1005.5)
+    assert room.slots[2].dropped_at_s is None and not room.slots[2].present
+
+
+def test_a_second_connection_for_a_slot_replaces_the_first() -> None:
+    room = _room()
+    room.on_join(0, 100, 1000.0)
+    room.on_join(0, 200, 1001.0)
+    assert [(k, c) for k, c, _ in room.to_close] == [(100, 4000)]
+    assert room.slots[0].key == 200
+    room.on_drop(0, 100, 1001.1)  # the old socket's close must not drop the new one
+    assert room.slots[0].present
+
+
+def test_closed_room_refuses_everything() -> None:
+    room = _room()
+    _join_all(room)
+    room.close(1000.0)
+    assert room.state is RoomState.CLOSED
+    assert sorted(k for k, _, _ in room.to_close) == [100, 101, 102]
+    with pytest.raises(RoomError):
+        room.on_join(0, 300, 1001.0)
+    with pytest.raises(RoomError):
+        room.start_trial(1001.0)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "needle"),
+    [
+        ("users", 0, "users"),
+        ("users", 2.0, "users"),
+        ("latency", "fast", "latency"),
+        ("predictor", "magic", "predictor"),
+        ("seconds", float("nan"), "seconds"),
+        ("on_drop", "explode", "on_drop"),
+        ("condition", "solo", "solo condition"),
+    ],
+)
+def test_room_config_names_the_bad_field(field: str, value: object, needle: str) -> None:
+    with pytest.raises(ConfigError, match=needle):
+        RoomConfig.from_json({field: value})
+
+
+def test_room_config_round_trips_through_json() -> None:
+    cfg = RoomConfig(
+        users=2, latency="intercity-ab", pair_latency=((0, 1, "10ms"),), patients=("P01", "")
+    )
+    assert RoomConfig.from_json(orjson.loads(orjson.dumps(cfg.to_json()))) == cfg
+    assert cfg.link_profile(1, 0).delay_ms == 10.0
+    assert cfg.patient(1) is None and cfg.patient(0) == "P01"

@@ -1,0 +1,177 @@
+"""Bad input on the terminal socket: each case gets a clear error and a closed connection, and the
+room and the other users go on. A real server on loopback, scripted terminals."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import orjson
+import pytest
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.exceptions import ConnectionClosed
+
+from game import protocol as p
+from tests.server.harness import (
+    create_room,
+    hello,
+    recv_until,
+    running_server,
+    state_frame,
+    therapist_session,
+)
+
+
+async def _error_and_close(ws: ClientConnection) -> tuple[dict[str, object], int | None]:
+    """Read until the error frame, then the close; return both."""
+    err: dict[str, object] = {}
+    try:
+        while True:
+            msg = orjson.loads(await asyncio.wait_for(ws.recv(), 5))
+            if msg["type"] == "error":
+                err = msg
+    except ConnectionClosed as exc:
+        return err, exc.rcvd.code if exc.rcvd else None
+
+
+BAD_FRAMES: list[tuple[str | bytes, str, int]] = [
+    ("{not json", "malformed", 1007),
+    (
+        '{"type": "state", "seq": "one", "t": 0, "x": 0, "v": 0, "bx": 0, "bv": 0, "f": 0, '
+        '"flags": 0}',
+        "bad_field",
+        1007,
+    ),
+    (
+        '{"type": "state", "seq": 1, "t": NaN, "x": 0, "v": 0, "bx": 0, "bv": 0, "f": 0, '
+        '"flags": 0}',
+        "malformed",
+        1007,
+    ),
+    (
+        '{"type": "state", "seq": 1, "t": 0, "x": 1e999, "v": 0, "bx": 0, "bv": 0, "f": 0, '
+        '"flags": 0}',
+        "malformed",
+        1007,
+    ),
+    ('{"type": "ping", "id": 1, "t0": 0, "pad": "' + "x" * 8000 + '"}', "too_big", 1009),
+    (b"\x00\x01binary", "malformed", 1007),
+    ('{"type": "start", "trial": 1}', "bad_field", 1007),
+    ('{"type": "stop", "reason": "I am a terminal"}', "unexpected", 1008),
+]
+
+
+@pytest.mark.asyncio
+@pytest.mark.parametrize(("frame", "code", "close"), BAD_FRAMES, ids=[c for _, c, _ in BAD_FRAMES])
+async def test_bad_frames_close_only_the_offender(
+    tmp_path: Path, frame: str | bytes, code: str, close: int
+) -> None:
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
+        room = await create_room(s, users=3, countdown_s=0, seconds=30, predictor="cvmp")
+        toks = room["tokens"]["terminals"]
+        rid = room["room"]["id"]
+        conns = [(await hello(srv.ws_base, t))[0] for t in toks]
+        assert (await s.post(f"/api/rooms/{rid}/start", json={})).status == 200
+        for c in conns:
+            await recv_until(c, "start")
+        bad, good_a, good_b = conns
+        await bad.send(frame)
+        err, close_code = await _error_and_close(bad)
+        assert err.get("code") == code and err.get("message")
+        assert close_code == close
+        # The room goes on: the two others still relay to each other.
+        now = srv.hub.clock.now()
+        await good_a.send(state_frame(1, now, 0.05))
+        got = await recv_until(good_b, "partner")
+        assert got["slot"] == 1 and got["x"] == 0.05
+        status = await (await s.get(f"/api/rooms/{rid}")).json()
+        assert status["state"] == "running"
+        assert [t["connected"] for t in status["terminals"]] == [False, True, True]
+
+
+@pytest.mark.asyncio
+async def test_hello_errors(tmp_path: Path) -> None:
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
+        a = await create_room(s, users=1, condition="solo")
+        b = await create_room(s, users=1, condition="solo")
+        # Wrong protocol version.
+        ws, first = await hello(srv.ws_base, a["tokens"]["terminals"][0], protocol=2)
+        assert first["type"] == "error" and first["code"] == "version"
+        assert "protocol 1" in first["message"]
+        # A made-up token.
+        ws, first = await hello(srv.ws_base, "x" * 43)
+        assert first == {"type": "error", "code": "auth", "message": "unknown or expired token"}
+        # A viewer token on the terminal endpoint, a terminal token on the view endpoint.
+        ws, first = await hello(srv.ws_base, a["tokens"]["viewer"])
+        assert first["code"] == "auth" and "viewer" in first["message"]
+        ws, first = await hello(srv.ws_base, a["tokens"]["terminals"][0], endpoint="view")
+        assert first["code"] == "auth"
+        # A state before hello.
+        ws = await connect(f"{srv.ws_base}/ws/terminal")
+        await ws.send(state_frame(1, 0.0))
+        err, code = await _error_and_close(ws)
+        assert err["code"] == "unexpected" and code == 1008
+        # Each room's token opens its own room only.
+        ws, first = await hello(srv.ws_base, b["tokens"]["terminals"][0])
+        assert first["type"] == "welcome" and first["room"] == b["room"]["id"]
+        await ws.close()
+
+
+@pytest.mark.asyncio
+async def test_a_flood_is_cut_off_and_the_partner_goes_on(tmp_path: Path) -> None:
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
+        room = await create_room(s, users=2, countdown_s=0, seconds=30, predictor="cvmp")
+        rid = room["room"]["id"]
+        a, _ = await hello(srv.ws_base, room["tokens"]["terminals"][0])
+        b, _ = await hello(srv.ws_base, room["tokens"]["terminals"][1])
+        await s.post(f"/api/rooms/{rid}/start", json={})
+        await recv_until(a, "start")
+        frame = p.encode(p.Ping(1, 0.0)).decode()
+        try:
+            for _ in range(1000):
+                await a.send(frame)
+        except ConnectionClosed:
+            pass
+        err, code = await _error_and_close(a)
+        assert err.get("code") == "flood" and code == 1008
+        await b.send(state_frame(1, srv.hub.clock.now()))
+        status = await (await s.get(f"/api/rooms/{rid}")).json()
+        assert status["state"] == "running"
+        assert status["terminals"][1]["connected"]
+
+
+@pytest.mark.asyncio
+async def test_a_viewer_is_read_only(tmp_path: Path) -> None:
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
+        room = await create_room(s, users=1, condition="solo")
+        ws, first = await hello(srv.ws_base, room["tokens"]["viewer"], endpoint="view")
+        assert first["type"] == "welcome" and first["role"] == "viewer"
+        await ws.send(state_frame(1, 0.0))
+        err, code = await _error_and_close(ws)
+        assert err["code"] == "unexpected" and "read-only" in str(err["message"])
+
+
+@pytest.mark.asyncio
+async def test_an_exception_in_one_room_closes_that_room_only(tmp_path: Path) -> None:
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
+        bad = await create_room(s, users=2, countdown_s=0, seconds=30, predictor="cvmp")
+        good = await create_room(s, users=2, countdown_s=0, seconds=30, predictor="cvmp")
+        conns = {}
+        for name, r in (("bad", bad), ("good", good)):
+            conns[name] = [(await hello(srv.ws_base, t))[0] for t in r["tokens"]["terminals"]]
+            await s.post(f"/api/rooms/{r['room']['id']}/start", json={})
+        broken = srv.hub.rooms[bad["room"]["id"]]
+
+        def explode(*_: object) -> None:
+            raise ZeroDivisionError("a bug in the referee")
+
+        broken.trial.referee.advance = explode  # type: ignore[union-attr,method-assign]
+        err, code = await _error_and_close(conns["bad"][0])
+        assert err["code"] == "room_closed" and "internal error" in str(err["message"])
+        assert bad["room"]["id"] not in srv.hub.rooms and srv.hub.crashes == 1
+        a, b = conns["good"]
+        await a.send(state_frame(1, srv.hub.clock.now(), 0.07))
+        assert (await recv_until(b, "partner"))["x"] == 0.07
+        await srv.hub.flush_records()
+        trials = await (await s.get(f"/api/rooms/{bad['room']['id']}/trials")).json()
+        assert [t["status"] for t in trials["trials"]] == ["stopped"]
