@@ -74,6 +74,18 @@ def add_bench_parser(sub: Any) -> None:
     s.add_argument("--repeat", type=int, default=3, help="timing repeats (best is kept)")
     s.set_defaults(func=_run_speed)
 
+    r = bsub.add_parser(
+        "relay",
+        help="latency the server adds to a relayed packet; agents' 1 kHz loop lateness",
+        description="Starts a server process on loopback, scripted terminals and real agents; "
+        "writes bench/results/relay.json.",
+    )
+    r.add_argument("--json", action="store_true")
+    r.add_argument("--out", type=Path, default=None)
+    r.add_argument("--terminals", default="3,30", help="scripted terminal counts (default 3,30)")
+    r.add_argument("--seconds", type=float, default=10.0, help="per measurement (default 10)")
+    r.set_defaults(func=_run_relay)
+
 
 def _run_consistency(args: argparse.Namespace) -> int:
     from bench.consistency import run
@@ -83,6 +95,12 @@ def _run_consistency(args: argparse.Namespace) -> int:
 
 def _run_latency(args: argparse.Namespace) -> int:
     from bench.latency import run
+
+    return run(args)
+
+
+def _run_relay(args: argparse.Namespace) -> int:
+    from bench.relay import run
 
     return run(args)
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import os
 import secrets
 import signal
 import subprocess
@@ -21,6 +20,7 @@ from pathlib import Path
 
 from aiohttp import web
 
+from haptinet.launch import start_agent
 from server import auth
 from server.app import make_app, open_store
 from server.config import RoomConfig
@@ -97,24 +97,8 @@ async def _demo(
     print(f"  server status     {base}/api/status?token={tokens.viewer}")
     print(f"  records           {data_dir}/haptinet.sqlite")
     print("  Ctrl-C stops everything.\n")
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
     agents = [
-        subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "haptinet",
-                "agent",
-                "--server",
-                f"ws://127.0.0.1:{port}",
-                "--token",
-                tok,
-                "--device",
-                f"sim:seed={seed},member={i}",
-                "--quiet",
-            ],
-            env=env,
-        )
+        start_agent(f"ws://127.0.0.1:{port}", tok, f"sim:seed={seed},member={i}", stderr=None)
         for i, tok in enumerate(tokens.terminals)
     ]
     stop = asyncio.Event()
@@ -122,6 +106,7 @@ async def _demo(
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     printed = 0
+    waiting = False
     try:
         while not stop.is_set():
             with contextlib.suppress(TimeoutError):
@@ -135,9 +120,13 @@ async def _demo(
                 print(_result_line(res), flush=True)
                 if trials and printed >= trials:
                     break
-            elif printed == 0 and room.trial is None:
+            elif printed == 0 and room.trial is None and not room.all_present:
                 states = " ".join("up" if s.present else "--" for s in room.slots)
                 print(f"\r  waiting for terminals: {states}", end="", flush=True)
+                waiting = True
+            elif waiting:
+                print("\r  all three terminals connected; trial 1 is running", flush=True)
+                waiting = False
     finally:
         for a in agents:
             if a.poll() is None:

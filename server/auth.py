@@ -108,8 +108,15 @@ def verify_password(password: str, stored: str) -> bool:
 
 
 def new_token() -> str:
-    """A fresh unguessable token (256 random bits, URL-safe) for a room join or a login session."""
-    return secrets.token_urlsafe(32)
+    """A fresh unguessable token (256 random bits, URL-safe) for a room join or a login session.
+
+    Never starts with "-": a token is pasted into command lines (``--token …``), where a leading
+    dash would be read as an option.
+    """
+    while True:
+        token = secrets.token_urlsafe(32)
+        if not token.startswith("-"):
+            return token
 
 
 def token_hash(token: str) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 
@@ -105,10 +106,8 @@ def test_state_round_trips_exactly(
 
 @given(st.binary(max_size=300))
 def test_random_bytes_never_raise_anything_but_protocol_error(data: bytes) -> None:
-    try:
+    with contextlib.suppress(p.ProtocolError):
         p.decode(data)
-    except p.ProtocolError:
-        pass
 
 
 def test_required_fields_match_the_dataclasses() -> None:

@@ -122,3 +122,9 @@ def test_new_tokens_are_url_safe_and_distinct() -> None:
     assert len(tokens) == 100
     for token in tokens:
         assert re.fullmatch(r"[A-Za-z0-9_-]{43,}", token)
+
+
+def test_tokens_never_start_with_a_dash_so_they_paste_into_command_lines() -> None:
+    tokens = [new_token() for _ in range(3000)]
+    assert not [t for t in tokens if t.startswith("-")]
+    assert len(set(tokens)) == len(tokens)

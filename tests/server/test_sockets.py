@@ -149,6 +149,7 @@ async def test_a_viewer_is_read_only(tmp_path: Path) -> None:
         await ws.send(state_frame(1, 0.0))
         err, code = await _error_and_close(ws)
         assert err["code"] == "unexpected" and "read-only" in str(err["message"])
+        assert code == 1008
 
 
 @pytest.mark.asyncio
@@ -168,6 +169,7 @@ async def test_an_exception_in_one_room_closes_that_room_only(tmp_path: Path) ->
         broken.trial.referee.advance = explode  # type: ignore[union-attr,method-assign]
         err, code = await _error_and_close(conns["bad"][0])
         assert err["code"] == "room_closed" and "internal error" in str(err["message"])
+        assert code == 4001
         assert bad["room"]["id"] not in srv.hub.rooms and srv.hub.crashes == 1
         a, b = conns["good"]
         await a.send(state_frame(1, srv.hub.clock.now(), 0.07))

@@ -1,0 +1,134 @@
+"""``haptinet agent``: run one device agent (a robot terminal) against a HaptiNet server."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from devices.agent.config import DEFAULT_SERVER, AgentConfig
+from devices.agent.device_spec import SIM_KEYS, DeviceSpec, parse_device_spec
+
+DESCRIPTION = """\
+Run one device agent: the robot terminal's 1 kHz haptic loop (in a process of its own) and its
+WebSocket link to the game server. It connects, waits in the room's lobby, plays every trial the
+server starts, and reconnects on its own (backoff 0.1 s doubling to 2 s) until Ctrl-C.
+"""
+
+EPILOG = f"""\
+device:
+  sim[:key=value,...]   a simulated person on a simulated robot
+                        keys: {", ".join(SIM_KEYS)} — seed: population group seed (1);
+                        member: the person in the group (default: the assigned slot);
+                        group: group size (3); population: healthy | patient (healthy)
+
+examples:
+  haptinet agent --token T1 --device sim:seed=4 --log-dir logs/
+  HAPTINET_TOKEN=T1 haptinet agent --server ws://clinic-server:8080 --exit-after-trials 3
+
+exit codes: 0 stopped (Ctrl-C, SIGTERM, --exit-after-trials); 1 the loop process died;
+            2 bad arguments or the server refused the agent (auth, version, replaced)
+"""
+
+
+def _device(text: str) -> DeviceSpec:
+    try:
+        return parse_device_spec(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _spin_us(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= value < 1000.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1000) µs: {text!r}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be ≥ 1: {text!r}")
+    return value
+
+
+def configure_parser(p: argparse.ArgumentParser) -> None:
+    p.description = DESCRIPTION
+    p.epilog = EPILOG
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.add_argument(
+        "--server",
+        default=DEFAULT_SERVER,
+        metavar="URL",
+        help=f"game server; /ws/terminal is added if no path is given (default: {DEFAULT_SERVER})",
+    )
+    p.add_argument(
+        "--token", default=None, help="the terminal's room token (required; or set HAPTINET_TOKEN)"
+    )
+    p.add_argument(
+        "--device",
+        type=_device,
+        default=DeviceSpec(),
+        metavar="SPEC",
+        help="the terminal's hardware: sim[:key=value,...] (default: sim)",
+    )
+    p.add_argument(
+        "--spin-us",
+        type=_spin_us,
+        default=0.0,
+        metavar="US",
+        help="busy-spin this long before each 1-ms deadline (default 0: sleep only, "
+        "for simulated agents sharing cores; a real robot on its own PC: ~500)",
+    )
+    p.add_argument(
+        "--log-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write each trial's 1 kHz log to DIR/trial-<room>-<trial>-slot<k>.npz",
+    )
+    p.add_argument(
+        "--exit-after-trials",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="exit 0 after N trials have ended (tests, demos)",
+    )
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no status lines (errors and the final lateness line still print)",
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    token = args.token or os.environ.get("HAPTINET_TOKEN", "")
+    if not token:
+        print(
+            "haptinet agent: error: a token is required: --token TOKEN or HAPTINET_TOKEN",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        config = AgentConfig(
+            token=token,
+            server=args.server,
+            device=args.device,
+            spin_us=args.spin_us,
+            log_dir=args.log_dir,
+            exit_after_trials=args.exit_after_trials,
+            quiet=args.quiet,
+        )
+    except ValueError as exc:
+        print(f"haptinet agent: error: {exc}", file=sys.stderr)
+        return 2
+    from devices.agent.runner import run_agent
+
+    return run_agent(config)

@@ -1,0 +1,74 @@
+"""What one device agent is told to do: :class:`AgentConfig`, and the server URL it dials."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Final
+from urllib.parse import urlsplit, urlunsplit
+
+from devices.agent.device_spec import DeviceSpec
+
+DEFAULT_SERVER: Final = "ws://127.0.0.1:8080"
+TERMINAL_PATH: Final = "/ws/terminal"
+
+
+def agent_version() -> str:
+    try:
+        return metadata.version("haptinet")
+    except metadata.PackageNotFoundError:  # pragma: no cover - running from a bare checkout
+        return "0"
+
+
+def terminal_url(server: str) -> str:
+    """The terminal endpoint of ``server``: ``ws://host:port`` gets ``/ws/terminal``.
+
+    >>> terminal_url("ws://127.0.0.1:8080")
+    'ws://127.0.0.1:8080/ws/terminal'
+    >>> terminal_url("127.0.0.1:9000"), terminal_url("https://clinic.example/ws/terminal")
+    ('ws://127.0.0.1:9000/ws/terminal', 'wss://clinic.example/ws/terminal')
+    """
+    text = server.strip()
+    if "://" not in text:
+        text = "ws://" + text
+    parts = urlsplit(text)
+    scheme = {"http": "ws", "https": "wss"}.get(parts.scheme.lower(), parts.scheme.lower())
+    if scheme not in ("ws", "wss"):
+        raise ValueError(f"server URL must be ws:// or wss://, got {server!r}")
+    if not parts.hostname:
+        raise ValueError(f"server URL has no host: {server!r}")
+    try:
+        parts.port  # noqa: B018 - a bad port raises here, not at the first connect
+    except ValueError:
+        raise ValueError(f"server URL has a bad port: {server!r}") from None
+    path = parts.path if parts.path not in ("", "/") else TERMINAL_PATH
+    return urlunsplit((scheme, parts.netloc, path, parts.query, ""))
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    token: str
+    server: str = DEFAULT_SERVER
+    device: DeviceSpec = field(default_factory=DeviceSpec)
+    #: Busy-spin before each 1-ms deadline, µs. 0 for simulated agents (they share cores);
+    #: ~500 for a real robot on a PC of its own.
+    spin_us: float = 0.0
+    #: Where the 1 kHz trial logs go (``None``: not written).
+    log_dir: Path | None = None
+    #: Exit 0 once this many trials have ended (tests, demos); ``None``: run until told to stop.
+    exit_after_trials: int | None = None
+    quiet: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.token:
+            raise ValueError("a token is required (the server decides room and slot from it)")
+        if not 0.0 <= self.spin_us < 1000.0:
+            raise ValueError(f"spin_us must be in [0, 1000) µs, got {self.spin_us}")
+        if self.exit_after_trials is not None and self.exit_after_trials < 1:
+            raise ValueError(f"exit_after_trials must be ≥ 1, got {self.exit_after_trials}")
+        terminal_url(self.server)
+
+    @property
+    def url(self) -> str:
+        return terminal_url(self.server)

@@ -1,0 +1,510 @@
+"""The device agent's 1 kHz loop as a sans-IO object: pipe messages and ticks in, messages out.
+
+:class:`HapticLoop` owns one terminal's trials. The process around it (``loop_process``) feeds it
+the network process's messages (:meth:`HapticLoop.handle`) and the deadline ticks
+(:meth:`HapticLoop.tick`) with their *local* monotonic times; everything it says goes out through
+``emit`` as a pipe tuple (:mod:`devices.agent.messages`). Tests drive it in virtual time.
+
+Time: server time = local + clock offset; game time = server time − ``start.t0``. Before game
+time 0 (the countdown) the motor holds zero force; from 0 to ``seconds`` every tick mirrors the
+headless runner: deliver partner packets → ``Terminal.step(game_t)`` → the device's world moves
+one tick. A state the terminal publishes carries game time, so ``t0`` is added back before it
+goes on the wire; a partner packet's server-clock ``t`` has ``t0`` taken off, and it arrives at
+the current game time.
+
+Safety (``docs/protocol.md``, normative):
+
+* ``stop`` → ``Terminal.stop()`` at once (zero force, STOPPED), ack with the server time. A
+  re-sent ``start`` of the stopped trial (a resume) keeps it stopped; only another trial re-arms.
+* The link counts as down while the network process says so, while it has been silent for
+  ``heartbeat_timeout_s`` (crashed or hung), and after a reconnect until the server re-sends the
+  running trial's ``start``: the safety layer fades the motor to zero in 80 ms. If no ``start``
+  comes within ``resume_timeout_s`` of the new welcome the trial is over on the server (say it
+  restarted), and it ends here too, rather than resuming against a server that no longer runs it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Final
+
+from devices.agent import messages as m
+from devices.agent.driver import DeviceDriver, TrialSetup
+from devices.agent.lateness import LatenessStats
+from devices.agent.trial_log import LogWriter, TrialRecorder
+from devices.safety import Flag
+from devices.terminal import Terminal
+from game.conditions import Condition
+from game.params import T_LOC_S, WorldParams
+from game.protocol import Start
+from game.state import TerminalState
+from game.trajectory import make_trajectory
+from predictors.model_file import ModelBundle
+from predictors.registry import check_predictor, load_bundle
+
+Emit = Callable[[m.Msg], None]
+Status = Callable[[str], None]
+
+#: A start received this long after game time 0 is a late join (the handle is placed where the
+#: target is now), not a countdown that the message merely overtook.
+JOIN_AFTER_S: Final = 0.05
+#: Partner packets waiting for their tick (normally none: they are handed over at the next
+#: tick); bounds the queue if a burst arrives during a long stall.
+PENDING_MAX: Final = 512
+
+
+@dataclass
+class _Trial:
+    start: Start
+    terminal: Terminal
+    recorder: TrialRecorder | None
+    #: Whether the terminal's safety layer currently has the link (mirrors ``HapticLoop``).
+    link_ok: bool = True
+    #: True while game time is in [0, seconds): the terminal is rendering.
+    stepping: bool = False
+    pending: deque[tuple[float, TerminalState]] = field(
+        default_factory=lambda: deque(maxlen=PENDING_MAX)
+    )
+
+
+def _same_trial(a: Start, b: Start) -> bool:
+    """A re-sent start of one trial: the protocol promises the same number and the same t0."""
+    return a.trial == b.trial and abs(a.t0 - b.t0) < 1e-6
+
+
+def _partner_state(msg: m.Msg, t0_s: float) -> TerminalState:
+    """A ``partner`` tuple as the terminal takes it: its send time moved onto game time."""
+    _tag, slot, seq, t, x, v, bx, bv, f, flags = msg
+    return TerminalState(
+        int(slot), int(seq), float(t) - t0_s, float(x), float(v), float(bx), float(bv),
+        float(f), int(flags),
+    )  # fmt: skip
+
+
+class HapticLoop:
+    def __init__(
+        self,
+        driver: DeviceDriver,
+        emit: Emit,
+        status: Status | None = None,
+        warn: Status | None = None,
+        *,
+        log_dir: Path | None = None,
+        device_text: str = "",
+        period_s: float = T_LOC_S,
+        heartbeat_timeout_s: float = 0.2,
+        resume_timeout_s: float = 1.0,
+        report_period_s: float = 1.0,
+        offset_slew_per_tick_s: float = 1e-5,
+        offset_jump_s: float = 0.005,
+        model_path: str | None = None,
+    ) -> None:
+        self.driver = driver
+        self._emit = emit
+        self._status: Status = status or (lambda _text: None)
+        #: For what an operator must see even with ``--quiet`` (STOP, refused trials, faults).
+        self._warn: Status = warn or self._status
+        self.period_s = period_s
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.resume_timeout_s = resume_timeout_s
+        self.report_period_s = report_period_s
+        self.offset_slew_per_tick_s = offset_slew_per_tick_s
+        self.offset_jump_s = offset_jump_s
+        self.device_text = device_text
+        self.model_path = model_path
+        self.writer = LogWriter(log_dir) if log_dir is not None else None
+        self.stats = LatenessStats()
+        self.room = "room"
+        #: Server − local clock, as applied (slewed toward the latest estimate during a trial).
+        self.offset_s = 0.0
+        self._offset_target_s = 0.0
+        self._offset_known = False
+        self._net_ok = False
+        self._hb_ok = True
+        self._resume_deadline_s: float | None = None
+        self._last_msg_s: float | None = None
+        self._next_report_s: float | None = None
+        self._trial: _Trial | None = None
+        #: The start of the trial a STOP hit: a terminal rebuilt for it stays stopped.
+        self._stopped_start: Start | None = None
+        self._stopped_idle = False
+        self._model: ModelBundle | None = None
+        self.trials_ended = 0
+
+    # -- state ----------------------------------------------------------------------------------
+    @property
+    def link_ok(self) -> bool:
+        return self._net_ok and self._hb_ok and self._resume_deadline_s is None
+
+    @property
+    def terminal(self) -> Terminal | None:
+        return self._trial.terminal if self._trial is not None else None
+
+    @property
+    def trial(self) -> Start | None:
+        return self._trial.start if self._trial is not None else None
+
+    def server_time(self, t_local_s: float) -> float:
+        return t_local_s + self.offset_s
+
+    # -- messages from the network process ------------------------------------------------------
+    def handle(self, msg: m.Msg, now_s: float) -> None:
+        """One message from the network process, read at local time ``now_s``."""
+        self._last_msg_s = now_s
+        if not self._hb_ok:
+            self._hb_ok = True
+            self._status("network process heard from again")
+            self._apply_link()
+        tag = msg[0]
+        if tag == m.HB:
+            return
+        if tag == m.PARTNER:
+            tr = self._trial
+            if tr is not None:
+                tr.pending.append((now_s, _partner_state(msg, tr.start.t0)))
+        elif tag == m.STOP:
+            self._on_stop(str(msg[1]), now_s)
+        elif tag == m.START:
+            self._on_start(Start(*msg[1:]), now_s)
+        elif tag == m.END:
+            tr = self._trial
+            if tr is not None and tr.start.trial == int(msg[1]):
+                self._finish(str(msg[2]))
+        elif tag == m.LINK:
+            self._on_link(bool(msg[1]), now_s)
+        elif tag == m.OFFSET:
+            self._on_offset(float(msg[1]))
+        elif tag == m.WELCOME:
+            self.room = str(msg[1])
+
+    def _on_stop(self, reason: str, now_s: float) -> None:
+        tr = self._trial
+        if tr is not None:
+            tr.terminal.stop()
+            self._stopped_start = tr.start
+        else:
+            self._stopped_idle = True
+        self.driver.hold()
+        self._emit((m.STOPPED, self.server_time(now_s)))
+        self._warn(f"STOP from the server ({reason}): motors off")
+
+    def _on_link(self, ok: bool, now_s: float) -> None:
+        if not ok:
+            if self._net_ok and self._trial is not None:
+                self._status("link lost: motor fading to zero")
+            self._net_ok = False
+            self._resume_deadline_s = None
+        else:
+            self._net_ok = True
+            if self._trial is not None:
+                # Back online mid-trial: the server re-sends the trial's start if it still runs it.
+                self._resume_deadline_s = now_s + self.resume_timeout_s
+        self._apply_link()
+
+    def _on_offset(self, offset_s: float) -> None:
+        # A running trial's game time must not jump with every better ping: small corrections
+        # are slewed in (≤ 10 µs per 1-ms tick); the first estimate, any correction before game
+        # time 0 and large ones (a new server) are jumps.
+        tr = self._trial
+        jump = (
+            not self._offset_known
+            or tr is None
+            or not tr.stepping
+            or abs(offset_s - self.offset_s) > self.offset_jump_s
+        )
+        if jump:
+            self.offset_s = offset_s
+        self._offset_target_s = offset_s
+        self._offset_known = True
+
+    def _on_start(self, s: Start, now_s: float) -> None:
+        tr = self._trial
+        if tr is not None and _same_trial(tr.start, s):
+            # The server re-sent the running trial after a reconnect: carry on with this terminal.
+            if self._resume_deadline_s is not None:
+                self._resume_deadline_s = None
+                self._status(f"trial {s.trial}: resumed")
+            self._apply_link()
+            return
+        if tr is not None:
+            self._finish("superseded")
+        self._stopped_idle = False
+        if self._stopped_start is not None and not _same_trial(s, self._stopped_start):
+            self._stopped_start = None
+        g_now = self.server_time(now_s) - s.t0
+        if g_now >= s.seconds:
+            self._status(f"trial {s.trial}: already over on the local clock; not joining")
+            return
+        try:
+            self._trial = self._build(s, g_now)
+        except Exception as exc:  # a start the terminal cannot run must not end the loop
+            self.driver.hold()
+            self._warn(f"trial {s.trial}: cannot run it: {exc}")
+            return
+        self._resume_deadline_s = None
+        self._apply_link()
+        what = (
+            f"joined at game time {g_now:.2f} s"
+            if g_now > JOIN_AFTER_S
+            else f"starts in {-g_now:.2f} s"
+        )
+        self._status(
+            f"trial {s.trial}: {what} ({s.condition}, {s.users} user(s), slot {s.slot}, "
+            f"{s.predictor}, R={s.resistance_n:g} N, {s.seconds:g} s)"
+        )
+
+    def _build(self, s: Start, g_now: float) -> _Trial:
+        condition = Condition.parse(s.condition)
+        predictor = check_predictor(s.predictor)
+        joining = g_now > JOIN_AFTER_S
+        target = make_trajectory(s.trajectory, s.trajectory_seed, s.seconds + 5.0)
+        x_place = target.position(g_now) if joining else s.x0
+        device = self.driver.prepare(TrialSetup(s.trial, s.slot, s.users, x_place, target))
+        device.command_force(0.0)
+        # A late joiner's box replica starts under its own handle; the sync terms (eq. 3) pull
+        # it to the partners' replicas, instead of a coupling spring stretched across the rail.
+        x0_box = device.read().position_m if joining else s.x0
+        model = None
+        if predictor == "ilmp":
+            if self._model is None:
+                self._model = load_bundle(self.model_path)
+            model = self._model
+        terminal = Terminal(
+            s.slot,
+            s.users,
+            device,
+            WorldParams().with_resistance(s.resistance_n),
+            condition,
+            predictor,
+            x0_m=x0_box,
+            target=target,
+            model=model,
+        )
+        if self._stopped_start is not None and _same_trial(s, self._stopped_start):
+            terminal.stop()  # STOP latches for the trial it hit
+        recorder = None
+        if self.writer is not None:
+            recorder = TrialRecorder(
+                len(terminal.remotes),
+                {
+                    "room": self.room,
+                    "trial": s.trial,
+                    "slot": s.slot,
+                    "users": s.users,
+                    "condition": condition.value,
+                    "predictor": predictor,
+                    "trajectory": s.trajectory,
+                    "trajectory_seed": s.trajectory_seed,
+                    "t0_s": s.t0,
+                    "seconds": s.seconds,
+                    "resistance_n": s.resistance_n,
+                    "x0_m": s.x0,
+                    "device": self.device_text,
+                    "end_reason": "",
+                    "partner_slots": list(terminal.remotes),
+                },
+            )
+        return _Trial(s, terminal, recorder)
+
+    def _finish(self, reason: str) -> None:
+        """The current trial is over: motors to zero, save its log, tell the network process."""
+        tr = self._trial
+        if tr is None:
+            return
+        self._trial = None
+        self._resume_deadline_s = None
+        self.driver.hold()
+        n = tr.start.trial
+        where = ""
+        rec = tr.recorder
+        if rec is not None and self.writer is not None and len(rec):
+            rec.meta["end_reason"] = reason
+            path = self.writer.path_for(self.room, n, tr.start.slot)
+            self.writer.save(rec, path)
+            where = f"; log {path}"
+        self.trials_ended += 1
+        self._emit((m.ENDED, n, reason))
+        self._status(f"trial {n}: end ({reason}){where}")
+
+    def _apply_link(self) -> None:
+        tr = self._trial
+        if tr is None:
+            return
+        ok = self.link_ok
+        if ok and not tr.link_ok:
+            tr.terminal.safety.link_restored()
+        elif not ok and tr.link_ok:
+            tr.terminal.safety.link_lost()
+        tr.link_ok = ok
+
+    # -- ticks ----------------------------------------------------------------------------------
+    def tick(self, t_local_s: float, lateness_s: float) -> None:
+        """The tick whose deadline is ``t_local_s``; it actually runs ``lateness_s`` later."""
+        self.stats.add(lateness_s)
+        d = self._offset_target_s - self.offset_s
+        if d:
+            step = self.offset_slew_per_tick_s
+            self.offset_s += step if d > step else (-step if d < -step else d)
+        last = self._last_msg_s
+        if last is None:
+            self._last_msg_s = t_local_s
+        elif self._hb_ok and t_local_s - last > self.heartbeat_timeout_s:
+            self._hb_ok = False
+            self._warn(
+                f"no word from the network process for {self.heartbeat_timeout_s * 1e3:.0f} ms: "
+                "link lost"
+            )
+            self._apply_link()
+        if self._resume_deadline_s is not None and t_local_s >= self._resume_deadline_s:
+            self._warn("the server did not resume the trial after the reconnect")
+            self._finish("link_lost")
+        nxt = self._next_report_s
+        if nxt is None:
+            self._next_report_s = t_local_s + self.report_period_s
+        elif t_local_s >= nxt:
+            self._report()
+            nxt += self.report_period_s
+            self._next_report_s = nxt if nxt > t_local_s else t_local_s + self.report_period_s
+
+        tr = self._trial
+        if tr is None:
+            self.driver.hold()
+            return
+        s = tr.start
+        g = t_local_s + self.offset_s - s.t0
+        if g >= s.seconds:
+            tr.stepping = False
+            self._finish("complete")
+            return
+        term = tr.terminal
+        pending = tr.pending
+        # A packet read after a stall arrived some time during it; it is handed over at the
+        # first catch-up substep it could have reached (not before it was sent), at the latest
+        # at the substep of its reading.
+        horizon = t_local_s + self.period_s
+        while pending:
+            t_rx, pkt = pending[0]
+            if pkt.t_sent_s <= g or t_rx <= horizon:
+                pending.popleft()
+                term.receive(pkt, g)
+            else:
+                break
+        if g < 0.0:
+            tr.stepping = False
+            self.driver.hold()  # countdown: zero force (partners are heard already)
+            return
+        tr.stepping = True
+        st = term.step(g)
+        t0 = s.t0
+        if st is not None:
+            self._emit(
+                (
+                    m.STATE,
+                    st.seq,
+                    st.t_sent_s + t0,
+                    st.proxy_x_m,
+                    st.proxy_v_m_s,
+                    st.box_x_m,
+                    st.box_v_m_s,
+                    st.handle_force_n,
+                    st.flags,
+                )
+            )
+        world = term.world
+        self.driver.advance(g, world.x_m)
+        rec = tr.recorder
+        if rec is not None:
+            r = term.last_reading
+            safety = term.safety
+            rec.add(
+                g,
+                g + t0,
+                lateness_s,
+                term.last_command_n,
+                r.handle_force_n,
+                r.position_m,
+                r.velocity_m_s,
+                world.x_m,
+                tr.link_ok,
+                safety.stopped,
+                int(safety.flags),
+                term.copy_weight,
+            )
+
+    def skipped(self, n_ticks: int) -> None:
+        """The scheduler skipped ``n_ticks`` (an overrun)."""
+        self.stats.skipped(n_ticks)
+
+    def _report(self) -> None:
+        w = self.stats.take_window()
+        tr = self._trial
+        delay_ms = -1.0
+        enabled = False
+        if tr is not None:
+            term = tr.terminal
+            delays = [
+                term.delay_s[i] for i, f in enumerate(term.fades) if math.isfinite(f.last_rx_s)
+            ]
+            if delays:
+                delay_ms = 1e3 * sum(delays) / len(delays)
+            flags = int(term.safety.flags)
+            enabled = (
+                tr.stepping and self.link_ok and not term.safety.stopped and term.device.enabled
+            )
+        else:
+            stopped = self._stopped_idle or self._stopped_start is not None
+            flags = int(
+                (Flag.STOPPED if stopped else Flag.NONE)
+                | (Flag.NONE if self.link_ok else Flag.LINK_LOST)
+            )
+        self._emit(
+            (
+                m.REPORT,
+                w.p50_s * 1e3,
+                w.p99_s * 1e3,
+                w.max_s * 1e3,
+                w.late_ticks,
+                delay_ms,
+                flags,
+                enabled,
+            )
+        )
+
+    def warm_up(self) -> None:
+        """Run the trial machinery once on a throwaway simulated terminal before the first tick.
+
+        First calls import lazily, fill caches and allocate (the first trial build took 6 ms
+        against 1 ms after); done here they do not stall the first real trial.
+        """
+        from devices.simulated_robot import SimulatedRobot
+
+        target = make_trajectory("multisine", 1, 2.0)
+        robot = SimulatedRobot(0)
+        term = Terminal(0, 2, robot, WorldParams(), Condition.HAPTIC, "cvmp", target=target)
+        for k in range(30):
+            t = k * self.period_s
+            if k % 10 == 0:
+                term.receive(TerminalState(1, k, t, 0.0, 0.0, 0.0, 0.0, 0.0), t)
+            term.step(t)
+            robot.physics_step(0.0)
+        if self.writer is not None:
+            rec = TrialRecorder(1, {})
+            rec.add(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, False, 0, [0.0])
+            rec.arrays()
+
+    # -- the end --------------------------------------------------------------------------------
+    def shutdown(self, reason: str = "exit") -> None:
+        """Motors off for good; the running trial's log is saved; waits for the log writer."""
+        tr = self._trial
+        if tr is not None:
+            tr.terminal.stop()
+            self._finish(reason)
+        self.driver.shutdown()
+        if self.writer is not None:
+            self.writer.join()
+            for err in self.writer.errors:
+                self._warn(err)

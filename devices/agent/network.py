@@ -1,0 +1,486 @@
+"""The agent's network process: one WebSocket to the server, one pipe to the loop process.
+
+:class:`NetworkAgent` runs on asyncio with the ``websockets`` client. Per connection: ``hello``
+(protocol 1, the token, this client's name and the device spec) → ``welcome`` → clock sync (5
+pings at once, then one a second; min-RTT filter) → relay: the server's ``partner``/``start``/
+``end``/``stop`` go down the pipe, the loop's states, ``stopped`` acks and reports go up the
+socket. It reconnects forever with exponential backoff (0.1 s doubling to 2 s), re-sending the
+same token, until SIGINT/SIGTERM, ``--exit-after-trials``, or a fatal refusal from the server.
+
+The loop process hears at once about every loss of the connection — a close, an error, or no
+frame from the server for 1 s during a trial (a quiet solo trial is probed with an extra ping
+after 0.5 s, so only a dead link stays quiet for 1 s) — and gets a heartbeat every 25 ms, so a
+crashed or hung network process is noticed there within 200 ms.
+
+Exit codes of :meth:`NetworkAgent.run`: 0 asked to stop (signal, enough trials); 1 the loop
+process died; 2 the server refused the agent (``auth``, ``version``: the token or the program is
+wrong, retrying cannot help; ``replaced``: another agent holds this slot, and two agents taking it
+from each other in turn would toggle a patient's forces).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import signal
+import sys
+import time
+from collections.abc import Callable, Coroutine
+from dataclasses import fields
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
+from typing import Any, Final
+
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.exceptions import ConnectionClosed
+
+from devices.agent import messages as m
+from devices.agent.config import AgentConfig, agent_version
+from game.clock_sync import ClockSync
+from game.protocol import (
+    PROTOCOL_VERSION,
+    End,
+    Error,
+    Hello,
+    Partner,
+    Ping,
+    Pong,
+    ProtocolError,
+    Report,
+    Start,
+    Stop,
+    Stopped,
+    Welcome,
+    decode,
+    encode,
+    encode_state,
+)
+from game.state import TerminalState
+
+FATAL_CODES: Final = frozenset({"auth", "version", "replaced"})
+#: Largest server frame accepted (server frames are small; this only bounds a broken server).
+SERVER_FRAME_MAX: Final = 1 << 20
+HEARTBEAT_S: Final = 0.025
+WELCOME_TIMEOUT_S: Final = 5.0
+#: Silence that means the link is dead: during a trial (protocol: 1 s), and between trials, when
+#: only the 1-Hz pongs come.
+SILENCE_TRIAL_S: Final = 1.0
+SILENCE_IDLE_S: Final = 10.0
+PROBE_AFTER_S: Final = 0.5
+BACKOFF_FIRST_S: Final = 0.1
+BACKOFF_MAX_S: Final = 2.0
+OUT_QUEUE_MAX: Final = 256
+#: A welcome whose clock agrees with the last synced offset to this much is the same server.
+SAME_CLOCK_S: Final = 0.25
+
+
+class FatalServerError(Exception):
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(f"[{code}] {message}")
+        self.code = code
+        self.message = message
+
+
+class LinkError(Exception):
+    """The connection is unusable (silence, refusal, a reply out of protocol): reconnect."""
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, ConnectionClosed):
+        frame = exc.rcvd
+        return f"closed by the server ({frame.code})" if frame is not None else "connection dropped"
+    text = str(exc) or type(exc).__name__
+    return text if len(text) < 120 else text[:117] + "..."
+
+
+class NetworkAgent:
+    def __init__(
+        self,
+        config: AgentConfig,
+        conn: Connection,
+        proc: BaseProcess | None = None,
+        status: Callable[[str], None] | None = None,
+        error: Callable[[str], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.url = config.url
+        self._conn = conn
+        self._proc = proc
+        self._status = status or (lambda text: _print(text, config.quiet))
+        self._error = error or (lambda text: _print(text, False))
+        self._client = f"haptinet-agent/{agent_version()}"
+        self._exit: asyncio.Future[int] | None = None
+        self._shutting_down = False
+        self._pipe_open = True
+        self._link_up = False
+        self._out: asyncio.Queue[bytes] | None = None
+        self._sync = ClockSync()
+        self._sent_offset = math.nan
+        self._slot = 0
+        self._seq = 0
+        self._ping_id = 0
+        self._last_rx = 0.0
+        self._last_ping = 0.0
+        self._trial_running = False
+        self.trials_ended = 0
+        self.summary: tuple[Any, ...] | None = None
+        self.loop_pid: int | None = None
+        self.dropped_frames = 0
+        self.bad_frames = 0
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        self._exit = loop.create_future()
+        fd = self._conn.fileno()
+        loop.add_reader(fd, self._on_pipe)
+        signals: list[signal.Signals] = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self._request_exit, 0)
+                signals.append(sig)
+            except (ValueError, RuntimeError, NotImplementedError):
+                pass  # not the main thread: the caller owns the signals
+        heartbeat = asyncio.create_task(self._heartbeat())
+        network = asyncio.create_task(self._connect_forever())
+        network.add_done_callback(self._network_done)
+        try:
+            code = await self._exit
+        finally:
+            # Motors first: the loop process goes quiet before the socket closes.
+            await self._stop_loop()
+            for task in (heartbeat, network):
+                task.cancel()
+            await asyncio.gather(heartbeat, network, return_exceptions=True)
+            if self._pipe_open:
+                loop.remove_reader(fd)
+            for sig in signals:
+                loop.remove_signal_handler(sig)
+        self._print_summary()
+        return code
+
+    def _request_exit(self, code: int) -> None:
+        if self._exit is not None and not self._exit.done():
+            self._exit.set_result(code)
+
+    def _network_done(self, task: asyncio.Task[None]) -> None:
+        if not task.cancelled() and task.exception() is not None:
+            self._error(f"network task failed: {task.exception()!r}")
+            self._request_exit(1)
+
+    async def _stop_loop(self) -> None:
+        self._shutting_down = True
+        self._to_loop((m.QUIT,))
+        proc = self._proc
+        if proc is None:
+            return
+        deadline = time.monotonic() + 5.0
+        while proc.is_alive() and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)
+        if proc.is_alive():
+            self._error("the loop process did not exit in 5 s: terminating it")
+            proc.terminate()
+            proc.join(2.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(1.0)
+        self._on_pipe()  # the summary it sent on the way out
+
+    def _print_summary(self) -> None:
+        s = self.summary
+        if s is None:
+            self._error("loop lateness: no summary from the loop process")
+            return
+        p50, p99, mx, ticks, late, overruns, skipped = s
+        _print(
+            f"loop lateness over the run: p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {mx:.2f} ms; "
+            f"{late} late tick(s) of {ticks}, {overruns} overrun(s) ({skipped} ticks skipped)",
+            False,
+        )
+
+    # -- the pipe -------------------------------------------------------------------------------
+    def _to_loop(self, msg: m.Msg) -> None:
+        if not self._pipe_open:
+            return
+        with contextlib.suppress(OSError):  # the reader sees the end of file and handles it
+            self._conn.send(msg)
+
+    async def _heartbeat(self) -> None:
+        while True:
+            self._to_loop((m.HB,))
+            await asyncio.sleep(HEARTBEAT_S)
+
+    def _on_pipe(self) -> None:
+        if not self._pipe_open:
+            return
+        try:
+            while self._conn.poll():
+                self._from_loop(self._conn.recv())
+        except (EOFError, OSError):
+            self._pipe_open = False
+            with contextlib.suppress(ValueError, OSError):
+                asyncio.get_running_loop().remove_reader(self._conn.fileno())
+            if self._shutting_down:
+                return
+            proc = self._proc
+            if proc is not None:
+                proc.join(1.0)  # it is exiting: its exit code says how
+            code = proc.exitcode if proc is not None else None
+            if code == 0:
+                # It was told to stop (Ctrl-C reaches both processes; it may simply be first).
+                self._status("the loop process stopped: stopping")
+                self._request_exit(0)
+            else:
+                self._error(f"the loop process died (exit code {code}): stopping")
+                self._request_exit(1)
+
+    def _from_loop(self, msg: m.Msg) -> None:
+        tag = msg[0]
+        if tag == m.STATE:
+            if self._out is None:
+                return  # no link: a state is only worth its freshness
+            t, x, v, bx, bv, f = (float(value) for value in msg[2:8])
+            if not all(math.isfinite(value) for value in (t, x, v, bx, bv, f)):
+                self.bad_frames += 1  # orjson would send NaN as null: never put it on the wire
+                return
+            self._seq += 1
+            state = TerminalState(self._slot, self._seq, t, x, v, bx, bv, f, int(msg[8]))
+            self._put(encode_state(state))
+        elif tag == m.STOPPED:
+            self._put(encode(Stopped(t=float(msg[1]))))
+        elif tag == m.REPORT:
+            rtt_ms = self._sync.rtt_s * 1e3 if self._sync.synced else -1.0
+            try:
+                frame = encode(
+                    Report(
+                        float(msg[1]),
+                        float(msg[2]),
+                        float(msg[3]),
+                        int(msg[4]),
+                        float(msg[5]),
+                        rtt_ms,
+                        int(msg[6]),
+                        bool(msg[7]),
+                    )
+                )
+            except ValueError:
+                return
+            self._put(frame)
+        elif tag == m.ENDED:
+            self._trial_running = False
+            self.trials_ended += 1
+            limit = self.config.exit_after_trials
+            if limit is not None and self.trials_ended >= limit:
+                self._request_exit(0)
+        elif tag == m.STATUS:
+            (self._error if msg[2] else self._status)(str(msg[1]))
+        elif tag == m.SUMMARY:
+            self.summary = tuple(msg[1:])
+        elif tag == m.READY:
+            self.loop_pid = int(msg[1])
+
+    def _put(self, frame: bytes) -> None:
+        q = self._out
+        if q is None:
+            return
+        try:
+            q.put_nowait(frame)
+        except asyncio.QueueFull:
+            self.dropped_frames += 1
+
+    # -- the connection -------------------------------------------------------------------------
+    async def _connect_forever(self) -> None:
+        backoff = BACKOFF_FIRST_S
+        failures = 0
+        last_said = ""
+        while True:
+            welcomed = False
+            reason = "?"
+            try:
+                welcomed = await self._connect_once()
+                reason = "closed"
+            except FatalServerError:
+                self._link_down("refused")
+                self._request_exit(2)
+                return
+            except (OSError, TimeoutError, ConnectionClosed, LinkError, ProtocolError) as exc:
+                reason = _describe(exc)
+            except Exception as exc:  # e.g. a refused handshake: retry regardless
+                reason = f"{type(exc).__name__}: {_describe(exc)}"
+            self._link_down(reason)
+            if welcomed:
+                backoff = BACKOFF_FIRST_S
+                failures = 0
+                last_said = ""
+            else:
+                failures += 1
+                # One line per new reason, then one a minute: a server down for an hour must
+                # not bury the log.
+                if reason != last_said or failures % 30 == 0:
+                    self._status(
+                        f"no connection ({reason}); retrying every ≤ {BACKOFF_MAX_S:g} s"
+                        + (f" ({failures} attempts)" if failures > 1 else "")
+                    )
+                    last_said = reason
+            await asyncio.sleep(backoff)
+            backoff = min(BACKOFF_MAX_S, backoff * 2.0)
+
+    def _link_down(self, reason: str) -> None:
+        self._out = None
+        if self._link_up:
+            self._link_up = False
+            self._to_loop((m.LINK, False))  # first: the loop fades the motor out now
+            self._status(f"link lost ({reason}); reconnecting")
+
+    async def _connect_once(self) -> bool:
+        async with connect(
+            self.url,
+            open_timeout=WELCOME_TIMEOUT_S,
+            close_timeout=0.2,
+            ping_interval=None,  # our own pings (clock sync) and watchdog keep the link honest
+            compression=None,  # 100 Hz of 140-B frames: deflate would only cost CPU
+            max_size=SERVER_FRAME_MAX,
+            user_agent_header=self._client,
+        ) as ws:
+            hello = Hello(
+                PROTOCOL_VERSION, self.config.token, self._client, self.config.device.describe()
+            )
+            await ws.send(encode(hello), text=True)
+            raw = await asyncio.wait_for(ws.recv(decode=False), WELCOME_TIMEOUT_S)
+            t3 = time.monotonic()
+            reply = decode(raw, max_bytes=SERVER_FRAME_MAX)
+            if isinstance(reply, Error):
+                self._server_error(reply)
+                raise LinkError(f"server error [{reply.code}]")
+            if not isinstance(reply, Welcome):
+                raise LinkError(f"expected welcome, got {reply.TYPE}")
+            if reply.role != "terminal":
+                raise FatalServerError("auth", f"the token is for a {reply.role}, not a terminal")
+            self._welcome(reply, t3)
+            self._status(
+                f"connected to {self.url}: room {reply.room}, slot {reply.slot} of {reply.users}"
+            )
+            q: asyncio.Queue[bytes] = asyncio.Queue(maxsize=OUT_QUEUE_MAX)
+            self._out = q
+            try:
+                await _first_done(
+                    self._receiver(ws), self._sender(ws, q), self._pinger(ws), self._watchdog(ws)
+                )
+            except (ConnectionClosed, LinkError, OSError) as exc:
+                self._link_down(_describe(exc))  # before the close handshake, not after it
+                raise
+            return True
+
+    def _welcome(self, w: Welcome, t3: float) -> None:
+        self._slot = w.slot
+        self._seq = 0
+        self._sync = ClockSync()
+        self._last_rx = t3
+        self._to_loop((m.WELCOME, w.room, w.slot, w.users))
+        # Until the first pong, the welcome's stamp gives the offset to within the one-way delay.
+        # Back on the same server clock the last synced offset is better than that (on an
+        # intercity link the coarse one is 20 ms off, a step in game time if a trial resumes).
+        coarse = w.t - t3
+        if not abs(coarse - self._sent_offset) < SAME_CLOCK_S:  # NaN: never synced yet
+            self._sent_offset = coarse
+        self._to_loop((m.OFFSET, self._sent_offset))
+        self._to_loop((m.LINK, True))
+        self._link_up = True
+
+    def _server_error(self, err: Error) -> None:
+        self._error(f"server error [{err.code}]: {err.message}")
+        if err.code in FATAL_CODES:
+            raise FatalServerError(err.code, err.message)
+
+    async def _receiver(self, ws: ClientConnection) -> None:
+        while True:
+            raw = await ws.recv(decode=False)
+            now = time.monotonic()
+            self._last_rx = now
+            try:
+                msg = decode(raw, max_bytes=SERVER_FRAME_MAX)
+            except ProtocolError as exc:
+                self.bad_frames += 1
+                if self.bad_frames == 1 or self.bad_frames % 100 == 0:
+                    self._error(f"ignoring a bad frame from the server ({self.bad_frames}): {exc}")
+                continue
+            if isinstance(msg, Partner):
+                self._to_loop(
+                    (
+                        m.PARTNER,
+                        msg.slot,
+                        msg.seq,
+                        msg.t,
+                        msg.x,
+                        msg.v,
+                        msg.bx,
+                        msg.bv,
+                        msg.f,
+                        msg.flags,
+                    )
+                )
+            elif isinstance(msg, Pong):
+                self._sync.add(msg.t0, msg.t1, msg.t2, now)
+                if self._sync.synced and self._sync.offset_s != self._sent_offset:
+                    self._sent_offset = self._sync.offset_s
+                    self._to_loop((m.OFFSET, self._sent_offset))
+            elif isinstance(msg, Stop):
+                self._to_loop((m.STOP, msg.reason))
+            elif isinstance(msg, Start):
+                self._to_loop((m.START, *(getattr(msg, f.name) for f in fields(msg))))
+                self._trial_running = True
+            elif isinstance(msg, End):
+                self._to_loop((m.END, msg.trial, msg.reason))
+                self._trial_running = False
+            elif isinstance(msg, Error):
+                self._server_error(msg)  # the server closes next; recv() then ends the session
+
+    async def _sender(self, ws: ClientConnection, q: asyncio.Queue[bytes]) -> None:
+        while True:
+            frame = await q.get()
+            await ws.send(frame, text=True)
+
+    async def _ping(self, ws: ClientConnection) -> None:
+        self._ping_id += 1
+        self._last_ping = time.monotonic()
+        await ws.send(encode(Ping(self._ping_id, time.monotonic())), text=True)
+
+    async def _pinger(self, ws: ClientConnection) -> None:
+        for _ in range(5):
+            await self._ping(ws)
+            await asyncio.sleep(0.01)
+        while True:
+            await asyncio.sleep(1.0)
+            await self._ping(ws)
+
+    async def _watchdog(self, ws: ClientConnection) -> None:
+        while True:
+            await asyncio.sleep(0.05)
+            now = time.monotonic()
+            quiet = now - self._last_rx
+            limit = SILENCE_TRIAL_S if self._trial_running else SILENCE_IDLE_S
+            if quiet > limit:
+                raise LinkError(f"no frame from the server for {quiet:.1f} s")
+            if self._trial_running and quiet > PROBE_AFTER_S and now - self._last_ping > 0.25:
+                await self._ping(ws)  # a quiet trial (solo: no partners) is probed
+
+
+def _print(text: str, quiet: bool) -> None:
+    if not quiet:
+        print(f"haptinet-agent: {text}", file=sys.stderr, flush=True)
+
+
+async def _first_done(*coros: Coroutine[Any, Any, None]) -> None:
+    """Run the coroutines until the first one ends; cancel the rest; re-raise its error."""
+    tasks = [asyncio.create_task(c) for c in coros]
+    try:
+        done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+    for t in done:
+        exc = t.exception()
+        if exc is not None:
+            raise exc

@@ -1,0 +1,77 @@
+"""The simulated terminal: a seeded simulated person holding a simulated robot (DESIGN §4).
+
+The person is ``sample_group(seed, size=group, kind=population)[member]`` (member: the assigned
+slot unless the spec names one). At each trial the robot is rebuilt at the start position, as a
+therapist places the handle, and the person is drawn anew for the trial; each tick mirrors the
+headless runner: the terminal has stepped, then the arm pushes and the plant moves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from devices.agent.device_spec import DeviceSpec
+from devices.agent.driver import TrialSetup
+from devices.interface import HapticDevice
+from devices.people.human import SimulatedHuman
+from devices.people.params import PersonParams
+from devices.people.population import sample_group
+from devices.simulated_robot import RobotParams, SimulatedRobot
+from game.params import T_LOC_S
+
+
+def _seed(*words: int) -> int:
+    return int(np.random.SeedSequence([w & 0xFFFFFFFF for w in words]).generate_state(1)[0])
+
+
+class SimDriver:
+    def __init__(self, spec: DeviceSpec, dt_s: float = T_LOC_S) -> None:
+        self.spec = spec
+        self.dt_s = dt_s
+        self._group = sample_group(spec.seed, size=spec.group, kind=spec.population)
+        self.robot: SimulatedRobot | None = None
+        self.human: SimulatedHuman | None = None
+
+    def person(self, slot: int) -> PersonParams:
+        spec = self.spec
+        member = spec.member if spec.member is not None else slot
+        if not 0 <= member < spec.group:
+            raise ValueError(
+                f"slot {member} has no simulated person in a group of {spec.group}; "
+                f"start the agent with --device sim:group={member + 1} (or name a member)"
+            )
+        return self._group[member]
+
+    def prepare(self, setup: TrialSetup) -> HapticDevice:
+        person = self.person(setup.slot)
+        member = self.spec.member if self.spec.member is not None else setup.slot
+        # The robot is the same hardware every trial (its friction-compensation error is part of
+        # it); the person's noise differs from trial to trial.
+        robot = SimulatedRobot(
+            _seed(self.spec.seed, member),
+            RobotParams(),
+            hand_mass_kg=person.hand_mass_kg,
+            x0_m=setup.x0_m,
+            dt_s=self.dt_s,
+        )
+        self.robot = robot
+        self.human = SimulatedHuman(
+            person, _seed(self.spec.seed, member, setup.trial + 1), setup.target, dt_s=self.dt_s
+        )
+        return robot
+
+    def advance(self, t_game_s: float, box_x_m: float) -> None:
+        robot, human = self.robot, self.human
+        if robot is None or human is None:
+            return
+        f_arm = human.step(t_game_s, robot.x_m, robot.v_m_s, box_x_m)
+        robot.physics_step(f_arm)
+
+    def hold(self) -> None:
+        # The simulated handle rests between trials: no physics, just no force.
+        if self.robot is not None:
+            self.robot.command_force(0.0)
+
+    def shutdown(self) -> None:
+        if self.robot is not None:
+            self.robot.disable()

@@ -1,0 +1,118 @@
+"""Start the server and device agents as separate processes (benchmarks, end-to-end tests).
+
+Everything binds loopback; every process is bounded in time by its caller.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import IO
+
+from server import auth
+from server.app import open_store
+
+BENCH_USER = "bench"
+BENCH_PASSWORD = "bench-password-not-secret"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+class ServerProcess:
+    """``haptinet serve`` in its own process on a free loopback port, with a bench login."""
+
+    def __init__(self, data_dir: Path) -> None:
+        store = open_store(data_dir)
+        if store.therapist(BENCH_USER) is None:
+            store.add_therapist(
+                BENCH_USER, auth.hash_password(BENCH_PASSWORD, n=2**12), time.time()
+            )
+        store.close()
+        self.port = _free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.ws_base = f"ws://127.0.0.1:{self.port}"
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "haptinet",
+                "serve",
+                "--port",
+                str(self.port),
+                "--data-dir",
+                str(data_dir),
+            ],
+            stdout=subprocess.DEVNULL,
+        )
+
+    async def wait_ready(self, timeout_s: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError("the server process exited at start-up")
+            try:
+                _r, w = await asyncio.open_connection("127.0.0.1", self.port)
+                w.close()
+                return
+            except OSError:
+                await asyncio.sleep(0.1)
+        raise RuntimeError("the server did not start listening in time")
+
+    def cpu_s(self) -> float:
+        try:
+            with open(f"/proc/{self.proc.pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except OSError:
+            return float("nan")
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+
+
+def start_agent(
+    ws_base: str,
+    token: str,
+    device: str = "sim",
+    log_dir: Path | None = None,
+    spin_us: int = 0,
+    exit_after_trials: int | None = None,
+    quiet: bool = True,
+    stderr: int | IO[bytes] | None = subprocess.DEVNULL,
+) -> subprocess.Popen[bytes]:
+    """``haptinet agent`` as a child process."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "haptinet",
+        "agent",
+        "--server",
+        ws_base,
+        f"--token={token}",
+        "--device",
+        device,
+        "--spin-us",
+        str(spin_us),
+    ]
+    if log_dir is not None:
+        cmd += ["--log-dir", str(log_dir)]
+    if exit_after_trials is not None:
+        cmd += ["--exit-after-trials", str(exit_after_trials)]
+    if quiet:
+        cmd.append("--quiet")
+    return subprocess.Popen(cmd, stderr=stderr, env=dict(os.environ, PYTHONUNBUFFERED="1"))

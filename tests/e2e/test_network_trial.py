@@ -1,0 +1,149 @@
+"""End to end over loopback: a server process and three agent processes (each with its own 1 kHz
+loop process) run a 10-s haptic co-op trial at 30 ms emulated delay with the ILMP."""
+
+from __future__ import annotations
+
+import csv
+import io
+import statistics
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from devices.headless import TrialConfig, run_trial
+from devices.people.population import sample_group
+from game.conditions import Condition
+from game.latency import parse_profile
+from server.records import Store
+from tests.e2e.cluster import agent_output, agents, cluster, load_log, stop_all, wait_exit
+
+SEED = 3  # the simulated people: sample_group(3, 3), one per agent (sim:seed=3,member=i)
+SECONDS = 10.0
+
+
+def _headless_band(n_seeds: int = 4) -> dict[str, tuple[float, float]]:
+    """The same room in the headless runner over several noise seeds: mean and SD per metric."""
+    people = tuple(sample_group(SEED, size=3, kind="healthy"))
+    runs = [
+        run_trial(
+            TrialConfig(
+                Condition.HAPTIC,
+                users=3,
+                resistance_n=10.0,
+                predictor="ilmp",
+                link=parse_profile("30ms"),
+                seconds=SECONDS,
+                seed=s,
+                trajectory_seed=1,
+                people=people,
+            )
+        ).metrics
+        for s in range(1, n_seeds + 1)
+    ]
+    keys = {
+        "tracking_mae_cm": [m["tracking_mae_cm"] for m in runs],
+        "resultant_force_n": [m["resultant_force_n"] for m in runs],
+        "total_applied_force_n": [sum(m["applied_force_n"]) for m in runs],
+        "score": [m["score"] for m in runs],
+    }
+    return {k: (statistics.fmean(v), statistics.stdev(v)) for k, v in keys.items()}
+
+
+@pytest.mark.asyncio
+async def test_networked_trial_is_recorded_and_agrees_with_the_headless_runner(
+    tmp_path: Path,
+) -> None:
+    async with cluster(tmp_path) as (srv, s):
+        r = await s.post(
+            "/api/rooms",
+            json={
+                "users": 3,
+                "condition": "haptic",
+                "resistance_n": 10,
+                "predictor": "ilmp",
+                "latency": "30ms",
+                "seconds": SECONDS,
+                "countdown_s": 1.0,
+                "trials": 1,
+                "autostart": True,
+                "seed": 1,
+            },
+        )
+        room = await r.json()
+        rid = room["room"]["id"]
+        procs = agents(srv, room["tokens"]["terminals"], tmp_path, seed=SEED)
+        try:
+            codes = await wait_exit(procs, 60.0)
+            assert codes == [0, 0, 0], agent_output(tmp_path)
+        finally:
+            stop_all(procs)
+        trials = (await (await s.get(f"/api/rooms/{rid}/trials")).json())["trials"]
+        assert [
+            (t["status"], t["predictor"], t["latency_profile"], t["condition"]) for t in trials
+        ] == [("complete", "ilmp", "30ms", "haptic")]
+        tid = trials[0]["id"]
+        api = (await (await s.get(f"/api/trials/{tid}")).json())["metrics"]
+        csv_text = await (await s.get(f"/api/trials/{tid}/csv")).text()
+
+    # The records, read straight from the SQLite file.
+    store = Store(tmp_path / "server" / "haptinet.sqlite")
+    try:
+        logged = store.trial_log(tid)
+        recorded = store.trial_metrics(tid)
+        frames = store.trial_frames(tid)
+    finally:
+        store.close()
+    assert recorded == api
+    assert [u["slot"] for u in recorded["users"]] == [0, 1, 2]
+    # 100 Hz from each of 3 terminals over the countdown and the trial (some ticks may be lost
+    # to VM stalls, none may be invented).
+    per_slot = [sum(1 for row in logged if row.slot == i) for i in range(3)]
+    assert all(0.9 * SECONDS * 100 <= n <= (SECONDS + 1.5) * 100 for n in per_slot), per_slot
+    assert len(frames) == round(SECONDS * 100)
+
+    # The CSV through the API is exactly what was recorded, row by row.
+    rows = list(csv.DictReader(io.StringIO(csv_text)))
+    assert len(rows) == len(logged)
+    for row, rec in zip(rows, logged, strict=True):
+        assert int(row["slot"]) == rec.slot and int(row["seq"]) == rec.seq
+        assert float(row["x_m"]) == rec.x_m and float(row["force_n"]) == rec.force_n
+        assert float(row["box_x_m"]) == rec.box_x_m and int(row["flags"]) == rec.flags
+
+    # Each agent's clock agreed with the server's: packets were stamped on the server clock.
+    for i in range(3):
+        ages = [row.rx_s - row.t_s for row in logged if row.slot == i]
+        assert 0.0 <= float(np.median(ages)) < 0.005, (i, float(np.median(ages)))
+
+    # Each agent measured the emulated 30 ms on its partners' packets.
+    for u in recorded["users"]:
+        assert 29.0 <= u["link_delay_ms"] <= 36.0, u
+
+    # Agreement with the headless runner: within 4 SD of its seed-to-seed spread (the networked
+    # run differs in noise seeds, real timing and a 100 Hz referee), with a floor per metric for
+    # when the spread happens to be tiny.
+    band = _headless_band()
+    room_m = recorded["room"]
+    got = {
+        "tracking_mae_cm": room_m["tracking_mae_cm"],
+        "resultant_force_n": room_m["resultant_force_n"],
+        "total_applied_force_n": sum(u["applied_force_n"] for u in recorded["users"]),
+        "score": room_m["score"],
+    }
+    floors = {
+        "tracking_mae_cm": 0.3,
+        "resultant_force_n": 0.8,
+        "total_applied_force_n": 1.5,
+        "score": 20.0,
+    }
+    for key, value in got.items():
+        mean, sd = band[key]
+        assert abs(value - mean) <= max(4 * sd, floors[key]), (key, value, mean, sd)
+
+    # The agents' own 1 kHz logs: the motors rendered force and never exceeded the limit.
+    for i in range(3):
+        log = load_log(tmp_path / f"agent{i}")
+        assert (
+            float(np.mean(np.abs(log["command_n"]))) > 0.5
+            and np.max(np.abs(log["command_n"])) <= 60.0
+        )
