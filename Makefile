@@ -34,6 +34,7 @@ test: lint typecheck unit
 
 bench: setup
 	$(BIN)/haptinet bench speed
+	$(BIN)/haptinet bench relay
 	$(BIN)/haptinet bench consistency
 	$(BIN)/haptinet bench latency
 	$(BIN)/haptinet bench latency --predictors cvmp,ilmp --extra none \

@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import logging
+import secrets
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -24,7 +25,7 @@ from aiohttp import WSMsgType, web
 from server import auth
 from server.config import RoomConfig
 from server.records import Store, TokenRecord
-from server.room import RecordOp, Room, RoomError
+from server.room import RELAY_BATCH_S, RecordOp, Room, RoomError
 
 log = logging.getLogger("haptinet.server")
 T = TypeVar("T")
@@ -132,7 +133,7 @@ class Hub:
     # -- rooms -----------------------------------------------------------------------------------
 
     def create_room(self, config: RoomConfig, therapist_id: int | None) -> tuple[Room, Tokens]:
-        room_id = auth.new_token()[:10].replace("-", "x").replace("_", "y")
+        room_id = secrets.token_hex(5)
         now = self.clock.now()
         room = Room(room_id, config, now, link_seed=len(self.rooms) + 1)
         self.rooms[room_id] = room
@@ -305,7 +306,9 @@ class Hub:
         if current is not None:
             current[1].cancel()
         loop = asyncio.get_running_loop()
-        handle = loop.call_at(self.clock.loop_time(due), self._relay_due, room)
+        # epoll rounds a timeout up to the next millisecond, so a timer fires 0–1 ms late: aim
+        # half a batch early, and the room hands out everything due within the batch.
+        handle = loop.call_at(self.clock.loop_time(due - RELAY_BATCH_S), self._relay_due, room)
         self._relay_timers[room.id] = (due, handle)
 
     def _relay_due(self, room: Room) -> None:

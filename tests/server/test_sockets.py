@@ -4,8 +4,12 @@ room and the other users go on. A real server on loopback, scripted terminals.""
 from __future__ import annotations
 
 import asyncio
+import dataclasses
+import itertools
+import time
 from pathlib import Path
 
+import aiohttp
 import orjson
 import pytest
 from websockets.asyncio.client import ClientConnection, connect
@@ -177,3 +181,74 @@ async def test_an_exception_in_one_room_closes_that_room_only(tmp_path: Path) ->
         await srv.hub.flush_records()
         trials = await (await s.get(f"/api/rooms/{bad['room']['id']}/trials")).json()
         assert [t["status"] for t in trials["trials"]] == ["stopped"]
+
+
+@pytest.mark.asyncio
+async def test_pause_policy_ends_the_trial_and_waits_for_the_terminal(tmp_path: Path) -> None:
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
+        room = await create_room(
+            s,
+            users=2,
+            countdown_s=0,
+            seconds=30,
+            predictor="cvmp",
+            on_drop="pause",
+            autostart=True,
+            rest_s=0.0,
+        )
+        rid = room["room"]["id"]
+        toks = room["tokens"]["terminals"]
+        a, _ = await hello(srv.ws_base, toks[0])
+        b, _ = await hello(srv.ws_base, toks[1])
+        assert (await recv_until(a, "start"))["trial"] == 1
+        await b.close()
+        end = await recv_until(a, "end")
+        assert end == {"type": "end", "trial": 1, "reason": "paused"}
+        status = await (await s.get(f"/api/rooms/{rid}")).json()
+        assert status["state"] == "lobby"
+        b, _ = await hello(srv.ws_base, toks[1])  # back: the autostart loop runs trial 2
+        assert (await recv_until(a, "start"))["trial"] == 2
+        await srv.hub.flush_records()
+        trials = (await (await s.get(f"/api/rooms/{rid}/trials")).json())["trials"]
+        assert [t["status"] for t in trials] == ["paused", "running"]
+
+
+@pytest.mark.asyncio
+async def test_rooms_are_isolated_and_viewers_get_frames(tmp_path: Path) -> None:
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
+        one = await create_room(s, users=2, countdown_s=0, seconds=30, predictor="cvmp")
+        two = await create_room(s, users=2, countdown_s=0, seconds=30, predictor="cvmp")
+        c1 = [(await hello(srv.ws_base, t))[0] for t in one["tokens"]["terminals"]]
+        c2 = [(await hello(srv.ws_base, t))[0] for t in two["tokens"]["terminals"]]
+        view, _ = await hello(srv.ws_base, one["tokens"]["viewer"], endpoint="view")
+        for r in (one, two):
+            await s.post(f"/api/rooms/{r['room']['id']}/start", json={})
+        for c in (*c1, *c2):
+            await recv_until(c, "start")
+        await c2[0].send(state_frame(1, srv.hub.clock.now(), 0.2))
+        await c1[0].send(state_frame(1, srv.hub.clock.now(), 0.1))
+        assert (await recv_until(c2[1], "partner"))["x"] == 0.2
+        assert (await recv_until(c1[1], "partner"))["x"] == 0.1  # not room two's 0.2
+        frames = [await recv_until(view, "frame") for _ in range(8)]
+        assert all(f["state"] == "running" and f["trial"] == 1 for f in frames)
+        # The viewer sees its own room's terminals (0.1), never the other room's (0.2).
+        assert any(f["replicas"][0] == 0.1 for f in frames)
+        assert not any(0.2 in f["replicas"] for f in frames)
+        gaps = [b["t"] - a["t"] for a, b in itertools.pairwise(frames)]
+        assert all(0.02 <= g <= 0.1 for g in gaps), gaps  # ~30 Hz
+
+
+@pytest.mark.asyncio
+async def test_an_expired_token_is_refused(tmp_path: Path) -> None:
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
+        room = await create_room(s, users=1, condition="solo")
+        tok = room["tokens"]["terminals"][0]
+        for h, rec in list(srv.hub.tokens.items()):
+            srv.hub.tokens[h] = dataclasses.replace(rec, expires_s=time.time() - 1.0)
+        _, first = await hello(srv.ws_base, tok)
+        assert first == {"type": "error", "code": "auth", "message": "unknown or expired token"}
+        r = await s.get(f"/api/rooms/{room['room']['id']}", params={"token": tok})
+        assert r.status == 200  # the therapist's session still works; the token alone would not
+        async with aiohttp.ClientSession(srv.base) as anon:
+            r = await anon.get(f"/api/rooms/{room['room']['id']}", params={"token": tok})
+            assert r.status == 401
