@@ -13,7 +13,7 @@ from pathlib import Path
 
 from aiohttp import web
 
-from server import api, sockets
+from server import api, lab_view, pages, sockets
 from server.hub import Hub
 from server.keys import DATA_DIR, HUB, STORE
 from server.records import Store
@@ -41,6 +41,8 @@ def make_app(data_dir: Path, store: Store | None = None) -> web.Application:
     api.add_routes(app)
     app.router.add_get("/ws/terminal", sockets.terminal_socket)
     app.router.add_get("/ws/view", sockets.view_socket)
+    pages.add_routes(app)
+    lab_view.add_routes(app)
 
     async def lifecycle(app: web.Application) -> AsyncIterator[None]:
         hub.start()
