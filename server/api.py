@@ -10,6 +10,8 @@ Errors are ``{"error": "…"}`` with a status that says what kind.
 from __future__ import annotations
 
 import functools
+import io
+import statistics
 import time
 from typing import Any, NoReturn
 
@@ -207,6 +209,12 @@ async def room_action(request: web.Request) -> web.Response:
             room.resume_autostart()
             number = hub.guard(room, room.start_trial, now)
             return _json({"trial": number, "state": room.state.value})
+        if action == "next":
+            number = hub.guard(room, room.start_trial, now)
+            return _json({"trial": number, "state": room.state.value})
+        if action == "pause":
+            hub.guard(room, room.pause, now)
+            return _json({"state": room.state.value})
         if action == "stop":
             hub.guard(room, room.stop, now, "STOP pressed by the therapist")
             return _json({"state": room.state.value, "stop_sent_s": now})
@@ -215,7 +223,9 @@ async def room_action(request: web.Request) -> web.Response:
             return _json({"state": "closed"})
     except RoomError as exc:
         _fail(web.HTTPConflict, str(exc))
-    _fail(web.HTTPNotFound, f"unknown room action {action!r}; use start, stop or close")
+    _fail(
+        web.HTTPNotFound, f"unknown room action {action!r}; use start, next, pause, stop or close"
+    )
 
 
 async def room_trials(request: web.Request) -> web.Response:
@@ -298,13 +308,33 @@ async def add_patient(request: web.Request) -> web.Response:
 
 
 async def patient_trials(request: web.Request) -> web.Response:
+    """The patient's history: each trial with its room metrics, the patient's own slot's
+    metrics and their questionnaire answers for that trial."""
     await therapist(request)
     hub = request.app[HUB]
     code = request.match_info["code"]
     if await hub.db(hub.store.patient, code) is None:
         _fail(web.HTTPNotFound, f"no patient {code!r}")
     trials = await hub.db(hub.store.list_trials, None, code)
-    return _json({"trials": [_trial_json(t) for t in trials]})
+    answers = await hub.db(hub.store.questionnaires, None, code)
+    out = []
+    for t in trials:
+        m = await hub.db(hub.store.trial_metrics, t.id)
+        slot = t.patients.index(code)
+        out.append(
+            {
+                **_trial_json(t),
+                "slot": slot,
+                "metrics": {
+                    "room": m["room"],
+                    "user": next((u for u in m["users"] if u["slot"] == slot), {}),
+                },
+                "questionnaire": next(
+                    (a for a in answers if a["trial_id"] == t.id and a["slot"] == slot), None
+                ),
+            }
+        )
+    return _json({"trials": out})
 
 
 async def patient_csv(request: web.Request) -> web.Response:
@@ -321,19 +351,187 @@ async def status(request: web.Request) -> web.Response:
     hub = request.app[HUB]
     rec = _room_token(request)
     now = hub.clock.now()
+    role = "therapist"
     if rec is not None:
         rooms = [r.status(now) for r in hub.rooms.values() if r.id == rec.room_id]
+        role = rec.role
     else:
         await therapist(request)
         rooms = [r.status(now) for r in hub.rooms.values()]
     return _json(
         {
+            "role": role,
+            "slot": rec.slot if rec is not None else None,
             "server_time_s": now,
             "connections": len(hub.conns),
             "rooms": rooms,
             "room_crashes": hub.crashes,
         }
     )
+
+
+# -- links, QR codes, results, questionnaires ------------------------------------------------------
+
+
+def _room_links(request: web.Request, room_id: str) -> dict[str, Any]:
+    hub = request.app[HUB]
+    tokens = hub.room_tokens.get(room_id)
+    if tokens is None:
+        _fail(web.HTTPNotFound, "no such live room (it may have been closed)")
+    host = request.host
+    return {
+        "terminals": [
+            {
+                "slot": i,
+                "token": t,
+                "command": f"haptinet agent --server ws://{host} --token {t}",
+            }
+            for i, t in enumerate(tokens.terminals)
+        ],
+        "patients": [
+            {"slot": i, "token": t, "url": f"http://{host}/patient?token={t}"}
+            for i, t in enumerate(tokens.patients)
+        ],
+        "viewer": {"token": tokens.viewer, "url": f"http://{host}/?token={tokens.viewer}"},
+        "lab_url": f"http://{host}/lab?token={tokens.viewer}",
+    }
+
+
+async def room_links(request: web.Request) -> web.Response:
+    await therapist(request)
+    return _json(_room_links(request, request.match_info["room_id"]))
+
+
+async def room_qr(request: web.Request) -> web.Response:
+    """A QR code (SVG) of a patient slot's link: the tablet's camera opens the patient view."""
+    await therapist(request)
+    import segno
+
+    links = _room_links(request, request.match_info["room_id"])
+    try:
+        slot = int(request.match_info["slot"])
+        url = links["patients"][slot]["url"]
+    except (ValueError, IndexError):
+        _fail(web.HTTPNotFound, "no such patient slot in this room")
+    buf = io.BytesIO()
+    segno.make(url, error="m").save(buf, kind="svg", scale=6, border=2, dark="#000", light="#fff")
+    return web.Response(body=buf.getvalue(), content_type="image/svg+xml")
+
+
+def _mean(values: list[Any]) -> float | None:
+    nums = [v for v in values if isinstance(v, int | float)]
+    return statistics.fmean(nums) if nums else None
+
+
+def _results(
+    trials: list[Any],
+    metrics: dict[int, dict[str, Any]],
+    answers: list[dict[str, Any]],
+    plan: list[dict[str, Any]],
+) -> dict[str, Any]:
+    """Per phase: its trials with metrics, a summary (complete trials only) and its answers."""
+    names = [ph["phase"] for ph in plan] or sorted({t.phase for t in trials})
+    phases = []
+    for ph in names:
+        own = [t for t in trials if t.phase == ph]
+        done = [t for t in own if t.status == "complete"]
+        users_n = max((t.users for t in done), default=0)
+        per_user = []
+        for slot in range(users_n):
+            rows = [u for t in done for u in metrics[t.id]["users"] if u["slot"] == slot]
+            per_user.append(
+                {
+                    "slot": slot,
+                    "score": _mean([u.get("score") for u in rows]),
+                    "applied_force_n": _mean([u.get("applied_force_n") for u in rows]),
+                    "tracking_mae_cm": _mean([u.get("tracking_mae_cm") for u in rows]),
+                }
+            )
+        room_rows = [metrics[t.id]["room"] for t in done]
+        phases.append(
+            {
+                "phase": ph,
+                "condition": next(
+                    (p["condition"] for p in plan if p["phase"] == ph),
+                    own[0].condition if own else None,
+                ),
+                "trials": [{**_trial_json(t), "metrics": metrics[t.id]} for t in own],
+                "summary": {
+                    "complete_trials": len(done),
+                    "score": _mean([r.get("score") for r in room_rows]),
+                    "tracking_mae_cm": _mean([r.get("tracking_mae_cm") for r in room_rows]),
+                    "resultant_force_n": _mean([r.get("resultant_force_n") for r in room_rows]),
+                    "users": per_user,
+                },
+                "questionnaires": [a for a in answers if a["phase"] == ph],
+            }
+        )
+    by_name = {p["phase"]: p["summary"]["score"] for p in phases}
+
+    def delta(a: str, b: str) -> float | None:
+        x, y = by_name.get(a), by_name.get(b)
+        return y - x if x is not None and y is not None else None
+
+    return {
+        "phases": phases,
+        "improvement": {
+            "baseline_to_training_score": delta("baseline", "training"),
+            "baseline_to_post_score": delta("baseline", "post-test"),
+        },
+    }
+
+
+async def room_results(request: web.Request) -> web.Response:
+    await therapist(request)
+    hub = request.app[HUB]
+    room_id = request.match_info["room_id"]
+    rec = await hub.db(hub.store.room, room_id)
+    if rec is None:
+        _fail(web.HTTPNotFound, f"no room {room_id!r}")
+    trials = await hub.db(hub.store.list_trials, room_id, None)
+    metrics = {t.id: await hub.db(hub.store.trial_metrics, t.id) for t in trials}
+    answers = await hub.db(hub.store.questionnaires, room_id, None)
+    plan = rec.config.get("plan") or [
+        {
+            "phase": "training",
+            "condition": rec.config.get("condition"),
+            "trials": rec.config.get("trials"),
+        }
+    ]
+    return _json(_results(trials, metrics, answers, plan))
+
+
+async def edit_patient(request: web.Request) -> web.Response:
+    await therapist(request)
+    data = await _body(request)
+    notes = data.get("notes")
+    if not isinstance(notes, str) or set(data) - {"notes"}:
+        _fail(web.HTTPBadRequest, 'send {"notes": "…"}')
+    hub = request.app[HUB]
+    try:
+        p = await hub.db(hub.store.update_patient, request.match_info["code"], notes)
+    except RecordsError as exc:
+        _fail(web.HTTPNotFound, str(exc))
+    return _json({"code": p.code, "notes": p.notes})
+
+
+async def questionnaire(request: web.Request) -> web.Response:
+    """A patient's answers after a phase, sent by the patient page with its own token."""
+    rec = _room_token(request)
+    if rec is None or rec.role != "patient":
+        _fail(web.HTTPUnauthorized, "only a patient link can answer the questionnaire")
+    data = await _body(request)
+    phase = data.pop("phase", None)
+    if not isinstance(phase, str):
+        _fail(web.HTTPBadRequest, "phase (the phase just played) is required")
+    hub = request.app[HUB]
+    try:
+        stored = await hub.db(
+            hub.store.add_questionnaire, rec.room_id, phase, rec.slot, data, time.time()
+        )
+    except RecordsError as exc:
+        _fail(web.HTTPBadRequest, str(exc))
+    return _json(stored, status=201)
 
 
 def add_routes(app: web.Application) -> None:
@@ -345,11 +543,16 @@ def add_routes(app: web.Application) -> None:
     r.add_get("/api/rooms", list_rooms)
     r.add_post("/api/rooms", create_room)
     r.add_get("/api/rooms/{room_id}", room_status)
+    r.add_get("/api/rooms/{room_id}/links", room_links)
+    r.add_get("/api/rooms/{room_id}/results", room_results)
+    r.add_get("/api/rooms/{room_id}/qr/{slot}.svg", room_qr)
     r.add_post("/api/rooms/{room_id}/{action}", room_action)
     r.add_get("/api/rooms/{room_id}/trials", room_trials)
     r.add_get("/api/trials/{trial_id}", trial)
     r.add_get("/api/trials/{trial_id}/csv", trial_csv)
     r.add_get("/api/patients", list_patients)
     r.add_post("/api/patients", add_patient)
+    r.add_post("/api/patients/{code}", edit_patient)
     r.add_get("/api/patients/{code}/trials", patient_trials)
+    r.add_post("/api/questionnaire", questionnaire)
     r.add_get("/api/patients/{code}/csv", patient_csv)

@@ -23,6 +23,20 @@ class ConfigError(ValueError):
 
 
 @dataclass(frozen=True)
+class Phase:
+    """One phase of a session plan (the paper's protocol, Fig. 4C: baseline → training →
+    post-test). In a solo phase of a multi-terminal room every terminal plays its own game."""
+
+    name: str
+    condition: Condition
+    #: Complete trials the phase needs; 0 = no limit (only for the last phase).
+    trials: int
+
+    def to_json(self) -> dict[str, Any]:
+        return {"phase": self.name, "condition": self.condition.value, "trials": self.trials}
+
+
+@dataclass(frozen=True)
 class RoomConfig:
     name: str = "room"
     users: int = 3
@@ -52,14 +66,14 @@ class RoomConfig:
     token_ttl_s: float = 12 * 3600.0
     #: Patient code per slot ("" = none); pseudonymous codes only.
     patients: tuple[str, ...] = field(default_factory=tuple)
+    #: The session plan; empty = one phase "training" with ``condition`` and ``trials``.
+    plan: tuple[Phase, ...] = ()
 
     def __post_init__(self) -> None:
         _require(isinstance(self.name, str) and 0 < len(self.name) <= 80, "name", "1–80 characters")
         _require(
             type(self.users) is int and 1 <= self.users <= MAX_USERS, "users", f"1–{MAX_USERS}"
         )
-        if self.condition is Condition.SOLO and self.users != 1:
-            raise ConfigError("users: the solo condition has exactly one user")
         _finite(self.resistance_n, "resistance_n", 0.0, 60.0)
         _require(self.predictor in PREDICTORS, "predictor", " | ".join(sorted(PREDICTORS)))
         for text in (self.latency, *(p for _, _, p in self.pair_latency)):
@@ -89,6 +103,20 @@ class RoomConfig:
             "patients",
             'one code (or "") per slot',
         )
+        for i, ph in enumerate(self.plan):
+            _require(isinstance(ph, Phase), "plan", "a list of phases")
+            _require(0 < len(ph.name) <= 40, "plan", "phase names of 1–40 characters")
+            last = i == len(self.plan) - 1
+            _require(
+                type(ph.trials) is int and (0 if last else 1) <= ph.trials <= 1000,
+                "plan",
+                "1–1000 trials per phase (0 = no limit, last phase only)",
+            )
+        names = [ph.name for ph in self.plan]
+        _require(len(set(names)) == len(names), "plan", "distinct phase names")
+
+    def phases(self) -> tuple[Phase, ...]:
+        return self.plan or (Phase("training", self.condition, self.trials),)
 
     def link_profile(self, i: int, j: int) -> LinkProfile:
         for a, b, text in self.pair_latency:
@@ -110,6 +138,7 @@ class RoomConfig:
         d["condition"] = self.condition.value
         d["pair_latency"] = [list(p) for p in self.pair_latency]
         d["patients"] = list(self.patients)
+        d["plan"] = [ph.to_json() for ph in self.plan]
         return d
 
     @classmethod
@@ -154,7 +183,27 @@ class RoomConfig:
             if not isinstance(kw["patients"], list):
                 raise ConfigError('patients: a list with one code (or "") per slot')
             kw["patients"] = tuple(kw["patients"])
+        if "plan" in kw:
+            kw["plan"] = _plan(kw["plan"])
         return cls(**kw)
+
+
+def _plan(data: Any) -> tuple[Phase, ...]:
+    if not isinstance(data, list):
+        raise ConfigError("plan: a list of {phase, condition, trials}")
+    out = []
+    for item in data:
+        if not isinstance(item, dict) or set(item) - {"phase", "condition", "trials"}:
+            raise ConfigError('plan: each phase is {"phase": name, "condition": …, "trials": n}')
+        try:
+            cond = Condition.parse(str(item.get("condition", "")))
+        except ValueError as exc:
+            raise ConfigError(f"plan: {exc}") from None
+        name, trials = item.get("phase"), item.get("trials", 1)
+        if not isinstance(name, str) or type(trials) is not int:
+            raise ConfigError("plan: a phase needs a name (text) and a whole number of trials")
+        out.append(Phase(name, cond, trials))
+    return tuple(out)
 
 
 def _require(ok: bool, name: str, accepted: str) -> None:

@@ -89,6 +89,9 @@ class Hub:
         #: token hash → its record, for live rooms (also persisted; the hub answers hellos from
         #: memory so a join never waits for the disk).
         self.tokens: dict[str, TokenRecord] = {}
+        #: The plain tokens of each live room, so the dashboard can show its join links again
+        #: (the records keep only hashes; a server restart ends the rooms anyway).
+        self.room_tokens: dict[str, Tokens] = {}
         self._relay_timers: dict[str, tuple[float, asyncio.TimerHandle]] = {}
         self._ticker: asyncio.Task[None] | None = None
         self.crashes = 0
@@ -153,6 +156,7 @@ class Hub:
             self.tokens[auth.token_hash(tok)] = rec
             records.append(rec)
         hashes = [auth.token_hash(t) for t in (*tokens.terminals, *tokens.patients, tokens.viewer)]
+        self.room_tokens[room_id] = tokens
 
         def persist() -> None:
             self.store.add_room(room_id, config.name, config.to_json(), therapist_id, time.time())
@@ -214,6 +218,7 @@ class Hub:
 
     def _forget_room(self, room: Room) -> None:
         self.rooms.pop(room.id, None)
+        self.room_tokens.pop(room.id, None)
         for h in [h for h, rec in self.tokens.items() if rec.room_id == room.id]:
             del self.tokens[h]
         timer = self._relay_timers.pop(room.id, None)

@@ -37,7 +37,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, NamedTuple
 
-SCHEMA_VERSION: int = 1
+SCHEMA_VERSION: int = 2
 
 _SCHEMA_V1 = """
 CREATE TABLE therapists (
@@ -155,7 +155,35 @@ CREATE INDEX trial_frames_trial ON trial_frames(trial_id);
 
 # (version, SQL script), applied in order. Version n upgrades a version n-1 file; never edit a
 # released entry, append a new one.
-MIGRATIONS: list[tuple[int, str]] = [(1, _SCHEMA_V1)]
+# Version 2 (the browser clients): the session plan's phase of each trial, and the paper's
+# post-phase questionnaire (1–5 each; the two cooperation items are not asked after a solo phase).
+_SCHEMA_V2 = """
+ALTER TABLE trials ADD COLUMN phase TEXT NOT NULL DEFAULT 'training';
+CREATE TABLE questionnaires (
+    id INTEGER PRIMARY KEY,
+    room_id TEXT NOT NULL REFERENCES rooms(id),
+    trial_id INTEGER REFERENCES trials(id),
+    phase TEXT NOT NULL,
+    slot INTEGER NOT NULL,
+    patient_id INTEGER REFERENCES patients(id),
+    engagement INTEGER NOT NULL CHECK (engagement BETWEEN 1 AND 5),
+    haptic_realism INTEGER NOT NULL CHECK (haptic_realism BETWEEN 1 AND 5),
+    cooperation_difficulty INTEGER CHECK (cooperation_difficulty BETWEEN 1 AND 5),
+    cooperation_realism INTEGER CHECK (cooperation_realism BETWEEN 1 AND 5),
+    created_s REAL NOT NULL
+);
+CREATE INDEX questionnaires_trial ON questionnaires(trial_id);
+CREATE INDEX questionnaires_room ON questionnaires(room_id);
+"""
+
+MIGRATIONS: list[tuple[int, str]] = [(1, _SCHEMA_V1), (2, _SCHEMA_V2)]
+#: The questionnaire items, in the paper's order (Methods, "Questionnaire").
+QUESTIONNAIRE_ITEMS: tuple[str, ...] = (
+    "engagement",
+    "haptic_realism",
+    "cooperation_difficulty",
+    "cooperation_realism",
+)
 
 TRIAL_STATUSES: tuple[str, ...] = ("running", "complete", "stopped", "paused", "aborted")
 FINISHED_STATUSES: tuple[str, ...] = tuple(s for s in TRIAL_STATUSES if s != "running")
@@ -203,6 +231,7 @@ PATIENT_CSV_TRIAL_COLUMNS: tuple[str, ...] = (
     "seconds",
     "status",
     "slot",
+    "phase",
 )
 # Always present, in this order, so analysis scripts can rely on them; other metrics follow sorted.
 PATIENT_CSV_KNOWN_METRICS: tuple[str, ...] = (
@@ -272,6 +301,7 @@ class TrialRecord:
     ended_s: float | None
     status: str  # one of TRIAL_STATUSES
     patients: tuple[str | None, ...]  # patient code per slot (None = no patient assigned)
+    phase: str = "training"  # the session plan's phase (schema v2)
 
 
 class LogRow(NamedTuple):
@@ -306,7 +336,7 @@ _FRAME_INT_FIELDS = frozenset({"caught", "dropped"})
 
 _TRIAL_COLUMNS = (
     "id, room_id, number, condition, resistance_n, predictor, latency_profile, users, seconds, "
-    "trajectory, trajectory_seed, started_s, ended_s, status"
+    "trajectory, trajectory_seed, started_s, ended_s, status, phase"
 )
 
 
@@ -795,6 +825,7 @@ class Store:
         trajectory_seed: int,
         started_s: float,
         patients: Sequence[str | None],
+        phase: str = "training",
     ) -> TrialRecord:
         """Record a trial as 'running'. ``patients[slot]`` is a patient code or None.
 
@@ -815,6 +846,7 @@ class Store:
                 (predictor, "predictor"),
                 (latency_profile, "latency_profile"),
                 (trajectory, "trajectory"),
+                (phase, "phase"),
             )
         ]
         codes = list(patients)
@@ -847,7 +879,8 @@ class Store:
             cur = c.execute(
                 "INSERT INTO trials (room_id, number, condition, resistance_n, predictor,"
                 " latency_profile, users, seconds, trajectory, trajectory_seed, started_s,"
-                " ended_s, status) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, NULL, 'running')",
+                " ended_s, status, phase)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, NULL, 'running', ?)",
                 (
                     room_id,
                     number_i,
@@ -860,6 +893,7 @@ class Store:
                     texts[3],
                     seed,
                     started,
+                    texts[4],
                 ),
             )
             trial_id = int(cur.lastrowid or 0)
@@ -1060,7 +1094,7 @@ class Store:
                 raise RecordsError(f"unknown patient code {code!r}")
             trials = c.execute(
                 "SELECT t.id, t.room_id, t.number, t.started_s, t.condition, t.resistance_n,"
-                " t.predictor, t.latency_profile, t.users, t.seconds, t.status, tp.slot"
+                " t.predictor, t.latency_profile, t.users, t.seconds, t.status, tp.slot, t.phase"
                 " FROM trial_patients tp JOIN trials t ON t.id = tp.trial_id"
                 " WHERE tp.patient_id = ? ORDER BY t.started_s, t.id, tp.slot",
                 (patient.id,),
@@ -1070,19 +1104,30 @@ class Store:
                 " (SELECT trial_id FROM trial_patients WHERE patient_id = ?)",
                 (patient.id,),
             ).fetchall()
+            answers = c.execute(
+                "SELECT trial_id, slot, " + ", ".join(QUESTIONNAIRE_ITEMS) + " FROM questionnaires"
+                " WHERE patient_id = ? ORDER BY created_s, id",
+                (patient.id,),
+            ).fetchall()
         metrics: dict[tuple[int, int], dict[str, float | None]] = {}
         for trial_id, slot, name, value in metric_rows:
             metrics.setdefault((trial_id, slot), {})[name] = value
         lines: list[tuple[tuple[Any, ...], dict[str, float | None]]] = []
         names: set[str] = set()
+        asked: dict[tuple[int, int], dict[str, float | None]] = {}
+        for trial_id, slot, *values in answers:
+            asked[(trial_id, slot)] = dict(zip(QUESTIONNAIRE_ITEMS, values, strict=True))
         for row in trials:
-            trial_id, slot = row[0], row[-1]
+            trial_id, slot = row[0], row[-2]
             cells = {f"room_{k}": v for k, v in metrics.get((trial_id, -1), {}).items()}
             cells.update({f"user_{k}": v for k, v in metrics.get((trial_id, slot), {}).items()})
             names.update(cells)
+            cells.update({f"q_{k}": v for k, v in asked.get((trial_id, slot), {}).items()})
             lines.append((row, cells))
-        metric_columns = list(PATIENT_CSV_KNOWN_METRICS) + sorted(
-            names - set(PATIENT_CSV_KNOWN_METRICS)
+        metric_columns = (
+            list(PATIENT_CSV_KNOWN_METRICS)
+            + sorted(names - set(PATIENT_CSV_KNOWN_METRICS))
+            + [f"q_{k}" for k in QUESTIONNAIRE_ITEMS]
         )
         out = io.StringIO()
         writer = csv.writer(out)
@@ -1090,6 +1135,83 @@ class Store:
         for row, cells in lines:
             writer.writerow([*map(_fmt, row), *(_fmt(cells.get(name)) for name in metric_columns)])
         return out.getvalue()
+
+    # --- questionnaires (schema v2) ------------------------------------------------------------
+
+    def add_questionnaire(
+        self,
+        room_id: str,
+        phase: str,
+        slot: int,
+        answers: Mapping[str, int | None],
+        now_s: float,
+    ) -> dict[str, Any]:
+        """Store a patient's answers after ``phase``, with the latest trial of that phase in the
+        room and the patient who sat in ``slot`` then. Engagement and haptic realism are required;
+        the cooperation items may be None (not asked after a solo phase)."""
+        slot_i = _int(slot, "slot")
+        phase_t = _text(phase, "phase", _MAX_ID_CHARS)
+        unknown = sorted(set(answers) - set(QUESTIONNAIRE_ITEMS))
+        if unknown:
+            raise RecordsError(f"unknown questionnaire item(s) {unknown}")
+        values: list[int | None] = []
+        for item in QUESTIONNAIRE_ITEMS:
+            v = answers.get(item)
+            required = item in ("engagement", "haptic_realism")
+            if v is None and not required:
+                values.append(None)
+                continue
+            if type(v) is not int or not 1 <= v <= 5:
+                raise RecordsError(f"{item} must be an integer from 1 to 5, got {v!r}")
+            values.append(v)
+        with self._tx(write=True) as c:
+            if c.execute("SELECT 1 FROM rooms WHERE id = ?", (room_id,)).fetchone() is None:
+                raise RecordsError(f"unknown room {room_id!r}")
+            trial = c.execute(
+                "SELECT id FROM trials WHERE room_id = ? AND phase = ?"
+                " ORDER BY started_s DESC, id DESC LIMIT 1",
+                (room_id, phase_t),
+            ).fetchone()
+            trial_id = int(trial[0]) if trial else None
+            patient_id = None
+            if trial_id is not None:
+                seat = c.execute(
+                    "SELECT patient_id FROM trial_patients WHERE trial_id = ? AND slot = ?",
+                    (trial_id, slot_i),
+                ).fetchone()
+                patient_id = int(seat[0]) if seat else None
+            c.execute(
+                "INSERT INTO questionnaires (room_id, trial_id, phase, slot, patient_id, "
+                + ", ".join(QUESTIONNAIRE_ITEMS)
+                + ", created_s) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (room_id, trial_id, phase_t, slot_i, patient_id, *values, _real(now_s, "now_s")),
+            )
+        return {"room_id": room_id, "trial_id": trial_id, "phase": phase_t, "slot": slot_i,
+                **dict(zip(QUESTIONNAIRE_ITEMS, values, strict=True))}
+
+    def questionnaires(
+        self, room_id: str | None = None, patient: str | None = None
+    ) -> list[dict[str, Any]]:
+        """Stored answers, oldest first, filtered by room and/or patient code."""
+        clause, params = [], []
+        if room_id is not None:
+            clause.append("q.room_id = ?")
+            params.append(room_id)
+        if patient is not None:
+            clause.append("p.code = ?")
+            params.append(patient)
+        where = (" WHERE " + " AND ".join(clause)) if clause else ""
+        cols = ", ".join(f"q.{k}" for k in QUESTIONNAIRE_ITEMS)
+        with self._tx() as c:
+            rows = c.execute(
+                f"SELECT q.room_id, q.trial_id, q.phase, q.slot, p.code, {cols}, q.created_s"
+                f" FROM questionnaires q LEFT JOIN patients p ON p.id = q.patient_id{where}"
+                " ORDER BY q.created_s, q.id",
+                params,
+            ).fetchall()
+        keys = ("room_id", "trial_id", "phase", "slot", "patient", *QUESTIONNAIRE_ITEMS,
+                "created_s")
+        return [dict(zip(keys, row, strict=True)) for row in rows]
 
     # --- trial helpers --------------------------------------------------------------------------
 
@@ -1147,8 +1269,10 @@ def _trial_record(row: Sequence[Any], seats: Mapping[int, str]) -> TrialRecord:
         started_s,
         ended_s,
         status,
+        phase,
     ) = row
     return TrialRecord(
+        phase=phase,
         id=trial_id,
         room_id=room_id,
         number=number,

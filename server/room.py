@@ -28,9 +28,10 @@ from typing import Any, NamedTuple
 import orjson
 
 from game import protocol as p
+from game.conditions import Condition
 from game.latency import Link
 from game.trajectory import make_trajectory
-from server.config import RoomConfig
+from server.config import Phase, RoomConfig
 from server.records import FrameRow, LogRow
 from server.referee import Referee
 
@@ -54,7 +55,8 @@ TRANSITIONS: dict[tuple[RoomState, str], RoomState] = {
     (S.RESULTS, "start"): S.RUNNING,
     (S.RUNNING, "complete"): S.RESULTS,
     (S.RUNNING, "stop"): S.RESULTS,
-    (S.RUNNING, "pause"): S.LOBBY,
+    (S.RUNNING, "pause"): S.LOBBY,  # a terminal dropped and the room's policy is "pause"
+    (S.RUNNING, "halt"): S.RESULTS,  # the therapist paused the trial
     **{(s, "close"): S.CLOSED for s in (S.CREATED, S.LOBBY, S.READY, S.RUNNING, S.RESULTS)},
 }
 
@@ -101,12 +103,31 @@ class Slot:
 @dataclass
 class Trial:
     number: int
+    phase: Phase
     start: list[p.Start]  # one per slot
     t0_s: float
-    referee: Referee
+    #: One referee per game: a shared one in co-op phases, one per slot in solo phases.
+    referees: list[Referee]
+    #: The slots of each game (parallel to ``referees``).
+    games: list[list[int]]
+    hands: list[float]
     log: list[LogRow] = field(default_factory=list)
     last_flush_s: float = 0.0
     stop_sent_s: float | None = None
+
+    @property
+    def solo(self) -> bool:
+        return len(self.games) > 1 or self.phase.condition is Condition.SOLO
+
+    def game_of(self, slot: int) -> tuple[Referee, int]:
+        """The referee that judges ``slot`` and the slot's index inside that game."""
+        if len(self.referees) == 1:
+            return self.referees[0], slot
+        return self.referees[slot], 0
+
+    @property
+    def done(self) -> bool:
+        return all(r.done for r in self.referees)
 
 
 class Room:
@@ -121,7 +142,12 @@ class Room:
         self.to_close: list[tuple[int, int, bytes]] = []
         self.records: list[RecordOp] = []
         self.trial: Trial | None = None
+        #: Trials started so far (the next trial's number is this + 1).
         self.trials_done = 0
+        self.phases = config.phases()
+        self.phase_index = 0
+        #: Complete trials in the current phase (stopped or paused ones are repeated).
+        self.phase_complete = 0
         self.last_trial_end_s: float | None = None
         self.last_result: dict[str, Any] | None = None
         #: The autostart loop runs until a STOP (a therapist's STOP must not be undone by a timer).
@@ -221,14 +247,16 @@ class Room:
         if trial is None:
             return  # between trials a terminal may idle-publish; nothing to relay or record
         game_t = msg.t - trial.t0_s
-        trial.referee.observe(slot, msg.bx, msg.bv, msg.f)
+        referee, index = trial.game_of(slot)
+        referee.observe(index, msg.bx, msg.bv, msg.f)
+        trial.hands[slot] = msg.x
         trial.log.append(
             LogRow(
                 slot, msg.seq, msg.t, game_t, now_s, msg.x, msg.v, msg.bx, msg.bv, msg.f, msg.flags
             )
         )
-        if self.config.users == 1:
-            return
+        if self.config.users == 1 or trial.solo:
+            return  # a solo game: nobody to relay to
         frame = p.encode(
             p.Partner(slot, msg.seq, msg.t, msg.x, msg.v, msg.bx, msg.bv, msg.f, msg.flags, now_s)
         )
@@ -271,8 +299,13 @@ class Room:
 
     # -- therapist actions -----------------------------------------------------------------------
 
+    @property
+    def phase(self) -> Phase | None:
+        """The current phase of the session plan (None once the plan is complete)."""
+        return self.phases[self.phase_index] if self.phase_index < len(self.phases) else None
+
     def start_trial(self, now_s: float) -> int:
-        """Begin the next trial (countdown first). Returns its number."""
+        """Begin the next trial of the current phase (countdown first). Returns its number."""
         if self.state not in (S.READY, S.RESULTS):
             raise RoomError(
                 f"cannot start a trial while the room is {self.state.value}"
@@ -281,33 +314,59 @@ class Room:
         if not self.all_present:
             missing = [s.index for s in self.slots if not s.present]
             raise RoomError(f"cannot start: terminal slot(s) {missing} not connected")
+        phase = self.phase
+        if phase is None:
+            raise RoomError("the session plan is complete: every phase has run")
         cfg = self.config
-        if cfg.trials and self.trials_done >= cfg.trials:
-            raise RoomError(f"all {cfg.trials} trials of this room are done")
         self._go("start")
         number = self.trials_done + 1
         traj_seed = cfg.seed + number - 1
         target = make_trajectory(cfg.trajectory, traj_seed, cfg.seconds + 5.0)
         t0 = now_s + cfg.countdown_s
         x0 = target.position(0.0)
-        starts = [
-            p.Start(
-                number,
-                t0,
-                cfg.seconds,
-                cfg.condition.value,
-                cfg.users,
-                i,
-                cfg.resistance_n,
-                cfg.predictor,
-                cfg.trajectory,
-                traj_seed,
-                x0,
-            )
-            for i in range(cfg.users)
+        n = cfg.users
+        solo = phase.condition is Condition.SOLO
+        if solo:
+            # Each terminal plays alone: a one-user world, no partners, its own referee.
+            starts = [
+                p.Start(
+                    number,
+                    t0,
+                    cfg.seconds,
+                    phase.condition.value,
+                    1,
+                    0,
+                    cfg.resistance_n,
+                    cfg.predictor,
+                    cfg.trajectory,
+                    traj_seed,
+                    x0,
+                )
+                for _ in range(n)
+            ]
+            games = [[i] for i in range(n)]
+        else:
+            starts = [
+                p.Start(
+                    number,
+                    t0,
+                    cfg.seconds,
+                    phase.condition.value,
+                    n,
+                    i,
+                    cfg.resistance_n,
+                    cfg.predictor,
+                    cfg.trajectory,
+                    traj_seed,
+                    x0,
+                )
+                for i in range(n)
+            ]
+            games = [list(range(n))]
+        referees = [
+            Referee(len(g), target, cfg.seconds, cfg.resistance_n, traj_seed) for g in games
         ]
-        referee = Referee(cfg.users, target, cfg.seconds, cfg.resistance_n, traj_seed)
-        self.trial = Trial(number, starts, t0, referee, last_flush_s=now_s)
+        self.trial = Trial(number, phase, starts, t0, referees, games, [x0] * n, last_flush_s=now_s)
         for s in self.slots:
             s.stopped_ack_s = None
             s.reports = []
@@ -320,19 +379,21 @@ class Room:
                 number,
                 {
                     "number": number,
-                    "condition": cfg.condition.value,
+                    "condition": phase.condition.value,
                     "resistance_n": cfg.resistance_n,
                     "predictor": cfg.predictor,
                     "latency_profile": cfg.latency_label(),
-                    "users": cfg.users,
+                    "users": n,
                     "seconds": cfg.seconds,
                     "trajectory": cfg.trajectory,
                     "trajectory_seed": traj_seed,
                     "started_s": now_s,
-                    "patients": [cfg.patient(i) for i in range(cfg.users)],
+                    "patients": [cfg.patient(i) for i in range(n)],
+                    "phase": phase.name,
                 },
             )
         )
+        self.trials_done = number
         return number
 
     def stop(self, now_s: float, reason: str = "STOP pressed") -> None:
@@ -348,6 +409,15 @@ class Room:
             self.trial.stop_sent_s = now_s
             self._finish(now_s, "stopped")
             self._go("stop")
+
+    def pause(self, now_s: float) -> None:
+        """The therapist pauses: the running trial ends as "paused" (it will be repeated), the
+        motors hold zero, and trials start again only when asked."""
+        if self.trial is None:
+            raise RoomError("no trial is running")
+        self.autostart = False
+        self._finish(now_s, "paused")
+        self._go("halt")
 
     def resume_autostart(self) -> None:
         self.autostart = self.config.autostart
@@ -391,21 +461,31 @@ class Room:
                 self.on_leave(s.index, now_s)
         trial = self.trial
         if trial is not None:
-            events = trial.referee.advance(now_s - trial.t0_s)
-            for ev in events:
-                self._broadcast(
-                    p.encode(p.Event(ev.kind, trial.number, ev.score, ev.caught, ev.dropped))
-                )
+            game_t = now_s - trial.t0_s
+            for referee, slots in zip(trial.referees, trial.games, strict=True):
+                for ev in referee.advance(game_t):
+                    self._broadcast(
+                        p.encode(
+                            p.Event(
+                                ev.kind,
+                                trial.number,
+                                ev.score,
+                                ev.caught,
+                                ev.dropped,
+                                slots[0] if len(slots) == 1 else -1,
+                            )
+                        )
+                    )
             if now_s - trial.last_flush_s >= FLUSH_PERIOD_S:
                 self._flush(now_s)
-            if trial.referee.done:
+            if trial.done:
                 self._finish(now_s, "complete")
                 self._go("complete")
         elif (
             self.autostart
             and self.state in (S.READY, S.RESULTS)
             and self.all_present
-            and (not cfg.trials or self.trials_done < cfg.trials)
+            and self.phase is not None
             and (self.last_trial_end_s is None or now_s - self.last_trial_end_s >= cfg.rest_s)
         ):
             self.start_trial(now_s)
@@ -425,7 +505,9 @@ class Room:
         if trial.log:
             self.records.append(RecordOp("log", self.id, trial.number, trial.log))
             trial.log = []
-        frames = trial.referee.take_frames()
+        # Solo phases have one referee per slot; their frames are recorded one game after the
+        # other (a frame row has no slot: the per-slot log rows carry each terminal's motion).
+        frames = [f for r in trial.referees for f in r.take_frames()]
         if frames:
             rows = [
                 FrameRow(f.game_t_s, f.target_x_m, f.box_x_m, f.caught, f.dropped) for f in frames
@@ -436,7 +518,7 @@ class Room:
         trial = self.trial
         assert trial is not None
         self._flush(now_s)
-        room_m, user_m = trial.referee.metrics()
+        room_m, user_m = self._metrics(trial)
         for s in self.slots:
             lat = [r["loop_p99_ms"] for r in s.reports]
             delay = [r["link_delay_ms"] for r in s.reports if r["link_delay_ms"] is not None]
@@ -452,17 +534,52 @@ class Room:
                 self.outbox.append((s.key, end))
         self.last_result = {
             "trial": trial.number,
+            "phase": trial.phase.name,
             "status": status,
             "room": room_m,
             "users": user_m,
         }
         self.trial = None
-        self.trials_done += 1
         self.last_trial_end_s = now_s
+        if status == "complete":
+            self.phase_complete += 1
+            phase = trial.phase
+            if phase.trials and self.phase_complete >= phase.trials:
+                score = room_m.get("score") or 0.0
+                caught, dropped = int(room_m.get("caught") or 0), int(room_m.get("dropped") or 0)
+                self._broadcast(
+                    p.encode(p.Event("phase_end", trial.number, score, caught, dropped))
+                )
+                self.phase_index += 1
+                self.phase_complete = 0
+
+    @staticmethod
+    def _metrics(trial: Trial) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+        """Room and per-user metrics. A shared game's score is every user's score; in a solo
+        phase each user has their own game, and the room's metrics are means over the games."""
+        results = [r.metrics() for r in trial.referees]
+        n = sum(len(g) for g in trial.games)
+        users: list[dict[str, Any]] = [{} for _ in range(n)]
+        for (room_m, user_m), slots in zip(results, trial.games, strict=True):
+            for k, slot in enumerate(slots):
+                users[slot] = {**user_m[k], "score": room_m["score"]}
+                if len(slots) == 1:
+                    users[slot]["tracking_mae_cm"] = room_m.get("tracking_mae_cm")
+        if len(results) == 1:
+            return results[0][0], users
+        room: dict[str, Any] = {}
+        for key in results[0][0]:
+            vals = [r[0].get(key) for r in results]
+            nums = [v for v in vals if isinstance(v, int | float)]
+            if key in ("caught", "dropped"):
+                room[key] = sum(nums)
+            else:
+                room[key] = statistics.fmean(nums) if nums and len(nums) == len(vals) else None
+        return room, users
 
     def _event_to_all(self, kind: str, slot: int) -> None:
         trial = self.trial
-        f = trial.referee.field if trial else None
+        f = trial.referees[0].field if trial and len(trial.referees) == 1 else None
         msg = p.Event(
             kind,
             trial.number if trial else 0,
@@ -481,24 +598,64 @@ class Room:
             self.outbox.append((v, frame))
 
     def view_frame(self, now_s: float) -> dict[str, Any]:
-        """What a viewer draws: the referee's state (the ``frame`` message of docs/protocol.md)."""
+        """What a viewer draws: the referee's state (the ``frame`` message of docs/web.md)."""
         trial = self.trial
-        d: dict[str, Any] = {"type": "frame", "t": now_s, "state": self.state.value}
+        phase = trial.phase if trial else self.phase
+        d: dict[str, Any] = {
+            "type": "frame",
+            "t": now_s,
+            "state": self.state.value,
+            "phase": phase.name if phase else None,
+            "phase_index": self.phase_index,
+            "phases": len(self.phases),
+            "terminals": [
+                {"slot": s.index, "connected": s.present, "flags": s.report.get("flags", 0)}
+                for s in self.slots
+            ],
+        }
         if trial is None:
+            last = self.last_result
+            d["last"] = (
+                {
+                    "trial": last["trial"],
+                    "status": last["status"],
+                    "score": last["room"].get("score"),
+                }
+                if last
+                else None
+            )
             return d
-        ref = trial.referee
-        box_x, _ = ref.box()
+        game_t = now_s - trial.t0_s
+        first = trial.referees[0]
+        games = []
+        for ref, slots in zip(trial.referees, trial.games, strict=True):
+            box_x, _ = ref.box()
+            f = ref.field
+            games.append(
+                {
+                    "slots": slots,
+                    "box_x": box_x,
+                    "items": [list(it) for it in f.items],
+                    "score": f.score,
+                    "caught": f.caught,
+                    "dropped": f.dropped,
+                }
+            )
+        replicas = (
+            first.replicas if len(trial.referees) == 1 else [r.replicas[0] for r in trial.referees]
+        )
         d.update(
+            condition=trial.phase.condition.value,
             trial=trial.number,
-            game_t=now_s - trial.t0_s,
-            seconds=ref.seconds,
-            target_x=ref.target.position(max(0.0, ref.game_t_s)),
-            box_x=box_x,
-            replicas=ref.replicas,
-            items=[list(it) for it in ref.field.items],
-            score=ref.field.score,
-            caught=ref.field.caught,
-            dropped=ref.field.dropped,
+            game_t=game_t,
+            seconds=first.seconds,
+            countdown_s=max(0.0, -game_t),
+            target_x=first.target.position(max(0.0, first.game_t_s)),
+            replicas=replicas,
+            hands=list(trial.hands),
+            games=games,
+            box_x=games[0]["box_x"],
+            score=games[0]["score"],
         )
         return d
 
@@ -512,11 +669,17 @@ class Room:
             "config": self.config.to_json(),
             "trials_done": self.trials_done,
             "autostart": self.autostart,
+            "plan": [ph.to_json() for ph in self.phases],
+            "phase_index": self.phase_index,
+            "phase": self.phase.name if self.phase else None,
+            "phase_complete": self.phase_complete,
             "trial": (
                 {
                     "number": trial.number,
+                    "phase": trial.phase.name,
                     "game_t_s": now_s - trial.t0_s,
-                    "score": trial.referee.field.score,
+                    "countdown_s": max(0.0, trial.t0_s - now_s),
+                    "score": statistics.fmean(r.field.score for r in trial.referees),
                 }
                 if trial
                 else None

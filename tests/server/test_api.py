@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import csv
 import io
 from pathlib import Path
@@ -20,6 +21,13 @@ ENDPOINTS = [
     ("POST", "/api/rooms"),
     ("GET", "/api/rooms/{room}"),
     ("POST", "/api/rooms/{room}/start"),
+    ("POST", "/api/rooms/{room}/next"),
+    ("POST", "/api/rooms/{room}/pause"),
+    ("GET", "/api/rooms/{room}/links"),
+    ("GET", "/api/rooms/{room}/results"),
+    ("GET", "/api/rooms/{room}/qr/0.svg"),
+    ("POST", "/api/patients/P01"),
+    ("POST", "/api/questionnaire"),
     ("POST", "/api/rooms/{room}/stop"),
     ("POST", "/api/rooms/{room}/close"),
     ("GET", "/api/rooms/{room}/trials"),
@@ -122,3 +130,94 @@ async def test_patients_and_their_csv(tmp_path: Path) -> None:
         assert list(csv.DictReader(io.StringIO(text))) == []  # no trials yet, but a header
         assert text.startswith("trial_id,")
         assert (await s.get("/api/patients/P02/csv")).status == 404
+
+
+@pytest.mark.asyncio
+async def test_links_qr_plan_results_and_questionnaire(tmp_path: Path) -> None:
+    from tests.server.harness import hello, recv_until, state_frame
+
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
+        assert (await s.post("/api/patients", json={"code": "P01"})).status == 201
+        r = await s.post("/api/patients/P01", json={"notes": "left hemiparesis"})
+        assert (await r.json())["notes"] == "left hemiparesis"
+        room = await create_room(
+            s,
+            users=2,
+            countdown_s=0,
+            seconds=2,
+            predictor="cvmp",
+            autostart=True,
+            rest_s=0,
+            patients=["P01", ""],
+            plan=[
+                {"phase": "baseline", "condition": "solo", "trials": 1},
+                {"phase": "training", "condition": "haptic", "trials": 1},
+            ],
+        )
+        rid = room["room"]["id"]
+        links = await (await s.get(f"/api/rooms/{rid}/links")).json()
+        assert [t["token"] for t in links["terminals"]] == room["tokens"]["terminals"]
+        assert links["patients"][1]["url"].endswith(
+            f"/patient?token={room['tokens']['patients'][1]}"
+        )
+        r = await s.get(f"/api/rooms/{rid}/qr/0.svg")
+        assert r.status == 200 and r.content_type == "image/svg+xml"
+        assert (await r.text()).lstrip().startswith(("<?xml", "<svg"))
+        assert (await s.get(f"/api/rooms/{rid}/qr/5.svg")).status == 404
+        conns = [(await hello(srv.ws_base, t))[0] for t in room["tokens"]["terminals"]]
+        for phase_users in (1, 2):  # baseline: solo games of 1; training: the shared game of 2
+            starts = [await recv_until(c, "start") for c in conns]
+            assert [m["users"] for m in starts] == [phase_users, phase_users]
+            k = 0
+            while True:
+                k += 1
+                now = srv.hub.clock.now()
+                for i, c in enumerate(conns):
+                    await c.send(state_frame(k, now, 0.01 * i, 2.0))
+                st = await (await s.get(f"/api/rooms/{rid}")).json()
+                if st["trial"] is None or st["trial"]["number"] != starts[0]["trial"]:
+                    break
+                await asyncio.sleep(0.02)
+        await srv.hub.flush_records()
+        patient = room["tokens"]["patients"][0]
+        viewer = room["tokens"]["viewer"]
+        answers = {
+            "phase": "training",
+            "engagement": 5,
+            "haptic_realism": 4,
+            "cooperation_difficulty": 2,
+            "cooperation_realism": 4,
+        }
+        async with aiohttp.ClientSession(srv.base) as anon:
+            r = await anon.post(
+                "/api/questionnaire", json=answers, headers={"Authorization": f"Bearer {viewer}"}
+            )
+            assert r.status == 401  # a viewer cannot answer for a patient
+            r = await anon.post(
+                "/api/questionnaire",
+                json={**answers, "engagement": 9},
+                headers={"Authorization": f"Bearer {patient}"},
+            )
+            assert r.status == 400 and "1 to 5" in (await r.json())["error"]
+            r = await anon.post(
+                "/api/questionnaire", json=answers, headers={"Authorization": f"Bearer {patient}"}
+            )
+            assert r.status == 201
+        res = await (await s.get(f"/api/rooms/{rid}/results")).json()
+        assert [p["phase"] for p in res["phases"]] == ["baseline", "training"]
+        assert [p["summary"]["complete_trials"] for p in res["phases"]] == [1, 1]
+        assert [p["condition"] for p in res["phases"]] == ["solo", "haptic"]
+        assert res["phases"][1]["questionnaires"][0]["engagement"] == 5
+        b, t = (p["summary"]["score"] for p in res["phases"])
+        assert res["improvement"]["baseline_to_training_score"] == pytest.approx(t - b)
+        hist = await (await s.get("/api/patients/P01/trials")).json()
+        assert [h["phase"] for h in hist["trials"]] == ["baseline", "training"]
+        assert hist["trials"][1]["questionnaire"]["haptic_realism"] == 4
+        assert hist["trials"][0]["metrics"]["user"]["slot"] == 0
+        text = await (await s.get("/api/patients/P01/csv")).text()
+        rows = list(csv.DictReader(io.StringIO(text)))
+        assert [r["q_engagement"] for r in rows] == ["", "5"]
+        st = await (await s.get(f"/api/rooms/{rid}")).json()
+        assert st["phase"] is None  # the plan is complete
+        r = await s.post(f"/api/rooms/{rid}/next", json={})
+        assert r.status == 409 and "plan is complete" in (await r.json())["error"]

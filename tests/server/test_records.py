@@ -17,6 +17,9 @@ from server import records
 from server.records import FrameRow, LogRow, RecordsError, Store, TokenRecord, TrialRecord
 
 
+#: The version a hypothetical next migration would get.
+NEXT = records.SCHEMA_VERSION + 1
+
 def _h(label: str) -> str:
     """A token hash as the server would store it (computed here, not by server.auth)."""
     return hashlib.sha256(label.encode()).hexdigest()
@@ -96,13 +99,14 @@ def test_file_database_is_wal_with_parent_dirs_created(tmp_path: Path) -> None:
         assert conn.execute("PRAGMA synchronous").fetchone()[0] == 1  # NORMAL
 
 
-def test_new_database_is_at_schema_version_1(tmp_path: Path) -> None:
+def test_new_database_is_at_the_latest_schema_version(tmp_path: Path) -> None:
     path = tmp_path / "r.db"
     with Store(path) as s:
-        assert s.schema_version == 1
-    assert records.SCHEMA_VERSION == 1
+        assert s.schema_version == records.SCHEMA_VERSION == len(records.MIGRATIONS)
     raw = sqlite3.connect(path)
-    assert raw.execute("SELECT version FROM schema_version").fetchall() == [(1,)]
+    assert raw.execute("SELECT version FROM schema_version").fetchall() == [
+        (records.SCHEMA_VERSION,)
+    ]
     raw.close()
 
 
@@ -122,9 +126,9 @@ def test_old_database_is_upgraded_in_place(tmp_path: Path, monkeypatch: pytest.M
         ALTER TABLE patients ADD COLUMN site TEXT NOT NULL DEFAULT 'unknown';
         CREATE INDEX patients_site ON patients(site);
     """
-    monkeypatch.setattr(records, "MIGRATIONS", [*records.MIGRATIONS, (2, v2)])
+    monkeypatch.setattr(records, "MIGRATIONS", [*records.MIGRATIONS, (NEXT, v2)])
     with Store(path) as s:
-        assert s.schema_version == 2
+        assert s.schema_version == NEXT
         patient = s.patient("P01")
         assert patient is not None and patient.notes == "left hemiparesis"
     assert "site" in _columns(path, "patients")
@@ -133,7 +137,7 @@ def test_old_database_is_upgraded_in_place(tmp_path: Path, monkeypatch: pytest.M
     raw.close()
     # Reopening does not apply version 2 again (it would fail on the duplicate column).
     with Store(path) as s:
-        assert s.schema_version == 2
+        assert s.schema_version == NEXT
 
 
 def test_migration_splits_statements_by_sqlite_grammar(
@@ -147,7 +151,7 @@ def test_migration_splits_statements_by_sqlite_grammar(
             INSERT INTO audit VALUES ('new;' || NEW.code);
         END;
     """
-    monkeypatch.setattr(records, "MIGRATIONS", [*records.MIGRATIONS, (2, v2)])
+    monkeypatch.setattr(records, "MIGRATIONS", [*records.MIGRATIONS, (NEXT, v2)])
     path = tmp_path / "r.db"
     with Store(path) as s:
         s.add_patient("P07", None, "", 1.0)
@@ -163,12 +167,12 @@ def test_failed_migration_is_rolled_back(tmp_path: Path, monkeypatch: pytest.Mon
     path = tmp_path / "r.db"
     Store(path).close()
     bad = "ALTER TABLE patients ADD COLUMN site TEXT; SELECT * FROM no_such_table;"
-    monkeypatch.setattr(records, "MIGRATIONS", [*records.MIGRATIONS, (2, bad)])
-    with pytest.raises(RecordsError, match=r"schema version 2 failed.*left at version 1"):
+    monkeypatch.setattr(records, "MIGRATIONS", [*records.MIGRATIONS, (NEXT, bad)])
+    with pytest.raises(RecordsError, match=rf"schema version {NEXT} failed.*left at version {NEXT - 1}"):
         Store(path)
     assert "site" not in _columns(path, "patients")
     raw = sqlite3.connect(path)
-    assert raw.execute("SELECT version FROM schema_version").fetchall() == [(1,)]
+    assert raw.execute("SELECT version FROM schema_version").fetchall() == [(NEXT - 1,)]
     raw.close()
 
 
@@ -179,7 +183,7 @@ def test_database_newer_than_the_code_is_refused(tmp_path: Path) -> None:
     raw.execute("UPDATE schema_version SET version = 99")
     raw.commit()
     raw.close()
-    with pytest.raises(RecordsError, match=r"schema version 99.*up to 1; upgrade HaptiNet"):
+    with pytest.raises(RecordsError, match=rf"schema version 99.*up to {records.SCHEMA_VERSION}; upgrade HaptiNet"):
         Store(path)
     raw = sqlite3.connect(path)
     assert raw.execute("SELECT version FROM schema_version").fetchall() == [(99,)]
@@ -569,10 +573,11 @@ def test_patient_csv_one_row_per_trial_sat_in(store: Store) -> None:
     reader = csv.DictReader(io.StringIO(store.patient_csv("P01")))
     assert reader.fieldnames == [
         "trial_id", "room_id", "number", "started_s", "condition", "resistance_n", "predictor",
-        "latency_profile", "users", "seconds", "status", "slot",
+        "latency_profile", "users", "seconds", "status", "slot", "phase",
         "room_score", "room_caught", "room_dropped", "room_tracking_mae_cm",
         "room_resultant_force_n", "user_applied_force_n", "user_normalised_effort",
         "room_zeta", "user_alpha",
+        "q_engagement", "q_haptic_realism", "q_cooperation_difficulty", "q_cooperation_realism",
     ]  # fmt: skip
     rows = list(reader)
     assert [(int(r["trial_id"]), int(r["slot"])) for r in rows] == [(t1.id, 0), (t3.id, 2)]
@@ -587,7 +592,8 @@ def test_patient_csv_one_row_per_trial_sat_in(store: Store) -> None:
     assert first["user_normalised_effort"] == ""
     assert float(first["user_alpha"]) == 2.0 and float(first["room_zeta"]) == 1.5
     assert third["status"] == "running"
-    assert all(third[c] == "" for c in reader.fieldnames[12:])
+    assert third["phase"] == "training"  # the default of trials recorded without a plan
+    assert all(third[c] == "" for c in reader.fieldnames[13:])
 
     p2 = list(csv.DictReader(io.StringIO(store.patient_csv("P02"))))
     assert [(int(r["trial_id"]), r["user_applied_force_n"]) for r in p2] == [
@@ -596,3 +602,36 @@ def test_patient_csv_one_row_per_trial_sat_in(store: Store) -> None:
     ]
     with pytest.raises(RecordsError, match="unknown patient code 'P55'"):
         store.patient_csv("P55")
+
+
+def test_questionnaire_is_stored_with_the_phase_s_last_trial_and_in_the_patient_csv(
+    tmp_path: Path,
+) -> None:
+    with Store(tmp_path / "r.db") as s:
+        s.add_patient("P01", None, "", 1.0)
+        s.add_room("r1", "room", {}, None, 1.0)
+        base = {"condition": "haptic", "resistance_n": 10.0, "predictor": "ilmp",
+                "latency_profile": "0ms", "users": 2, "seconds": 20.0, "trajectory": "multisine",
+                "trajectory_seed": 1}
+        t1 = s.start_trial("r1", 1, started_s=2.0, patients=["P01"], phase="baseline",
+                           **{**base, "condition": "solo"})
+        t2 = s.start_trial("r1", 2, started_s=3.0, patients=[None, "P01"], phase="training",
+                           **base)
+        assert (t1.phase, t2.phase) == ("baseline", "training")
+        got = s.add_questionnaire("r1", "training", 1, {"engagement": 5, "haptic_realism": 4,
+                                                         "cooperation_difficulty": 2,
+                                                         "cooperation_realism": 3}, 4.0)
+        assert got["trial_id"] == t2.id
+        s.add_questionnaire("r1", "baseline", 0, {"engagement": 3, "haptic_realism": 2}, 4.5)
+        with pytest.raises(RecordsError, match="1 to 5"):
+            s.add_questionnaire("r1", "training", 1, {"engagement": 6, "haptic_realism": 4}, 5.0)
+        with pytest.raises(RecordsError, match="haptic_realism"):
+            s.add_questionnaire("r1", "training", 1, {"engagement": 3}, 5.0)
+        stored = s.questionnaires(patient="P01")
+        assert [(q["phase"], q["engagement"], q["cooperation_realism"]) for q in stored] == [
+            ("training", 5, 3), ("baseline", 3, None)]
+        rows = list(csv.DictReader(io.StringIO(s.patient_csv("P01"))))
+        by_phase = {r["phase"]: r for r in rows}
+        assert by_phase["training"]["q_engagement"] == "5"
+        assert by_phase["baseline"]["q_haptic_realism"] == "2"
+        assert by_phase["baseline"]["q_cooperation_realism"] == ""

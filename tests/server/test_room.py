@@ -6,7 +6,8 @@ import orjson
 import pytest
 
 from game import protocol as p
-from server.config import ConfigError, RoomConfig
+from game.conditions import Condition
+from server.config import ConfigError, Phase, RoomConfig
 from server.room import TRANSITIONS, Room, RoomError, RoomState
 
 
@@ -188,7 +189,15 @@ def test_closed_room_refuses_everything() -> None:
         ("predictor", "magic", "predictor"),
         ("seconds", float("nan"), "seconds"),
         ("on_drop", "explode", "on_drop"),
-        ("condition", "solo", "solo condition"),
+        (
+            "plan",
+            [
+                {"phase": "a", "condition": "solo", "trials": 0},
+                {"phase": "b", "condition": "haptic", "trials": 1},
+            ],
+            "plan",
+        ),
+        ("plan", [{"phase": "a", "condition": "telepathic", "trials": 1}], "plan"),
     ],
 )
 def test_room_config_names_the_bad_field(field: str, value: object, needle: str) -> None:
@@ -203,3 +212,55 @@ def test_room_config_round_trips_through_json() -> None:
     assert RoomConfig.from_json(orjson.loads(orjson.dumps(cfg.to_json()))) == cfg
     assert cfg.link_profile(1, 0).delay_ms == 10.0
     assert cfg.patient(1) is None and cfg.patient(0) == "P01"
+
+
+def test_a_session_plan_runs_its_phases_in_order_with_parallel_solo_games() -> None:
+    room = _room(
+        autostart=True,
+        rest_s=0.0,
+        seconds=2.0,
+        users=2,
+        plan=(Phase("baseline", Condition.SOLO, 1), Phase("training", Condition.HAPTIC, 1)),
+    )
+    _join_all(room)
+    phases: list[tuple[str, str, int, int]] = []
+    events: list[str] = []
+    t = 1000.0
+    for k in range(1, 700):
+        t = 1000.0 + k * 0.01
+        room.tick(t)
+        for key, m in _sent(room):
+            if m["type"] == "start" and key == 100:
+                phases.append((room.trial.phase.name, m["condition"], m["users"], m["slot"]))  # type: ignore[union-attr]
+            if m["type"] == "event" and key == 100:
+                events.append(m["kind"])
+        if room.trial is not None:
+            for i in range(2):
+                # Slot 0 sits on the target, slot 1 far away: in solo games they score apart.
+                x = room.trial.referees[0].target.position(t - room.trial.t0_s) if i == 0 else 0.25
+                room.on_state(i, p.State(k, t, x, 0.0, x, 0.0, 1.0, 0), t)
+            relayed = [m for _, m in _sent(room) if m["type"] == "partner"]
+            if room.trial is not None and room.trial.phase.name == "baseline":
+                assert relayed == []  # solo games: no coupling, no relay
+        if room.phase is None:
+            break
+    assert phases == [("baseline", "solo", 1, 0), ("training", "haptic", 2, 0)]
+    assert events.count("phase_end") == 2 and room.phase is None
+    with pytest.raises(RoomError, match="plan is complete"):
+        room.start_trial(t + 1.0)
+    ends = [op.payload for op in room.records if op.kind == "trial_end"]
+    baseline_users = ends[0][3]
+    assert baseline_users[0]["score"] > baseline_users[1]["score"]
+    starts = [op.payload["phase"] for op in room.records if op.kind == "trial_start"]
+    assert starts == ["baseline", "training"]
+
+
+def test_pause_by_the_therapist_repeats_the_trial() -> None:
+    room = _room(plan=(Phase("training", Condition.HAPTIC, 2),))
+    _join_all(room)
+    room.start_trial(1000.0)
+    room.pause(1001.0)
+    assert room.state is RoomState.RESULTS and room.phase_complete == 0
+    assert room.records[-1].payload[1] == "paused"
+    with pytest.raises(RoomError, match="no trial"):
+        room.pause(1002.0)

@@ -170,7 +170,7 @@ async def test_an_exception_in_one_room_closes_that_room_only(tmp_path: Path) ->
         def explode(*_: object) -> None:
             raise ZeroDivisionError("a bug in the referee")
 
-        broken.trial.referee.advance = explode  # type: ignore[union-attr,method-assign]
+        broken.trial.referees[0].advance = explode  # type: ignore[union-attr,method-assign]
         err, code = await _error_and_close(conns["bad"][0])
         assert err["code"] == "room_closed" and "internal error" in str(err["message"])
         assert code == 4001
