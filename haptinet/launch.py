@@ -68,6 +68,20 @@ class ServerProcess:
                 await asyncio.sleep(0.1)
         raise RuntimeError("the server did not start listening in time")
 
+    def wait_ready_sync(self, timeout_s: float = 20.0) -> None:
+        """:meth:`wait_ready` for code that already runs inside an event loop (Playwright's
+        sync API does) or has none."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError("the server process exited at start-up")
+            try:
+                with socket.create_connection(("127.0.0.1", self.port), timeout=0.5):
+                    return
+            except OSError:
+                time.sleep(0.1)
+        raise RuntimeError("the server did not start listening in time")
+
     def cpu_s(self) -> float:
         try:
             with open(f"/proc/{self.proc.pid}/stat") as f:

@@ -9,7 +9,6 @@ With ``CI=true`` a missing browser is a failure, not a skip.
 
 from __future__ import annotations
 
-import asyncio
 import http.cookiejar
 import json
 import os
@@ -42,7 +41,9 @@ def _in_ci() -> bool:
     return os.environ.get("CI", "").lower() in ("1", "true", "yes")
 
 
-@pytest.fixture(scope="session")
+# Module scope, not session: sync Playwright keeps an event loop running in this thread while it
+# is open, and pytest-asyncio tests collected after it would refuse to start their own.
+@pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
     try:
         from playwright.sync_api import sync_playwright
@@ -69,8 +70,9 @@ class Api:
         self.jar = http.cookiejar.CookieJar()
         self.opener = urllib.request.build_opener(urllib.request.HTTPCookieProcessor(self.jar))
 
-    def call(self, method: str, path: str, body: Any = None,
-             headers: dict[str, str] | None = None) -> tuple[int, Any]:
+    def call(
+        self, method: str, path: str, body: Any = None, headers: dict[str, str] | None = None
+    ) -> tuple[int, Any]:
         data = None if body is None else json.dumps(body).encode()
         req = urllib.request.Request(self.base + path, data=data, method=method)
         if data is not None:
@@ -104,7 +106,7 @@ class Api:
 def server(tmp_path: Path) -> Iterator[ServerProcess]:
     srv = ServerProcess(tmp_path / "server")
     try:
-        asyncio.run(srv.wait_ready())
+        srv.wait_ready_sync()
         yield srv
     finally:
         srv.stop()
@@ -122,8 +124,10 @@ def agents(server: ServerProcess, tmp_path: Path) -> Iterator[Callable[..., list
     started: list[subprocess.Popen[bytes]] = []
 
     def start(tokens: list[str], seed: int = 3) -> list[subprocess.Popen[bytes]]:
-        procs = [start_agent(server.ws_base, tok, f"sim:seed={seed},member={i}",
-                             tmp_path / f"agent{i}") for i, tok in enumerate(tokens)]
+        procs = [
+            start_agent(server.ws_base, tok, f"sim:seed={seed},member={i}", tmp_path / f"agent{i}")
+            for i, tok in enumerate(tokens)
+        ]
         started.extend(procs)
         return procs
 
@@ -143,8 +147,10 @@ def page(browser: Any) -> Iterator[Any]:
     context = browser.new_context(viewport={"width": 1280, "height": 860}, accept_downloads=True)
     pg = context.new_page()
     errors: list[str] = []
-    pg.on("console", lambda m: errors.append(f"console.{m.type}: {m.text}")
-          if m.type == "error" else None)
+    pg.on(
+        "console",
+        lambda m: errors.append(f"console.{m.type}: {m.text}") if m.type == "error" else None,
+    )
     pg.on("pageerror", lambda e: errors.append(f"pageerror: {e}"))
     allowed: list[str] = []
     #: A test that provokes a refusal on purpose (a wrong password → 401) lists the console
