@@ -76,7 +76,7 @@ function renderOverlay(lab) {
       ? `Score ${scores.map((x) => Number(x).toFixed(0)).join(" · ")}`
       : "";
     $("caught").textContent =
-      lab.caught != null ? `${lab.caught} caught, ${lab.dropped} dropped` : "";
+      lab.caught != null ? `${lab.caught} of ${lab.dropped} items caught` : "";
   } else {
     $("trial").textContent = "Between trials";
     $("score").textContent = "";
