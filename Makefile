@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.haptinet-installed
 
-.PHONY: setup demo test lint typecheck unit bench model clean
+.PHONY: setup demo test lint typecheck unit bench model screenshots clean
 
 # torch is pinned first and explicitly: a bare `torch` requirement on an empty venv
 # would pull a multi-GB CUDA build; 2.13.0 is the CPU wheel on this machine's disk.
@@ -31,6 +31,10 @@ unit: setup
 	$(BIN)/pytest
 
 test: lint typecheck unit
+
+# The README's pictures (docs/*.png), taken by the browser tests during live trials.
+screenshots: setup
+	HAPTINET_DOC_SCREENSHOTS=1 $(BIN)/pytest tests/web -q
 
 bench: setup
 	$(BIN)/haptinet bench speed

@@ -126,8 +126,14 @@ async def logout(request: web.Request) -> web.Response:
 
 
 async def me(request: web.Request) -> web.Response:
-    who = await therapist(request)
-    return _json({"username": who.username})
+    """Who is logged in: ``{"username": null}`` without a valid session. It reveals nothing, and
+    answering 200 lets a page ask on load without the browser logging a failed request."""
+    token = request.cookies.get(SESSION_COOKIE)
+    who = None
+    if token:
+        hub = request.app[HUB]
+        who = await hub.db(hub.store.session, auth.token_hash(token), time.time())
+    return _json({"username": who.username if who else None})
 
 
 # -- rooms ---------------------------------------------------------------------------------------

@@ -14,8 +14,8 @@ from server.app import DEFAULT_HOST
 from tests.server.harness import PASSWORD, USER, create_room, running_server, therapist_session
 
 #: Every endpoint, with a path that would exist. {room} and {trial} are filled in per test.
+#: (GET /api/me answers everyone — {"username": null} without a session — and is tested below.)
 ENDPOINTS = [
-    ("GET", "/api/me"),
     ("GET", "/api/status"),
     ("GET", "/api/rooms"),
     ("POST", "/api/rooms"),
@@ -91,14 +91,14 @@ async def test_login_logout_and_wrong_password(tmp_path: Path) -> None:
                 r = await s.post("/api/login", json={"username": user, "password": pw})
                 assert r.status == 401
                 assert (await r.json())["error"] == "wrong username or password"
-            assert (await s.get("/api/me")).status == 401
+            assert (await (await s.get("/api/me")).json()) == {"username": None}
             r = await s.post("/api/login", json={"username": USER, "password": PASSWORD})
             assert r.status == 200
             cookie = r.cookies["haptinet_session"]
             assert cookie["httponly"] and cookie["samesite"] == "Strict"
             assert (await (await s.get("/api/me")).json()) == {"username": USER}
             assert (await s.post("/api/logout", json={})).status == 200
-            assert (await s.get("/api/me")).status == 401
+            assert (await (await s.get("/api/me")).json()) == {"username": None}
 
 
 @pytest.mark.asyncio

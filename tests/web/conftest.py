@@ -162,13 +162,21 @@ def page(browser: Any) -> Iterator[Any]:
     assert not unexpected, unexpected
 
 
+DOCS = Path(__file__).resolve().parents[2] / "docs"
+
+
 @pytest.fixture
-def shot() -> Callable[[Any, str], Path]:
+def shot() -> Callable[..., Path]:
+    """``shot(page, name, docs=None)``: a screenshot under artifacts/screenshots/. With
+    ``docs="dashboard.png"`` and ``HAPTINET_DOC_SCREENSHOTS=1`` (``make screenshots``) it also
+    refreshes the README's picture; a normal test run never touches tracked files."""
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
 
-    def save(pg: Any, name: str) -> Path:
+    def save(pg: Any, name: str, docs: str | None = None, full_page: bool = True) -> Path:
         path = SCREENSHOTS / f"{name}.png"
-        pg.screenshot(path=str(path), full_page=True)
+        pg.screenshot(path=str(path), full_page=full_page)
+        if docs and os.environ.get("HAPTINET_DOC_SCREENSHOTS") == "1":
+            pg.screenshot(path=str(DOCS / docs), full_page=False)
         return path
 
     return save

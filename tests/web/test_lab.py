@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -55,9 +54,7 @@ def test_lab_view_draws_a_running_trial(
         assert page.evaluate("window.labPosition('/haptinet/target')")[3] is True
     else:  # pragma: no cover - depends on the browser build
         pytest.fail("no WebGL in this Chromium: the page degrades, but the 3D view is untested")
-    path = shot(page, "lab")
-    DOCS_SHOT.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(path, DOCS_SHOT)
+    shot(page, "lab", docs="lab.png", full_page=False)
 
 
 def test_lab_view_with_a_bad_token_says_so(page: Any, server: Any) -> None:

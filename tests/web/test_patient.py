@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import itertools
 import re
-import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -123,8 +122,7 @@ def test_game_runs_with_countdown_score_and_moving_canvas(
     assert n1 - n0 >= 10, f"only {n1 - n0} draws in 0.5 s"
     assert re.match(r"Trial 1( of 1)?$", page.locator("#trial").inner_text().strip())
     assert not contrast_failures(page)
-    path = shot(page, "patient-running")
-    shutil.copyfile(path, DOCS / "patient.png")
+    shot(page, "patient-running", docs="patient.png", full_page=False)
     # The clock probe ran (ping every 2 s → pong): an RTT was measured.
     assert page.evaluate("() => window.haptinet.socket.rttMs") is not None
     # The partner's agent goes away mid-trial: a calm line says so.

@@ -1,0 +1,476 @@
+// The room page: status and lobby (polled ~2 Hz), controls, join links and QR codes, the live
+// view from /ws/view, and the results with their plots.
+
+import { api, urls, ApiError } from "./api.js";
+import { groupedBars, PALETTE, RESULTANT_COLOR } from "./charts.js";
+import { $, h, fmt, showError, announce, decodeFlags } from "./dash_util.js";
+import { loadRenderer } from "./dash_live.js";
+
+const POLL_MS = 500;
+export const READ_ONLY_START = "Viewers are read-only: log in as a therapist to start trials.";
+
+export class RoomPage {
+  constructor(id, { readOnly = false, token = null, onGone = () => {} } = {}) {
+    this.id = id; this.readOnly = readOnly; this.token = token; this.onGone = onGone;
+    this.status = null; this.frame = null; this.alive = true; this.closed = false;
+    this.resultsKey = null; this.viewerToken = readOnly ? token : null;
+    this.handlers = [];
+    this.closeArmed = 0;
+  }
+
+  start() {
+    $("#room-h").textContent = `Room ${this.id}`;
+    document.title = `HaptiNet — room ${this.id}`;
+    $("#results").replaceChildren(h("p.muted", {}, "No finished trials yet."));
+    $("#links").replaceChildren(h("p.muted", {}, "Loading links…"));
+    $("#lobby-table tbody").replaceChildren();
+    $("#live-status").textContent = "Not connected.";
+    showError($("#room-error"), null);
+    this.bind("#btn-start", () => this.action("start"));
+    this.bind("#btn-pause", () => this.action("pause"));
+    this.bind("#btn-next", () => this.action("next"));
+    this.bind("#btn-close", () => this.closeRoom());
+    $("#btn-close").textContent = "Close room";
+    if (!this.readOnly) this.loadLinks();
+    this.poll();
+  }
+
+  bind(sel, fn) {
+    const el = $(sel);
+    el.addEventListener("click", fn);
+    this.handlers.push([el, fn]);
+  }
+
+  destroy() {
+    this.alive = false;
+    clearTimeout(this.pollTimer);
+    clearTimeout(this.resultsTimer);
+    for (const [el, fn] of this.handlers) el.removeEventListener("click", fn);
+    this.stopLive();
+  }
+
+  // -- status and lobby --------------------------------------------------------------------------
+
+  async poll() {
+    if (!this.alive) return;
+    // One poll chain only: an action's immediate re-poll supersedes the one in flight.
+    const gen = (this.pollGen = (this.pollGen || 0) + 1);
+    try {
+      const st = await api.room(this.id);
+      if (!this.alive || gen !== this.pollGen) return;
+      this.status = st;
+      this.render();
+      if (!this.live && (this.viewerToken || this.readOnly)) this.startLive();
+      const key = `${st.trials_done}:${st.state}`;
+      if (!this.readOnly && key !== this.resultsKey && st.state !== "running") {
+        this.resultsKey = key;
+        this.loadResults();
+        // The records are written by the server's DB thread: look again once they have landed.
+        clearTimeout(this.resultsTimer);
+        this.resultsTimer = setTimeout(() => { if (this.alive) this.loadResults(); }, 1200);
+      }
+    } catch (e) {
+      if (!this.alive || gen !== this.pollGen) return;
+      if (e instanceof ApiError && e.status === 404) { this.roomClosed(); return; }
+      if (e instanceof ApiError && e.status === 401 && this.readOnly) {
+        this.setState("closed");
+        showError($("#room-error"), "This link has expired or its room was closed.");
+        return;
+      }
+      showError($("#room-error"), e);
+    }
+    this.pollTimer = setTimeout(() => this.poll(), POLL_MS);
+  }
+
+  roomClosed() {
+    this.closed = true;
+    this.setState("closed");
+    $("#room-phase").textContent = "–";
+    $("#room-trial").textContent = "–";
+    $("#room-clock").textContent = "–";
+    $("#lobby-table tbody").replaceChildren(h("tr", {}, h("td", { colspan: 7 }, "The room is closed: no terminals.")));
+    for (const id of ["#btn-start", "#btn-pause", "#btn-next", "#btn-close"]) $(id).disabled = true;
+    this.stopLive();
+    $("#live-status").textContent = "The room is closed.";
+    if (!this.readOnly) {
+      $("#links").replaceChildren(h("p.muted", {}, "The room is closed: its links no longer work."));
+      this.loadResults();
+    }
+  }
+
+  setState(stateName) {
+    const badge = $("#room-state");
+    badge.textContent = stateName;
+    badge.className = `state-badge state-${stateName}`;
+  }
+
+  render() {
+    const st = this.status;
+    const f = this.frame || {};
+    for (const id of ["#btn-start", "#btn-pause", "#btn-next", "#btn-close"]) $(id).disabled = false;
+    $("#room-h").textContent = st.name ? `Room: ${st.name}` : `Room ${st.id}`;
+    this.setState(st.state);
+    const cfg = st.config || {};
+    // Phase: from the status if the server reports it, else from the latest view frame.
+    const phase = st.phase ?? f.phase;
+    const pIdx = st.phase_index ?? f.phase_index;
+    const plan = Array.isArray(st.plan) && st.plan.length ? st.plan : (Array.isArray(cfg.plan) ? cfg.plan : null);
+    const nPh = plan ? plan.length : (f.phases ?? null);
+    $("#room-phase").textContent = phase
+      ? `${phase}${typeof pIdx === "number" && nPh ? ` (phase ${pIdx + 1} of ${nPh})` : ""}`
+      : (plan ? "–" : "training");
+    const total = plan ? plan.reduce((a, p) => a + (p.trials || 0), 0) : cfg.trials;
+    const tr = st.trial;
+    $("#room-trial").textContent = tr
+      ? `${tr.number}${total ? ` of ${total}` : ""} · score ${fmt(tr.score, 0, "%")}`
+      : `${st.trials_done} done${total ? ` of ${total}` : ""}`;
+    if (tr && typeof tr.game_t_s === "number") {
+      $("#room-clock").textContent = tr.game_t_s < 0
+        ? `countdown ${(-tr.game_t_s).toFixed(1)} s`
+        : `${tr.game_t_s.toFixed(1)} of ${fmt(cfg.seconds, 0, "s")}`;
+    } else {
+      $("#room-clock").textContent = st.autostart ? "autostart on" : "waiting for Start";
+    }
+    $("#room-settings").textContent = [
+      `${cfg.users} ${cfg.users === 1 ? "user" : "users"}`, cfg.condition, `R ${fmt(cfg.resistance_n, 0, "N")}`,
+      (cfg.predictor || "").toUpperCase(), `latency ${cfg.latency}`, `${fmt(cfg.seconds, 0, "s")} trials`,
+      plan && plan.length > 1 ? `plan: ${plan.map((p) => `${p.phase} (${p.condition}) ${p.trials}`).join(" → ")}` : null,
+      st.autostart ? "autostart" : null,
+    ].filter(Boolean).join(" · ");
+    const last = st.last_result;
+    $("#room-last").textContent = last
+      ? `trial ${last.trial} ${last.status}: score ${fmt(last.room?.score, 0, "%")}, MAE ${fmt(last.room?.tracking_mae_cm, 2, "cm")}`
+      : "–";
+    this.renderLobby();
+  }
+
+  renderLobby() {
+    const st = this.status;
+    const frameTerms = (this.frame && this.frame.terminals) || [];
+    const patients = (st.config && st.config.patients) || [];
+    const rows = st.terminals.map((t) => {
+      const rep = t.report || {};
+      const ft = frameTerms.find((x) => x.slot === t.slot);
+      const bits = ft && typeof ft.flags === "number" ? ft.flags : rep.flags;
+      const flags = decodeFlags(bits);
+      const delay = typeof rep.link_delay_ms === "number" && rep.link_delay_ms >= 0 ? rep.link_delay_ms : null;
+      return h("tr", { dataset: { slot: t.slot, connected: t.connected ? "yes" : "no" } },
+        h("th", { scope: "row" }, `Terminal ${t.slot + 1}`),
+        h("td", {}, patients[t.slot] || "–"),
+        h("td", {}, t.connected
+          ? h("span.ok-text.connected", {}, "✓ connected")
+          : h("span.bad-text.disconnected", {}, t.dropped_s_ago != null ? `✗ dropped ${t.dropped_s_ago.toFixed(0)} s ago` : "✗ not connected")),
+        h("td.num", {}, fmt(delay, 1, "ms")),
+        h("td.num", {}, fmt(rep.loop_p99_ms, 2, "ms")),
+        h("td.flags", {}, flags.length ? flags.map((fl) => h(`span.flag${fl.severe ? ".severe" : ""}`, {}, fl.name)) : h("span.muted", {}, "none")),
+        h("td.small", {}, t.device || "–"));
+    });
+    $("#lobby-table tbody").replaceChildren(...rows);
+  }
+
+  // -- actions -----------------------------------------------------------------------------------
+
+  async action(name) {
+    const err = $("#room-error");
+    showError(err, null);
+    if (this.readOnly) {
+      const what = { start: "start trials", pause: "pause trials", next: "start the next trial", close: "close the room" }[name] || name;
+      const msg = name === "start" ? READ_ONLY_START : `Viewers are read-only: log in as a therapist to ${what}.`;
+      showError(err, msg);
+      announce(msg, "error");
+      return;
+    }
+    try {
+      const res = await api.action(this.id, name);
+      announce(name === "start" || name === "next"
+        ? `Trial ${res.trial ?? ""} starting.` : name === "pause" ? "Trial paused." : `${name} done.`, "ok");
+    } catch (e) {
+      showError(err, e.message);
+    }
+    clearTimeout(this.pollTimer);
+    this.poll();
+  }
+
+  async closeRoom() {
+    if (this.readOnly) return this.action("close");
+    const btn = $("#btn-close");
+    if (Date.now() - this.closeArmed > 5000) {
+      this.closeArmed = Date.now();
+      btn.textContent = "Confirm close";
+      announce("Press “Confirm close” to close the room: its links stop working.", "info");
+      setTimeout(() => { if (this.alive && Date.now() - this.closeArmed >= 5000) btn.textContent = "Close room"; }, 5100);
+      return;
+    }
+    this.closeArmed = 0;
+    btn.textContent = "Close room";
+    try {
+      await api.action(this.id, "close");
+      announce("Room closed.", "ok");
+    } catch (e) { showError($("#room-error"), e.message); }
+    clearTimeout(this.pollTimer);
+    this.poll();
+  }
+
+  async stop() {
+    if (this.readOnly) { announce("Viewers are read-only: log in as a therapist to stop the room.", "error"); return; }
+    if (this.closed) { announce("The room is closed: nothing to stop.", "info"); return; }
+    try {
+      await api.action(this.id, "stop");
+      announce("STOP sent: motors off.", "ok");
+    } catch (e) {
+      announce(`STOP failed: ${e.message}`, "error");
+      showError($("#room-error"), `STOP failed: ${e.message}`);
+    }
+    clearTimeout(this.pollTimer);
+    this.poll();
+  }
+
+  // -- links -------------------------------------------------------------------------------------
+
+  async loadLinks() {
+    const box = $("#links");
+    let links = null;
+    let qr = true;
+    try {
+      links = await api.links(this.id);
+    } catch (e) {
+      // Servers without GET …/links: the tokens this tab received when it created the room.
+      const saved = JSON.parse(sessionStorage.getItem(`haptinet.created.${this.id}`) || "null");
+      if (!saved) {
+        box.replaceChildren(h("p.error", {}, `The join links cannot be shown: ${e.message}`));
+        return;
+      }
+      qr = false;
+      const t = saved.tokens;
+      links = {
+        terminals: t.terminals.map((tok, slot) => ({ slot, token: tok, command: saved.links.agents[slot] })),
+        patients: t.patients.map((tok, slot) => ({ slot, token: tok, url: `${location.origin}/patient?token=${encodeURIComponent(tok)}` })),
+        viewer: { token: t.viewer, url: `${location.origin}/?token=${encodeURIComponent(t.viewer)}` },
+        lab_url: null,
+      };
+    }
+    if (!this.alive) return;
+    this.viewerToken = links.viewer && links.viewer.token;
+    if (!this.live) this.startLive();
+    const boxes = links.terminals.map((t) => {
+      const p = (links.patients || []).find((x) => x.slot === t.slot);
+      return h("div.link-box", { dataset: { slot: t.slot } },
+        h("h3", {}, `Terminal ${t.slot + 1}`),
+        h("p", {}, h("strong", {}, "Device agent command")),
+        h("code.cmd.terminal-command", { dataset: { slot: t.slot } }, t.command),
+        h("p.small", {}, "Token: ", h("code.terminal-token", { dataset: { slot: t.slot } }, t.token)),
+        h("button.secondary.small", { type: "button", onclick: () => copy(t.command, `Command for terminal ${t.slot + 1} copied.`) }, "Copy command"),
+        p ? [
+          h("p", {}, h("strong", {}, "Patient screen")),
+          h("p", {}, h("a.patient-link", { href: p.url, target: "_blank", rel: "noopener", dataset: { slot: p.slot } }, `Open patient view ${p.slot + 1}`)),
+          h("p.small", {}, "Token: ", h("code.patient-token", {}, p.token)),
+          qr ? h("img.qr", { src: urls.qr(this.id, p.slot), alt: `QR code of the patient link for terminal ${p.slot + 1}`, width: 160, height: 160 }) : null,
+        ] : null);
+    });
+    const v = links.viewer;
+    box.replaceChildren(...[
+      h("div.links-grid", {}, boxes),
+      v ? h("p", {}, h("strong", {}, "Read-only viewer: "), h("a.viewer-link", { href: v.url, target: "_blank", rel: "noopener" }, "viewer link"),
+        " · token ", h("code.viewer-token", {}, v.token)) : null,
+      links.lab_url ? h("p", {}, h("a", { href: links.lab_url, target: "_blank", rel: "noopener" }, "3D lab view")) : null,
+      qr ? null : h("p.muted.small", {}, "QR codes need a newer server (GET /api/rooms/{id}/links)."),
+    ].filter(Boolean));
+  }
+
+  // -- live view ---------------------------------------------------------------------------------
+
+  async startLive() {
+    const token = this.viewerToken;
+    if (!token || this.live || this.closed) return;
+    this.live = "starting";
+    const { GameCanvas, ViewSocket, shared } = await loadRenderer();
+    if (!this.alive) return;
+    const canvas = $("#live-canvas");
+    this.canvas = new GameCanvas(canvas, { ownSlot: null });
+    this.canvas.start();
+    this.rendererName = shared ? "shared renderer" : "fallback renderer";
+    $("#live-status").textContent = `Connecting (${this.rendererName})…`;
+    let frames = 0;
+    this.socket = new ViewSocket(urls.viewSocket(), token, {
+      onFrame: (fr) => {
+        this.frame = fr;
+        this.canvas.push(fr);
+        if (++frames === 1 || frames % 30 === 0) {
+          $("#live-status").textContent = `Live · ${fr.state}${fr.trial ? ` · trial ${fr.trial}` : ""} · ${this.rendererName}`;
+        }
+      },
+      onEvent: () => {},
+      onError: (e) => { $("#live-status").textContent = `Live view: ${e.message || e}`; },
+    });
+    this.live = "on";
+  }
+
+  stopLive() {
+    try { this.socket && this.socket.close(); } catch { /* closed */ }
+    try { if (this.canvas) (this.canvas.destroy ? this.canvas.destroy() : this.canvas.stop()); } catch { /* stopped */ }
+    this.socket = null; this.canvas = null; this.live = null;
+  }
+
+  // -- results -----------------------------------------------------------------------------------
+
+  async loadResults() {
+    const box = $("#results");
+    let res;
+    try {
+      res = await api.results(this.id);
+    } catch (e) {
+      if (!(e instanceof ApiError) || ![404, 405].includes(e.status)) {
+        box.replaceChildren(h("p.error", {}, e.message));
+        return;
+      }
+      try { res = await this.resultsFromTrials(); } catch (e2) {
+        box.replaceChildren(h("p.error", {}, e2.message));
+        return;
+      }
+    }
+    if (!this.alive) return;
+    renderResults(box, res, this.status && this.status.config);
+  }
+
+  /** Older servers: one "training" phase from …/trials and each /api/trials/{id}. */
+  async resultsFromTrials() {
+    const { trials } = await api.roomTrials(this.id);
+    const done = trials.filter((t) => t.status !== "running");
+    await Promise.all(done.map(async (t) => { t.metrics = (await api.trial(t.id)).metrics; }));
+    const byPhase = new Map();
+    for (const t of done) {
+      const ph = t.phase || "training";
+      if (!byPhase.has(ph)) byPhase.set(ph, { phase: ph, condition: t.condition, trials: [] });
+      byPhase.get(ph).trials.push(t);
+    }
+    const phases = [...byPhase.values()].map((p) => ({ ...p, summary: summarise(p.trials) }));
+    return { phases, improvement: {} };
+  }
+}
+
+function summarise(trials) {
+  const mean = (xs) => { const v = xs.filter((x) => Number.isFinite(x)); return v.length ? v.reduce((a, b) => a + b, 0) / v.length : null; };
+  const users = [];
+  const n = Math.max(0, ...trials.map((t) => (t.metrics?.users || []).length));
+  for (let s = 0; s < n; s++) {
+    users.push({
+      slot: s,
+      score: mean(trials.map((t) => t.metrics?.users?.[s]?.score ?? t.metrics?.room?.score)),
+      applied_force_n: mean(trials.map((t) => t.metrics?.users?.[s]?.applied_force_n)),
+    });
+  }
+  return {
+    score: mean(trials.map((t) => t.metrics?.room?.score)),
+    tracking_mae_cm: mean(trials.map((t) => t.metrics?.room?.tracking_mae_cm)),
+    users,
+  };
+}
+
+async function copy(text, msg) {
+  try { await navigator.clipboard.writeText(text); announce(msg, "ok"); } catch { announce("Copy is not available here: select the text instead.", "info"); }
+}
+
+function userLabel(slot, patients) {
+  const p = patients && patients[slot];
+  return p ? `User ${slot + 1} (${p})` : `User ${slot + 1}`;
+}
+
+function renderResults(box, res, cfg) {
+  const phases = (res.phases || []).filter((p) => (p.trials || []).length);
+  if (!phases.length) { box.replaceChildren(h("p.muted", {}, "No finished trials yet.")); return; }
+  const patients = (cfg && cfg.patients) || [];
+  const nodes = [];
+  const imp = res.improvement || {};
+  if (imp.baseline_to_training_score != null || imp.baseline_to_post_score != null) {
+    nodes.push(h("p.improvement", {},
+      h("strong", {}, "Improvement: "),
+      `baseline → training ${signed(imp.baseline_to_training_score)} points`,
+      imp.baseline_to_post_score != null ? `, baseline → post-test ${signed(imp.baseline_to_post_score)} points` : ""));
+  }
+  // Fig. 5E: score per phase and user.
+  const nUsers = Math.max(1, ...phases.map((p) => (p.summary?.users || []).length));
+  const series = Array.from({ length: nUsers }, (_, s) => userLabel(s, patients));
+  const fig5 = groupedBars({
+    title: "Score per phase and user", yLabel: "score (%)", series,
+    groups: phases.map((p) => ({
+      label: p.phase,
+      values: series.map((_, s) => {
+        const u = (p.summary?.users || []).find((x) => x.slot === s) || (p.summary?.users || [])[s];
+        return u?.score ?? p.summary?.score ?? null;
+      }),
+    })),
+    digits: 0, yMax: 100,
+    note: imp.baseline_to_training_score != null ? `baseline → training: ${signed(imp.baseline_to_training_score)} points` : "",
+  });
+  fig5.id = "chart-phases";
+  // Fig. 1D: applied force per user and the resultant vs R, for the latest finished trial.
+  const all = phases.flatMap((p) => p.trials.map((t) => ({ ...t, phase: t.phase || p.phase })));
+  const latest = all.filter((t) => Number.isFinite(t.metrics?.room?.resultant_force_n)).slice(-1)[0];
+  const charts = h("div.charts", {}, fig5);
+  if (latest) charts.append(forceChart(latest, patients));
+  nodes.push(h("h3", {}, "Per phase"), phaseTable(phases, series), charts);
+  nodes.push(h("h3", {}, "Per trial"), trialTable(all, patients, charts));
+  box.replaceChildren(...nodes);
+}
+
+function forceChart(t, patients) {
+  const users = t.metrics.users || [];
+  const R = t.resistance_n;
+  const groups = users.map((u, i) => ({ label: userLabel(u.slot ?? i, patients), values: [u.applied_force_n] }));
+  groups.push({ label: "Resultant", values: [t.metrics.room.resultant_force_n] });
+  const svg = groupedBars({
+    title: `Forces, trial ${t.number} (${t.condition})`, yLabel: "mean |force| (N)", series: ["mean |F|"],
+    groups, colors: [PALETTE[0]], ref: Number.isFinite(R) ? { value: R, label: "R" } : null, digits: 1,
+    note: "Each user's applied force and the resultant |ΣF| vs the resistance R",
+  });
+  // Colour the resultant bar apart from the users'.
+  const bars = svg.querySelectorAll("rect.bar");
+  if (bars.length) bars[bars.length - 1].setAttribute("fill", RESULTANT_COLOR);
+  svg.id = "chart-forces";
+  return svg;
+}
+
+function signed(v) {
+  return typeof v === "number" && Number.isFinite(v) ? `${v >= 0 ? "+" : ""}${v.toFixed(1)}` : "–";
+}
+
+function phaseTable(phases, series) {
+  return h("div.table-wrap", {}, h("table#phase-table", {},
+    h("caption.sr-only", {}, "Summary per phase"),
+    h("thead", {}, h("tr", {}, ["Phase", "Condition", "Trials", "Score", "Tracking MAE", ...series.map((s) => `${s} score / force`)]
+      .map((c) => h("th", { scope: "col" }, c)))),
+    h("tbody", {}, phases.map((p) => h("tr", {},
+      h("th", { scope: "row" }, p.phase), h("td", {}, p.condition || "–"), h("td.num", {}, p.summary?.complete_trials != null && p.summary.complete_trials !== p.trials.length
+        ? `${p.summary.complete_trials} complete of ${p.trials.length}` : p.trials.length),
+      h("td.num", {}, fmt(p.summary?.score, 1, "%")), h("td.num", {}, fmt(p.summary?.tracking_mae_cm, 2, "cm")),
+      series.map((_, s) => {
+        const u = (p.summary?.users || []).find((x) => x.slot === s) || {};
+        return h("td.num", {}, `${fmt(u.score, 0, "%")} / ${fmt(u.applied_force_n, 2, "N")}`);
+      }))))));
+}
+
+function trialTable(trials, patients, charts) {
+  const nUsers = Math.max(0, ...trials.map((t) => (t.metrics?.users || []).length));
+  const userCols = Array.from({ length: nUsers }, (_, s) => `F ${userLabel(s, patients)}`);
+  return h("div.table-wrap", {}, h("table#trial-table", {},
+    h("caption.sr-only", {}, "Trials of this room"),
+    h("thead", {}, h("tr", {}, ["Trial", "Phase", "Condition", "Status", "Score", "Tracking MAE", ...userCols, "Resultant |ΣF|", "R", "Data"]
+      .map((c) => h("th", { scope: "col" }, c)))),
+    h("tbody", {}, trials.map((t) => {
+      const m = t.metrics || {};
+      return h("tr", { dataset: { trialId: t.id } },
+        h("th", { scope: "row" }, t.number),
+        h("td", {}, t.phase || "–"), h("td", {}, t.condition), h("td", {}, t.status),
+        h("td.num", {}, fmt(m.room?.score, 0, "%")), h("td.num", {}, fmt(m.room?.tracking_mae_cm, 2, "cm")),
+        Array.from({ length: nUsers }, (_, s) => h("td.num", {}, fmt(m.users?.[s]?.applied_force_n, 2, "N"))),
+        h("td.num", {}, fmt(m.room?.resultant_force_n, 2, "N")), h("td.num", {}, fmt(t.resistance_n, 0, "N")),
+        h("td", {},
+          h("a.csv-link", { href: urls.trialCsv(t.id), download: `haptinet-trial-${t.id}.csv` }, `CSV trial ${t.number}`),
+          " ",
+          Number.isFinite(m.room?.resultant_force_n) ? h("button.secondary.small", { type: "button", onclick: () => {
+            const old = charts.querySelector("#chart-forces");
+            const svg = forceChart(t, patients);
+            if (old) old.replaceWith(svg); else charts.append(svg);
+          } }, `Forces ${t.number}`) : null));
+    }))));
+}
