@@ -1186,8 +1186,13 @@ class Store:
                 + ", created_s) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (room_id, trial_id, phase_t, slot_i, patient_id, *values, _real(now_s, "now_s")),
             )
-        return {"room_id": room_id, "trial_id": trial_id, "phase": phase_t, "slot": slot_i,
-                **dict(zip(QUESTIONNAIRE_ITEMS, values, strict=True))}
+        return {
+            "room_id": room_id,
+            "trial_id": trial_id,
+            "phase": phase_t,
+            "slot": slot_i,
+            **dict(zip(QUESTIONNAIRE_ITEMS, values, strict=True)),
+        }
 
     def questionnaires(
         self, room_id: str | None = None, patient: str | None = None
@@ -1209,8 +1214,15 @@ class Store:
                 " ORDER BY q.created_s, q.id",
                 params,
             ).fetchall()
-        keys = ("room_id", "trial_id", "phase", "slot", "patient", *QUESTIONNAIRE_ITEMS,
-                "created_s")
+        keys = (
+            "room_id",
+            "trial_id",
+            "phase",
+            "slot",
+            "patient",
+            *QUESTIONNAIRE_ITEMS,
+            "created_s",
+        )
         return [dict(zip(keys, row, strict=True)) for row in rows]
 
     # --- trial helpers --------------------------------------------------------------------------

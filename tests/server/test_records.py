@@ -16,9 +16,9 @@ import pytest
 from server import records
 from server.records import FrameRow, LogRow, RecordsError, Store, TokenRecord, TrialRecord
 
-
 #: The version a hypothetical next migration would get.
 NEXT = records.SCHEMA_VERSION + 1
+
 
 def _h(label: str) -> str:
     """A token hash as the server would store it (computed here, not by server.auth)."""
@@ -168,7 +168,9 @@ def test_failed_migration_is_rolled_back(tmp_path: Path, monkeypatch: pytest.Mon
     Store(path).close()
     bad = "ALTER TABLE patients ADD COLUMN site TEXT; SELECT * FROM no_such_table;"
     monkeypatch.setattr(records, "MIGRATIONS", [*records.MIGRATIONS, (NEXT, bad)])
-    with pytest.raises(RecordsError, match=rf"schema version {NEXT} failed.*left at version {NEXT - 1}"):
+    with pytest.raises(
+        RecordsError, match=rf"schema version {NEXT} failed.*left at version {NEXT - 1}"
+    ):
         Store(path)
     assert "site" not in _columns(path, "patients")
     raw = sqlite3.connect(path)
@@ -183,7 +185,9 @@ def test_database_newer_than_the_code_is_refused(tmp_path: Path) -> None:
     raw.execute("UPDATE schema_version SET version = 99")
     raw.commit()
     raw.close()
-    with pytest.raises(RecordsError, match=rf"schema version 99.*up to {records.SCHEMA_VERSION}; upgrade HaptiNet"):
+    with pytest.raises(
+        RecordsError, match=rf"schema version 99.*up to {records.SCHEMA_VERSION}; upgrade HaptiNet"
+    ):
         Store(path)
     raw = sqlite3.connect(path)
     assert raw.execute("SELECT version FROM schema_version").fetchall() == [(99,)]
@@ -610,17 +614,38 @@ def test_questionnaire_is_stored_with_the_phase_s_last_trial_and_in_the_patient_
     with Store(tmp_path / "r.db") as s:
         s.add_patient("P01", None, "", 1.0)
         s.add_room("r1", "room", {}, None, 1.0)
-        base = {"condition": "haptic", "resistance_n": 10.0, "predictor": "ilmp",
-                "latency_profile": "0ms", "users": 2, "seconds": 20.0, "trajectory": "multisine",
-                "trajectory_seed": 1}
-        t1 = s.start_trial("r1", 1, started_s=2.0, patients=["P01"], phase="baseline",
-                           **{**base, "condition": "solo"})
-        t2 = s.start_trial("r1", 2, started_s=3.0, patients=[None, "P01"], phase="training",
-                           **base)
+        base = {
+            "condition": "haptic",
+            "resistance_n": 10.0,
+            "predictor": "ilmp",
+            "latency_profile": "0ms",
+            "users": 2,
+            "seconds": 20.0,
+            "trajectory": "multisine",
+            "trajectory_seed": 1,
+        }
+        t1 = s.start_trial(
+            "r1",
+            1,
+            started_s=2.0,
+            patients=["P01"],
+            phase="baseline",
+            **{**base, "condition": "solo"},
+        )
+        t2 = s.start_trial("r1", 2, started_s=3.0, patients=[None, "P01"], phase="training", **base)
         assert (t1.phase, t2.phase) == ("baseline", "training")
-        got = s.add_questionnaire("r1", "training", 1, {"engagement": 5, "haptic_realism": 4,
-                                                         "cooperation_difficulty": 2,
-                                                         "cooperation_realism": 3}, 4.0)
+        got = s.add_questionnaire(
+            "r1",
+            "training",
+            1,
+            {
+                "engagement": 5,
+                "haptic_realism": 4,
+                "cooperation_difficulty": 2,
+                "cooperation_realism": 3,
+            },
+            4.0,
+        )
         assert got["trial_id"] == t2.id
         s.add_questionnaire("r1", "baseline", 0, {"engagement": 3, "haptic_realism": 2}, 4.5)
         with pytest.raises(RecordsError, match="1 to 5"):
@@ -629,7 +654,9 @@ def test_questionnaire_is_stored_with_the_phase_s_last_trial_and_in_the_patient_
             s.add_questionnaire("r1", "training", 1, {"engagement": 3}, 5.0)
         stored = s.questionnaires(patient="P01")
         assert [(q["phase"], q["engagement"], q["cooperation_realism"]) for q in stored] == [
-            ("training", 5, 3), ("baseline", 3, None)]
+            ("training", 5, 3),
+            ("baseline", 3, None),
+        ]
         rows = list(csv.DictReader(io.StringIO(s.patient_csv("P01"))))
         by_phase = {r["phase"]: r for r in rows}
         assert by_phase["training"]["q_engagement"] == "5"
