@@ -1,0 +1,500 @@
+"""The room directory shared by the server processes ("nodes") of one deployment, in Redis.
+
+A room lives in the memory of exactly one node; the directory tells every node which rooms exist,
+which node hosts each, and where a join token leads, so a dashboard on any node lists all rooms
+and a join link opened on the wrong node can be redirected to the right one. It also carries
+dashboard events (room state changes) between nodes over pub/sub.
+
+Presence: a node writes ``haptinet:node:<id>`` with a TTL and refreshes it every ~1 s (the
+heartbeat task that :meth:`RoomDirectory.register_node` starts). A node that dies stops
+refreshing, its key expires within ``ttl_s``, and from then on its rooms and tokens are ignored
+by every reader: nobody has to clean up after a crash. Registering a node id again starts a new
+incarnation with no rooms, because rooms live in memory and do not survive a restart.
+
+Keys (all under ``<namespace>:``, ``haptinet`` by default):
+
+=============================  ======  =========================================================
+``node:<node>``                string  JSON ``{"node_id", "base_url", "registered_s"}``; TTL
+``nodes``                      set     node ids ever registered (dead ones pruned by rooms())
+``node:<node>:rooms``          hash    room id → the room's summary JSON (what the dashboard
+                                       lists); its TTL (``stale_after_s``) is refreshed by the
+                                       heartbeat, so a dead node's rooms go away by themselves
+``room:<room>``                string  the hosting node id
+``room:<room>:tokens``         set     the token hashes registered for the room
+``token:<sha256>``             string  JSON ``{"room_id", "node_id", "role", "slot",
+                                       "expires_s"}``, expiring when the token does
+``events``                     pubsub  JSON ``{"kind", "payload", "node_id", "t_s"}``
+=============================  ======  =========================================================
+
+Only token *hashes* (server.auth.token_hash) are stored, as in the records.
+
+Everything is ``async`` on ``redis.asyncio``; a client must be made with
+``decode_responses=True`` (:meth:`RoomDirectory.from_url` does that).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import time
+from collections.abc import AsyncIterator, Mapping
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any, NamedTuple
+
+import redis.asyncio as aioredis
+from redis.asyncio.client import PubSub
+from redis.exceptions import RedisError
+
+from server.records import TokenRecord
+
+log = logging.getLogger(__name__)
+
+DEFAULT_NAMESPACE = "haptinet"
+#: A node is forgotten this long after its last heartbeat.
+DEFAULT_NODE_TTL_S = 5.0
+#: How often the heartbeat refreshes the node's key (at most; a third of the TTL if shorter).
+HEARTBEAT_S = 1.0
+#: A dead node's room list is deleted by Redis this long after its last heartbeat. Readers
+#: ignore it as soon as the node is dead; this only stops a crashed node's keys piling up. It is
+#: long so a node cut off from Redis for a while finds its rooms still listed when it is back.
+STALE_AFTER_S = 3600.0
+
+
+class NodeInfo(NamedTuple):
+    node_id: str
+    base_url: str
+    registered_s: float  # wall clock (time.time()) of the node's register_node
+
+
+class RoomLocation(NamedTuple):
+    room_id: str
+    node_id: str
+    base_url: str
+
+
+class TokenLocation(NamedTuple):
+    """Where a join token leads: its room, the live node hosting it, and the token's grant."""
+
+    room_id: str
+    node_id: str
+    base_url: str
+    role: str
+    slot: int
+    expires_s: float  # wall clock, as in server.records.TokenRecord
+
+
+@dataclass(frozen=True)
+class DirectoryEvent:
+    kind: str
+    payload: dict[str, Any]
+    node_id: str | None  # the publishing node, if it said
+    t_s: float  # wall clock at publishing
+
+
+def _str(value: Any) -> str:
+    # Tolerates a client made without decode_responses rather than failing on bytes.
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+def _check_id(value: str, what: str) -> str:
+    # ':' would let one id reach into another key's namespace.
+    if not isinstance(value, str) or not value or ":" in value or len(value) > 200:
+        raise ValueError(f"{what} must be a non-empty string without ':', got {value!r}")
+    return value
+
+
+def _token_hash(value: str) -> str:
+    if (
+        not isinstance(value, str)
+        or len(value) != 64
+        or any(c not in "0123456789abcdef" for c in value)
+    ):
+        raise ValueError("token_hash must be a lowercase SHA-256 hex digest (server.auth)")
+    return value
+
+
+@dataclass
+class _Heartbeat:
+    base_url: str
+    ttl_s: float
+    registered_s: float
+    task: asyncio.Task[None] | None = None
+
+
+class RoomDirectory:
+    """Rooms, tokens and node presence of all nodes, plus dashboard events, over one Redis."""
+
+    def __init__(
+        self,
+        client: aioredis.Redis,
+        *,
+        namespace: str = DEFAULT_NAMESPACE,
+        stale_after_s: float = STALE_AFTER_S,
+        owns_client: bool = False,
+    ) -> None:
+        self._r = client
+        self._ns = _check_id(namespace, "namespace")
+        self._stale_ms = max(1, int(stale_after_s * 1000))
+        self._owns_client = owns_client
+        self._nodes: dict[str, _Heartbeat] = {}
+
+    @classmethod
+    def from_url(cls, url: str, *, namespace: str = DEFAULT_NAMESPACE) -> RoomDirectory:
+        """A directory with its own client for ``redis://host:port/db`` (closed by close())."""
+        client = aioredis.Redis.from_url(url, decode_responses=True)
+        return cls(client, namespace=namespace, owns_client=True)
+
+    async def close(self) -> None:
+        """Stop this object's heartbeats (the nodes then expire) and close an owned client."""
+        for node_id in list(self._nodes):
+            await self.stop_heartbeat(node_id)
+        if self._owns_client:
+            await self._r.aclose()
+
+    async def __aenter__(self) -> RoomDirectory:
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()
+
+    # --- keys ---------------------------------------------------------------------------------
+
+    def _k(self, *parts: str) -> str:
+        return ":".join((self._ns, *parts))
+
+    def _node_key(self, node_id: str) -> str:
+        return self._k("node", node_id)
+
+    def _rooms_key(self, node_id: str) -> str:
+        return self._k("node", node_id, "rooms")
+
+    # --- nodes --------------------------------------------------------------------------------
+
+    async def register_node(
+        self,
+        node_id: str,
+        base_url: str,
+        ttl_s: float = DEFAULT_NODE_TTL_S,
+        *,
+        heartbeat_s: float | None = None,
+    ) -> None:
+        """Announce a node (a fresh incarnation: no rooms yet) and keep it alive in the
+        background until stop_heartbeat/unregister_node/close. ``base_url`` is how browsers and
+        agents reach the node (e.g. ``https://node-a.example:8080``), for redirects."""
+        _check_id(node_id, "node_id")
+        if not math.isfinite(ttl_s) or ttl_s <= 0:
+            raise ValueError(f"ttl_s must be a positive number, got {ttl_s!r}")
+        interval = heartbeat_s if heartbeat_s is not None else min(HEARTBEAT_S, ttl_s / 3)
+        await self.stop_heartbeat(node_id)
+        beat = _Heartbeat(base_url, ttl_s, time.time())
+        self._nodes[node_id] = beat
+        async with self._r.pipeline(transaction=True) as pipe:
+            # Rooms live in memory: whatever an earlier process with this id listed is gone.
+            pipe.delete(self._rooms_key(node_id))
+            self._beat(pipe, node_id, beat)
+            await pipe.execute()
+        beat.task = asyncio.create_task(
+            self._heartbeat_forever(node_id, interval), name=f"directory-heartbeat-{node_id}"
+        )
+
+    def _beat(self, pipe: Any, node_id: str, beat: _Heartbeat) -> None:
+        info = {"node_id": node_id, "base_url": beat.base_url, "registered_s": beat.registered_s}
+        # SET (not PEXPIRE): a node whose key lapsed (Redis restarted, a long stall) comes back.
+        pipe.set(self._node_key(node_id), json.dumps(info), px=max(1, int(beat.ttl_s * 1000)))
+        pipe.sadd(self._k("nodes"), node_id)
+        pipe.pexpire(self._rooms_key(node_id), self._stale_ms)
+
+    async def heartbeat(self, node_id: str) -> None:
+        """Refresh a node registered through this object once (the background task does this)."""
+        beat = self._nodes.get(node_id)
+        if beat is None:
+            raise KeyError(f"node {node_id!r} is not registered through this directory")
+        async with self._r.pipeline(transaction=True) as pipe:
+            self._beat(pipe, node_id, beat)
+            await pipe.execute()
+
+    async def _heartbeat_forever(self, node_id: str, interval_s: float) -> None:
+        while True:
+            await asyncio.sleep(interval_s)
+            try:
+                await self.heartbeat(node_id)
+            except (RedisError, OSError) as e:
+                # Keep trying: a Redis blip must not make a healthy node give up its rooms.
+                log.warning("directory heartbeat of node %s failed: %s", node_id, e)
+
+    async def stop_heartbeat(self, node_id: str) -> None:
+        """Stop refreshing a node; other nodes see it dead within its TTL (as after a crash)."""
+        beat = self._nodes.pop(node_id, None)
+        if beat is not None and beat.task is not None:
+            beat.task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await beat.task
+
+    async def unregister_node(self, node_id: str) -> None:
+        """A clean shutdown: stop the heartbeat and remove the node, its rooms and their tokens
+        now rather than when the TTL runs out."""
+        await self.stop_heartbeat(node_id)
+        rooms = await self._r.hkeys(self._rooms_key(node_id))
+        for room_id in rooms:
+            await self.remove_room(_str(room_id), node_id)
+        async with self._r.pipeline(transaction=True) as pipe:
+            pipe.delete(self._node_key(node_id), self._rooms_key(node_id))
+            pipe.srem(self._k("nodes"), node_id)
+            await pipe.execute()
+
+    async def node_alive(self, node_id: str) -> bool:
+        return bool(await self._r.exists(self._node_key(node_id)))
+
+    async def node(self, node_id: str) -> NodeInfo | None:
+        """A live node's announcement, or None if it is unknown or dead."""
+        raw = await self._r.get(self._node_key(node_id))
+        return None if raw is None else _node_info(raw)
+
+    async def nodes(self) -> list[NodeInfo]:
+        """The live nodes, by id."""
+        ids = sorted(_str(n) for n in await self._r.smembers(self._k("nodes")))
+        if not ids:
+            return []
+        raws = await self._r.mget([self._node_key(n) for n in ids])
+        return [_node_info(raw) for raw in raws if raw is not None]
+
+    # --- rooms --------------------------------------------------------------------------------
+
+    async def add_room(self, room_id: str, node_id: str, summary: Mapping[str, Any]) -> None:
+        """List (or update the listing of) a room hosted by ``node_id``. ``summary`` is what
+        the dashboard shows for it (e.g. Room.status()): JSON data."""
+        _check_id(room_id, "room_id")
+        _check_id(node_id, "node_id")
+        data = json.dumps(dict(summary), allow_nan=False)
+        async with self._r.pipeline(transaction=True) as pipe:
+            pipe.hset(self._rooms_key(node_id), room_id, data)
+            pipe.pexpire(self._rooms_key(node_id), self._stale_ms)
+            pipe.set(self._k("room", room_id), node_id)
+            await pipe.execute()
+
+    async def remove_room(self, room_id: str, node_id: str | None = None) -> None:
+        """Unlist a room and forget its tokens (the room closed). ``node_id`` defaults to the
+        node the directory has for the room."""
+        _check_id(room_id, "room_id")
+        if node_id is None:
+            found = await self._r.get(self._k("room", room_id))
+            if found is None:
+                return
+            node_id = _str(found)
+        hashes = [_str(h) for h in await self._r.smembers(self._k("room", room_id, "tokens"))]
+        async with self._r.pipeline(transaction=True) as pipe:
+            pipe.hdel(self._rooms_key(node_id), room_id)
+            pipe.delete(self._k("room", room_id), self._k("room", room_id, "tokens"))
+            if hashes:
+                pipe.delete(*(self._k("token", h) for h in hashes))
+            await pipe.execute()
+
+    async def rooms(self) -> list[dict[str, Any]]:
+        """The rooms of all live nodes: each its summary plus ``id``, ``node_id`` and
+        ``base_url``; ordered by node, then room id. Rooms of dead nodes are left out."""
+        ids = sorted(_str(n) for n in await self._r.smembers(self._k("nodes")))
+        if not ids:
+            return []
+        async with self._r.pipeline(transaction=False) as pipe:
+            for n in ids:
+                pipe.get(self._node_key(n))
+                pipe.hgetall(self._rooms_key(n))
+            replies = await pipe.execute()
+        out: list[dict[str, Any]] = []
+        gone: list[str] = []
+        for i, node_id in enumerate(ids):
+            raw, listed = replies[2 * i], replies[2 * i + 1]
+            if raw is None:
+                if not listed:
+                    gone.append(node_id)  # dead and its rooms expired: nothing left to revive
+                continue
+            base_url = _node_info(raw).base_url
+            for room_id in sorted(listed, key=_str):
+                try:
+                    summary = json.loads(listed[room_id])
+                except ValueError:
+                    continue
+                if not isinstance(summary, dict):
+                    continue
+                out.append(
+                    {**summary, "id": _str(room_id), "node_id": node_id, "base_url": base_url}
+                )
+        if gone:
+            await self._r.srem(self._k("nodes"), *gone)
+        return out
+
+    async def locate_room(self, room_id: str) -> RoomLocation | None:
+        """The live node hosting a room, or None (unknown room, closed, or its node is dead)."""
+        found = await self._r.get(self._k("room", room_id))
+        if found is None:
+            return None
+        node_id = _str(found)
+        base_url = await self._hosting(node_id, room_id)
+        return None if base_url is None else RoomLocation(room_id, node_id, base_url)
+
+    async def _hosting(self, node_id: str, room_id: str) -> str | None:
+        """The node's base URL if it is alive and (still, in this incarnation) lists the room."""
+        async with self._r.pipeline(transaction=False) as pipe:
+            pipe.get(self._node_key(node_id))
+            pipe.hexists(self._rooms_key(node_id), room_id)
+            raw, listed = await pipe.execute()
+        if raw is None or not listed:
+            return None
+        return _node_info(raw).base_url
+
+    # --- join tokens --------------------------------------------------------------------------
+
+    async def add_token(
+        self, token_hash: str, room_id: str, node_id: str, role: str, slot: int, expires_s: float
+    ) -> None:
+        """Register a room's join token (by hash) so any node can resolve it until it expires."""
+        await self.add_tokens(node_id, {token_hash: TokenRecord(room_id, role, slot, expires_s)})
+
+    async def add_tokens(self, node_id: str, tokens: Mapping[str, TokenRecord]) -> None:
+        """Register several tokens at once: token hash → its record (as Hub.tokens holds them)."""
+        _check_id(node_id, "node_id")
+        items = [(_token_hash(h), rec) for h, rec in tokens.items()]
+        if not items:
+            return
+        async with self._r.pipeline(transaction=True) as pipe:
+            for h, rec in items:
+                _check_id(rec.room_id, "room_id")
+                data = {
+                    "room_id": rec.room_id,
+                    "node_id": node_id,
+                    "role": rec.role,
+                    "slot": int(rec.slot),
+                    "expires_s": float(rec.expires_s),
+                }
+                # The key dies when the token does, so an expired link resolves nowhere.
+                pipe.set(
+                    self._k("token", h),
+                    json.dumps(data),
+                    pxat=max(1, math.ceil(float(rec.expires_s) * 1000)),
+                )
+                pipe.sadd(self._k("room", rec.room_id, "tokens"), h)
+            await pipe.execute()
+
+    async def locate_token(self, token_hash: str) -> TokenLocation | None:
+        """Where a join token leads, or None if it is unknown, expired, its room is gone or the
+        node hosting the room is dead."""
+        raw = await self._r.get(self._k("token", token_hash))
+        if raw is None:
+            return None
+        try:
+            data = json.loads(raw)
+            room_id, node_id = str(data["room_id"]), str(data["node_id"])
+            role, slot, expires_s = str(data["role"]), int(data["slot"]), float(data["expires_s"])
+        except (ValueError, KeyError, TypeError):
+            return None
+        if expires_s < time.time():  # Redis expiry is the backstop; the record is the truth
+            return None
+        base_url = await self._hosting(node_id, room_id)
+        if base_url is None:
+            return None
+        return TokenLocation(room_id, node_id, base_url, role, slot, expires_s)
+
+    # --- dashboard events ---------------------------------------------------------------------
+
+    async def publish_event(
+        self, kind: str, payload: Mapping[str, Any], *, node_id: str | None = None
+    ) -> int:
+        """Send an event to every subscriber on every node; returns how many received it."""
+        message = {"kind": kind, "payload": dict(payload), "node_id": node_id, "t_s": time.time()}
+        return int(await self._r.publish(self._k("events"), json.dumps(message, allow_nan=False)))
+
+    def subscribe_events(self) -> EventSubscription:
+        """``async with directory.subscribe_events() as events:`` then ``await events.get(t)``
+        or ``async for event in events``. Subscribed once the ``async with`` is entered, so
+        nothing published after that is missed."""
+        return EventSubscription(self._r.pubsub(ignore_subscribe_messages=True), self._k("events"))
+
+
+class EventSubscription:
+    """Dashboard events from all nodes, as DirectoryEvent, in publishing order."""
+
+    def __init__(self, pubsub: PubSub, channel: str) -> None:
+        self._pubsub = pubsub
+        self._channel = channel
+
+    async def __aenter__(self) -> EventSubscription:
+        await self._pubsub.subscribe(self._channel)
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        with contextlib.suppress(RedisError, OSError):
+            await self._pubsub.unsubscribe(self._channel)
+        await self._pubsub.aclose()
+
+    async def get(self, timeout_s: float | None = None) -> DirectoryEvent | None:
+        """The next event, or None if none arrives within ``timeout_s`` (None: wait forever)."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            message = await self._pubsub.get_message(ignore_subscribe_messages=True, timeout=left)
+            if message is not None and message.get("type") == "message":
+                event = _event(message.get("data"))
+                if event is not None:
+                    return event
+            elif deadline is not None and time.monotonic() >= deadline:
+                return None
+
+    def __aiter__(self) -> AsyncIterator[DirectoryEvent]:
+        return self._iterate()
+
+    async def _iterate(self) -> AsyncIterator[DirectoryEvent]:
+        while True:
+            event = await self.get(None)
+            if event is not None:
+                yield event
+
+
+def _node_info(raw: Any) -> NodeInfo:
+    data = json.loads(raw)
+    return NodeInfo(str(data["node_id"]), str(data["base_url"]), float(data["registered_s"]))
+
+
+def _event(raw: Any) -> DirectoryEvent | None:
+    try:
+        data = json.loads(raw)
+        payload = data.get("payload")
+        node_id = data.get("node_id")
+        return DirectoryEvent(
+            kind=str(data["kind"]),
+            payload=payload if isinstance(payload, dict) else {},
+            node_id=None if node_id is None else str(node_id),
+            t_s=float(data.get("t_s", 0.0)),
+        )
+    except (ValueError, KeyError, TypeError, AttributeError):
+        log.warning("ignored a malformed directory event: %r", raw)
+        return None
+
+
+def tokens_for_room(tokens: Mapping[str, TokenRecord], room_id: str) -> dict[str, TokenRecord]:
+    """The entries of a hash → TokenRecord map that belong to one room (e.g. from Hub.tokens)."""
+    return {h: rec for h, rec in tokens.items() if rec.room_id == room_id}
+
+
+__all__ = [
+    "DirectoryEvent",
+    "EventSubscription",
+    "NodeInfo",
+    "RoomDirectory",
+    "RoomLocation",
+    "TokenLocation",
+    "tokens_for_room",
+]

@@ -1,0 +1,241 @@
+"""The Redis room directory: two nodes, shared rooms and tokens, presence by heartbeat, events."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hashlib
+import itertools
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from tests.server.cluster import missing, require_modules
+
+require_modules("redis")
+
+from server.cluster.directory import (  # noqa: E402 (after the dependency check)
+    DirectoryEvent,
+    RoomDirectory,
+    RoomLocation,
+    TokenLocation,
+)
+from server.cluster.services import (  # noqa: E402
+    RedisService,
+    ServiceUnavailable,
+    redis_service,
+)
+from server.records import TokenRecord  # noqa: E402
+
+_namespaces = itertools.count()
+
+
+@pytest.fixture(scope="module")
+def redis_srv() -> Iterator[RedisService]:
+    with contextlib.ExitStack() as stack:
+        try:
+            srv = stack.enter_context(redis_service())
+        except ServiceUnavailable as e:
+            missing(str(e))
+        yield srv
+
+
+@pytest.fixture
+def ns() -> str:
+    """A namespace of its own per test, so tests share the server but no keys."""
+    return f"test{next(_namespaces)}"
+
+
+def _h(label: str) -> str:
+    return hashlib.sha256(label.encode()).hexdigest()
+
+
+async def _wait_until(predicate: object, timeout_s: float) -> float:
+    """Seconds until the async predicate held; fails after timeout_s."""
+    assert callable(predicate)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        if await predicate():
+            return time.monotonic() - t0
+        await asyncio.sleep(0.05)
+    raise AssertionError(f"not within {timeout_s} s")
+
+
+@pytest.mark.asyncio
+async def test_two_nodes_list_each_others_rooms(redis_srv: RedisService, ns: str) -> None:
+    async with (
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as a,
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as b,
+    ):
+        await a.register_node("node-a", "http://10.0.0.1:8080")
+        await b.register_node("node-b", "http://10.0.0.2:8080")
+        await a.add_room("r1", "node-a", {"name": "A's room", "state": "lobby", "users": 3})
+        await b.add_room("r2", "node-b", {"name": "B's room", "state": "running"})
+        await b.add_room("r0", "node-b", {"name": "another", "state": "lobby"})
+        expected = [
+            {"name": "A's room", "state": "lobby", "users": 3, "id": "r1", "node_id": "node-a",
+             "base_url": "http://10.0.0.1:8080"},
+            {"name": "another", "state": "lobby", "id": "r0", "node_id": "node-b",
+             "base_url": "http://10.0.0.2:8080"},
+            {"name": "B's room", "state": "running", "id": "r2", "node_id": "node-b",
+             "base_url": "http://10.0.0.2:8080"},
+        ]  # fmt: skip
+        assert await a.rooms() == expected
+        assert await b.rooms() == expected
+        assert [n.node_id for n in await a.nodes()] == ["node-a", "node-b"]
+        assert await a.node_alive("node-b") and not await a.node_alive("node-c")
+        assert await b.locate_room("r1") == RoomLocation("r1", "node-a", "http://10.0.0.1:8080")
+        assert await b.locate_room("nope") is None
+
+        # add_room again updates the listing; remove_room unlists.
+        await a.add_room("r1", "node-a", {"name": "A's room", "state": "running"})
+        assert (await b.rooms())[0]["state"] == "running"
+        await b.remove_room("r1")  # any node may unlist; the node is found from the room
+        assert [r["id"] for r in await a.rooms()] == ["r0", "r2"]
+        assert await a.locate_room("r1") is None
+
+
+@pytest.mark.asyncio
+async def test_token_registered_on_a_is_located_from_b(redis_srv: RedisService, ns: str) -> None:
+    async with (
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as a,
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as b,
+    ):
+        await a.register_node("node-a", "http://a:8080")
+        await b.register_node("node-b", "http://b:8080")
+        await a.add_room("r1", "node-a", {"state": "lobby"})
+        expires = time.time() + 3600
+        await a.add_tokens(
+            "node-a",
+            {
+                _h("terminal-0"): TokenRecord("r1", "terminal", 0, expires),
+                _h("viewer"): TokenRecord("r1", "viewer", -1, expires),
+            },
+        )
+        await a.add_token(_h("soon"), "r1", "node-a", "patient", 1, time.time() + 0.3)
+        assert await b.locate_token(_h("terminal-0")) == TokenLocation(
+            "r1", "node-a", "http://a:8080", "terminal", 0, expires
+        )
+        located = await b.locate_token(_h("viewer"))
+        assert located is not None and (located.role, located.slot) == ("viewer", -1)
+        assert await b.locate_token(_h("unknown")) is None
+        assert await b.locate_token(_h("soon")) is not None
+        await asyncio.sleep(0.4)
+        assert await b.locate_token(_h("soon")) is None  # expired with the token
+        with pytest.raises(ValueError, match="SHA-256"):
+            await a.add_token("not-a-hash", "r1", "node-a", "viewer", -1, expires)
+
+        # Closing the room forgets its tokens.
+        await a.remove_room("r1", "node-a")
+        assert await b.locate_token(_h("terminal-0")) is None
+        assert await b.locate_token(_h("viewer")) is None
+
+
+@pytest.mark.asyncio
+async def test_a_node_without_heartbeat_is_forgotten_within_seconds(
+    redis_srv: RedisService, ns: str
+) -> None:
+    async with (
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as a,
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as b,
+    ):
+        ttl = 1.5
+        await a.register_node("node-a", "http://a:8080", ttl, heartbeat_s=0.2)
+        await b.register_node("node-b", "http://b:8080", ttl, heartbeat_s=0.2)
+        await a.add_room("ra", "node-a", {"state": "running"})
+        await b.add_room("rb", "node-b", {"state": "lobby"})
+        await a.add_token(_h("ta"), "ra", "node-a", "terminal", 0, time.time() + 60)
+        # The heartbeat keeps both alive well past their TTL.
+        await asyncio.sleep(2 * ttl)
+        assert [r["id"] for r in await b.rooms()] == ["ra", "rb"]
+
+        await a.stop_heartbeat("node-a")  # as if node A had crashed
+
+        async def a_gone() -> bool:
+            return [r["id"] for r in await b.rooms()] == ["rb"]
+
+        took = await _wait_until(a_gone, timeout_s=4 * ttl)
+        assert took <= ttl + 0.5
+        assert not await b.node_alive("node-a")
+        assert await b.locate_token(_h("ta")) is None  # its join links lead nowhere now
+        assert await b.locate_room("ra") is None
+        assert await b.node_alive("node-b")
+        assert [n.node_id for n in await b.nodes()] == ["node-b"]
+
+
+@pytest.mark.asyncio
+async def test_reregistering_a_node_starts_without_rooms(redis_srv: RedisService, ns: str) -> None:
+    async with RoomDirectory.from_url(redis_srv.url, namespace=ns) as a:
+        await a.register_node("node-a", "http://a:8080")
+        await a.add_room("r1", "node-a", {})
+        await a.add_token(_h("t"), "r1", "node-a", "viewer", -1, time.time() + 60)
+    # The process restarts with the same node id: its rooms were in memory and are gone.
+    async with RoomDirectory.from_url(redis_srv.url, namespace=ns) as a2:
+        await a2.register_node("node-a", "http://a:9090")
+        assert await a2.rooms() == []
+        assert await a2.locate_token(_h("t")) is None
+        await a2.add_room("r2", "node-a", {})
+        assert [(r["id"], r["base_url"]) for r in await a2.rooms()] == [("r2", "http://a:9090")]
+
+
+@pytest.mark.asyncio
+async def test_unregister_removes_a_node_at_once(redis_srv: RedisService, ns: str) -> None:
+    async with (
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as a,
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as b,
+    ):
+        await a.register_node("node-a", "http://a:8080", ttl_s=60)
+        await a.add_room("r1", "node-a", {})
+        await a.add_token(_h("t"), "r1", "node-a", "viewer", -1, time.time() + 60)
+        await a.unregister_node("node-a")
+        assert not await b.node_alive("node-a")
+        assert await b.rooms() == []
+        assert await b.locate_token(_h("t")) is None
+        assert await b.nodes() == []
+
+
+@pytest.mark.asyncio
+async def test_events_reach_every_subscriber(redis_srv: RedisService, ns: str) -> None:
+    async with (
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as a,
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as b,
+        RoomDirectory.from_url(redis_srv.url, namespace=f"{ns}-other") as other,
+        b.subscribe_events() as events_b,
+        a.subscribe_events() as events_a,
+        other.subscribe_events() as events_other,
+    ):
+        assert await events_b.get(timeout_s=0.1) is None
+        n = await a.publish_event("room_state", {"room_id": "r1", "state": "running"}, node_id="a")
+        assert n == 2  # a and b; the other namespace hears nothing
+        got = await events_b.get(timeout_s=2.0)
+        assert isinstance(got, DirectoryEvent)
+        assert (got.kind, got.payload, got.node_id) == (
+            "room_state",
+            {"room_id": "r1", "state": "running"},
+            "a",
+        )
+        assert abs(got.t_s - time.time()) < 5
+        assert (await events_a.get(timeout_s=2.0)) is not None
+        assert await events_other.get(timeout_s=0.2) is None
+
+        # In order, and through async iteration too.
+        for i in range(3):
+            await b.publish_event("tick", {"i": i})
+        seen = []
+        async for event in events_b:
+            seen.append(event.payload["i"])
+            if len(seen) == 3:
+                break
+        assert seen == [0, 1, 2]
+
+
+@pytest.mark.asyncio
+async def test_ids_cannot_reach_into_other_keys(redis_srv: RedisService, ns: str) -> None:
+    async with RoomDirectory.from_url(redis_srv.url, namespace=ns) as a:
+        with pytest.raises(ValueError, match="without ':'"):
+            await a.register_node("node:a", "http://a")
+        with pytest.raises(ValueError, match="without ':'"):
+            await a.add_room("r:1", "node-a", {})
+        with pytest.raises(ValueError, match="positive"):
+            await a.register_node("node-a", "http://a", ttl_s=0)
