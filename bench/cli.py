@@ -87,6 +87,48 @@ def add_bench_parser(sub: Any) -> None:
     r.set_defaults(func=_run_relay)
 
 
+def add_loadtest_parser(sub: Any) -> None:
+    """``haptinet loadtest`` (a top-level command: it is a capacity test, not a paper figure)."""
+    q = sub.add_parser(
+        "loadtest",
+        help="capacity of one server process: many light terminals at 100 Hz on loopback",
+        description="Starts a server process on loopback, rooms through the API, light packet "
+        "generators (worker processes) and optionally real simulated agents; measures the latency "
+        "the server adds to each relayed packet, drops, server CPU and the referee tick. Writes "
+        "bench/results/load.json and load.png. Bounded in time; loopback only.",
+    )
+    q.add_argument("--terminals", type=int, default=60, help="light terminals (default 60)")
+    q.add_argument(
+        "--sweep", default=None, help="comma list of terminal counts, e.g. 60,150,300,450,600"
+    )
+    q.add_argument("--users-per-room", type=int, default=3, help="room size K (default 3)")
+    q.add_argument("--seconds", type=float, default=10.0, help="measured seconds per point (10)")
+    q.add_argument("--warmup", type=float, default=1.0, help="unmeasured seconds first (1)")
+    q.add_argument("--workers", type=int, default=2, help="load-generator processes (2)")
+    q.add_argument(
+        "--full-physics",
+        type=int,
+        default=0,
+        metavar="M",
+        help="also M rooms of real `haptinet agent` processes; their force error is checked",
+    )
+    q.add_argument(
+        "--no-pin",
+        action="store_true",
+        help="do not pin the server to core 0 and the generator to the other cores",
+    )
+    q.add_argument("--json", action="store_true", help="print the result JSON to stdout")
+    q.add_argument("--out", type=Path, default=None, help="results dir (default bench/results)")
+    q.add_argument("--no-write", action="store_true", help="write no load.json / load.png")
+    q.set_defaults(func=_run_loadtest)
+
+
+def _run_loadtest(args: argparse.Namespace) -> int:
+    from bench.loadtest import run
+
+    return run(args)
+
+
 def _run_consistency(args: argparse.Namespace) -> int:
     from bench.consistency import run
 

@@ -408,6 +408,83 @@ def encode_state(sender_state: TerminalState) -> bytes:
     )
 
 
+def encode_partner(slot: int, msg: State, ts: float) -> bytes:
+    """Fast path for the relayed packet: the same bytes as ``encode(Partner(slot, *msg, ts))``.
+    ``msg`` came through :func:`decode`, so its numbers are finite; ``ts`` is the server clock."""
+    if not math.isfinite(ts):
+        raise ValueError(f"refusing to encode non-finite partner.ts={ts!r}")
+    return orjson.dumps(
+        {
+            "type": "partner",
+            "slot": slot,
+            "seq": msg.seq,
+            "t": msg.t,
+            "x": msg.x,
+            "v": msg.v,
+            "bx": msg.bx,
+            "bv": msg.bv,
+            "f": msg.f,
+            "flags": msg.flags,
+            "ts": ts,
+        }
+    )
+
+
+_STATE_KEYS: Final = frozenset(("type", *_SCHEMAS[State.TYPE].names))
+_M: Final = MAX_ABS_NUMBER
+_new_state = object.__new__
+_set = object.__setattr__
+
+
+def _fast_state(obj: dict[str, Any]) -> State | None:
+    """The 100-Hz ``state`` frame, fully validated in one pass: exactly the nine keys, ints that
+    are ints, floats that are floats, everything within ±2^53 (orjson never yields NaN or inf, and
+    a chained comparison is False for them anyway). None means "not the common case": the general
+    path then decides, with its precise error message (or accepts an integer where a float is
+    meant)."""
+    if obj.keys() != _STATE_KEYS:
+        return None
+    seq = obj["seq"]
+    flags = obj["flags"]
+    t = obj["t"]
+    x = obj["x"]
+    v = obj["v"]
+    bx = obj["bx"]
+    bv = obj["bv"]
+    f = obj["f"]
+    if (
+        type(seq) is int
+        and type(flags) is int
+        and type(t) is float
+        and type(x) is float
+        and type(v) is float
+        and type(bx) is float
+        and type(bv) is float
+        and type(f) is float
+        and -_M <= seq <= _M
+        and -_M <= flags <= _M
+        and -_M <= t <= _M
+        and -_M <= x <= _M
+        and -_M <= v <= _M
+        and -_M <= bx <= _M
+        and -_M <= bv <= _M
+        and -_M <= f <= _M
+    ):
+        # A frozen slots dataclass: set the fields the way its own __init__ does, minus the
+        # per-keyword call overhead.
+        msg: State = _new_state(State)
+        _set(msg, "seq", seq)
+        _set(msg, "t", t)
+        _set(msg, "x", x)
+        _set(msg, "v", v)
+        _set(msg, "bx", bx)
+        _set(msg, "bv", bv)
+        _set(msg, "f", f)
+        _set(msg, "flags", flags)
+        return msg
+    return None
+
+
 def decode(data: bytes | str, max_bytes: int = MAX_CLIENT_FRAME_BYTES) -> Message:
     """Parse and validate one frame. Raises :class:`ProtocolError` on anything wrong."""
     if len(data) > max_bytes:
@@ -416,6 +493,10 @@ def decode(data: bytes | str, max_bytes: int = MAX_CLIENT_FRAME_BYTES) -> Messag
         obj = orjson.loads(data)
     except orjson.JSONDecodeError as exc:
         raise ProtocolError("malformed", f"not valid JSON: {exc}") from None
+    if type(obj) is dict and obj.get("type") == "state":
+        fast = _fast_state(obj)
+        if fast is not None:
+            return fast
     if type(obj) is not dict:
         raise ProtocolError("malformed", f"a message must be a JSON object, got {_kind_of(obj)}")
     tag = obj.pop("type", None)

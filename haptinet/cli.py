@@ -224,10 +224,11 @@ def build_parser() -> argparse.ArgumentParser:
     p_sim.add_argument("--json", action="store_true", help="print one JSON object of metrics")
     p_sim.set_defaults(func=cmd_sim)
 
-    from bench.cli import add_bench_parser
+    from bench.cli import add_bench_parser, add_loadtest_parser
     from haptinet.training import add_parsers as add_training_parsers
 
     add_bench_parser(sub)
+    add_loadtest_parser(sub)
     add_training_parsers(sub)
 
     from server.cli import cmd_serve, cmd_user, configure_serve, configure_user

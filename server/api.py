@@ -372,6 +372,7 @@ async def status(request: web.Request) -> web.Response:
             "connections": len(hub.conns),
             "rooms": rooms,
             "room_crashes": hub.crashes,
+            "tick": hub.tick_stats(),
         }
     )
 

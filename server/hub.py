@@ -1,20 +1,23 @@
 """The server's live state: rooms, connections, the clock, the records thread. The I/O shell.
 
 Rooms (``server.room``) are sans-IO; the hub calls their hooks with the server clock and then
-:meth:`Hub.drain` moves what they produced onto sockets (one writer task per connection, so a slow
-client never blocks the relay) and into the records (one DB thread, in order, so a trial's rows
-always follow its start). Every call into a room goes through :meth:`Hub.guard`: an exception in
-one room closes that room, records its trial as aborted, and leaves the server and the other rooms
-running.
+:meth:`Hub.drain` moves what they produced onto sockets (written straight to the transport, one
+write per connection per event-loop iteration, while the socket keeps up; otherwise through the
+connection's queue and writer task, so a slow client never blocks the relay) and into the
+records (one DB thread, in order, so a trial's rows always follow its start). Every call into a
+room goes through :meth:`Hub.guard`: an exception in one room closes that room, records its trial
+as aborted, and leaves the server and the other rooms running.
 """
 
 from __future__ import annotations
 
 import asyncio
+import gc
 import itertools
 import logging
 import secrets
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -34,8 +37,28 @@ T = TypeVar("T")
 #: memory): it is closed. A terminal normally has < 5 queued.
 MAX_QUEUED_FRAMES = 2000
 TICK_S = 0.010
+#: A frame goes straight into the socket's transport while the transport holds less than this
+#: unsent (and nothing is queued before it); beyond, frames wait in the connection's queue for its
+#: writer task, which honours aiohttp's flow control.
+DIRECT_WRITE_MAX_BUFFERED = 65536
+#: The referee tick's lateness statistics cover the last this many ticks (10 s at 100 Hz).
+TICK_WINDOW = 1000
 #: The server clock starts here so that no client can get away with assuming it equals its own.
 SERVER_CLOCK_ORIGIN_S = 1000.0
+
+
+def tune_gc() -> None:
+    """Keep the cyclic garbage collector from stalling the relay.
+
+    Under load the server allocates ~10 objects per relayed packet (frames, messages, log rows),
+    so CPython's default thresholds (700, 10, 10) run a young collection every few hundred
+    packets and a full one every few seconds, and a full collection walks every live object: a
+    measured 20–80 ms stall at 90–150 terminals, which is the p99. Everything alive at start-up
+    (modules, the app) is moved out of the collector's sight, and collections run 100× less often;
+    almost nothing the relay allocates is cyclic, so memory is still freed by reference counting.
+    """
+    gc.freeze()
+    gc.set_threshold(100_000, 50, 100)
 
 
 class ServerClock:
@@ -67,6 +90,18 @@ class Conn:
     queue: asyncio.Queue[tuple[bytes, int | None]] = field(default_factory=asyncio.Queue)
     writer: asyncio.Task[None] | None = None
     closing: bool = False
+    #: The socket's transport, for the direct-write fast path of :meth:`Hub.send` (None: always
+    #: through the queue).
+    transport: asyncio.WriteTransport | None = None
+    #: Framed bytes for the transport, written together at the end of this loop iteration.
+    pending: list[bytes] = field(default_factory=list)
+
+
+def _ws_text_header(n: int) -> bytes:
+    """RFC 6455 header of one unmasked, final text frame of ``n`` payload bytes (n < 2^16)."""
+    if n < 126:
+        return bytes((0x81, n))
+    return bytes((0x81, 126, n >> 8, n & 0xFF))
 
 
 @dataclass
@@ -95,6 +130,15 @@ class Hub:
         self._relay_timers: dict[str, tuple[float, asyncio.TimerHandle]] = {}
         self._ticker: asyncio.Task[None] | None = None
         self.crashes = 0
+        #: Lateness (s) of the last :data:`TICK_WINDOW` referee ticks against their deadlines.
+        self.tick_lateness: deque[float] = deque(maxlen=TICK_WINDOW)
+        self.ticks = 0
+        #: Frames written straight to a transport vs through a writer task (for the load test).
+        self.direct_frames = 0
+        self.queued_frames = 0
+        self.direct_writes = 0
+        #: Connections with framed bytes in ``pending``; flushed once per loop iteration.
+        self._dirty: list[Conn] = []
 
     # -- records thread --------------------------------------------------------------------------
 
@@ -251,6 +295,30 @@ class Hub:
     def send(self, c: Conn, frame: bytes) -> None:
         if c.closing:
             return
+        tr = c.transport
+        if (
+            tr is not None
+            and c.queue.empty()
+            and len(frame) < 65536
+            and not tr.is_closing()
+            and not c.ws.closed
+            and tr.get_write_buffer_size() < DIRECT_WRITE_MAX_BUFFERED
+        ):
+            # Nothing is queued before this frame and the socket keeps up: no queue and no task
+            # switch. The frame joins the connection's pending bytes, which go to the transport in
+            # one write at the end of this event-loop iteration (:meth:`_flush_pending`), so the
+            # frames a connection gets in one iteration cost one system call.
+            if not c.pending:
+                if not self._dirty:
+                    asyncio.get_running_loop().call_soon(self._flush_pending)
+                self._dirty.append(c)
+            c.pending.append(_ws_text_header(len(frame)))
+            c.pending.append(frame)
+            self.direct_frames += 1
+            return
+        if c.pending:
+            self._flush_conn(c)  # keep the order: what is pending goes before anything queued
+        self.queued_frames += 1
         if c.queue.qsize() > MAX_QUEUED_FRAMES:
             self.close_conn(
                 c,
@@ -261,22 +329,46 @@ class Hub:
             return
         c.queue.put_nowait((frame, None))
 
+    def _flush_conn(self, c: Conn) -> None:
+        data = b"".join(c.pending)
+        c.pending.clear()
+        tr = c.transport
+        # Never after a close frame (aiohttp answers a client's close by itself): dropped, as the
+        # writer task's send would have been.
+        if tr is not None and not tr.is_closing() and not c.ws.closed:
+            tr.write(data)
+            self.direct_writes += 1
+
+    def _flush_pending(self) -> None:
+        dirty, self._dirty = self._dirty, []
+        for c in dirty:
+            if c.pending:
+                self._flush_conn(c)
+
     def close_conn(self, c: Conn, code: int, error_frame: bytes | None) -> None:
         if c.closing:
             return
+        if c.pending:
+            self._flush_conn(c)
         c.closing = True
         if error_frame is not None:
             c.queue.put_nowait((error_frame, None))
         c.queue.put_nowait((b"", code))
 
-    def add_conn(self, ws: web.WebSocketResponse) -> Conn:
+    def add_conn(
+        self, ws: web.WebSocketResponse, transport: asyncio.BaseTransport | None = None
+    ) -> Conn:
         c = Conn(next(self._keys), ws)
+        if isinstance(transport, asyncio.WriteTransport):
+            c.transport = transport
         c.writer = asyncio.get_running_loop().create_task(self._writer(c))
         self.conns[c.key] = c
         return c
 
     async def remove_conn(self, c: Conn) -> None:
         self.conns.pop(c.key, None)
+        if c.pending:
+            self._flush_conn(c)
         if c.writer is not None and not c.writer.done():
             if not c.closing:
                 c.closing = True
@@ -324,6 +416,7 @@ class Hub:
     # -- the 100 Hz tick -------------------------------------------------------------------------
 
     def start(self) -> None:
+        tune_gc()
         self._ticker = asyncio.get_running_loop().create_task(self._tick_forever())
 
     async def _tick_forever(self) -> None:
@@ -334,9 +427,27 @@ class Hub:
             if delay < -0.1:
                 next_t = time.monotonic()  # a long stall: do not fire a burst of catch-up ticks
             await asyncio.sleep(max(0.0, delay))
+            self.tick_lateness.append(time.monotonic() - next_t)
+            self.ticks += 1
             now = self.clock.now()
             for room in list(self.rooms.values()):
                 self.guard(room, room.tick, now)
+
+    def tick_stats(self) -> dict[str, Any]:
+        """Lateness of the recent 100 Hz ticks against their deadlines (ms), for /api/status."""
+        late = sorted(self.tick_lateness)
+        if not late:
+            return {"ticks": self.ticks, "window": 0, "p99_ms": None, "max_ms": None}
+        p99 = late[min(len(late) - 1, int(0.99 * len(late)))]
+        return {
+            "ticks": self.ticks,
+            "window": len(late),
+            "p99_ms": round(p99 * 1e3, 3),
+            "max_ms": round(late[-1] * 1e3, 3),
+            "direct_frames": self.direct_frames,
+            "direct_writes": self.direct_writes,
+            "queued_frames": self.queued_frames,
+        }
 
     async def shutdown(self) -> None:
         if self._ticker is not None:

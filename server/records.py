@@ -344,6 +344,8 @@ _TRIAL_COLUMNS = (
 
 
 def _int(value: object, what: str) -> int:
+    if type(value) is int:  # the common case, without the ABC machinery (hot: every log row)
+        return value
     # bool is an int subclass, but True as a slot number is a bug, not a value.
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise RecordsError(f"{what} must be an integer, got {value!r}")
@@ -351,6 +353,8 @@ def _int(value: object, what: str) -> int:
 
 
 def _real(value: object, what: str) -> float:
+    if type(value) is float and math.isfinite(value):  # the common case, as for _int
+        return value
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise RecordsError(f"{what} must be a number, got {value!r}")
     x = float(value)

@@ -164,6 +164,8 @@ class Room:
             k: lk.profile.delay_ms == 0 and lk.profile.jitter_ms == 0 and lk.profile.loss == 0
             for k, lk in self._links.items()
         }
+        #: Every link 0 ms: nothing ever waits in a link, so there is never a relay timer to set.
+        self._all_zero = all(self._zero_delay.values())
         self._last_view_s = -math.inf
         self._go("open")
 
@@ -257,9 +259,7 @@ class Room:
         )
         if self.config.users == 1 or trial.solo:
             return  # a solo game: nobody to relay to
-        frame = p.encode(
-            p.Partner(slot, msg.seq, msg.t, msg.x, msg.v, msg.bx, msg.bv, msg.f, msg.flags, now_s)
-        )
+        frame = p.encode_partner(slot, msg, now_s)
         for j, other in enumerate(self.slots):
             if j == slot:
                 continue
@@ -441,6 +441,8 @@ class Room:
     # -- time ------------------------------------------------------------------------------------
 
     def next_due(self) -> float | None:
+        if self._all_zero:
+            return None
         due = [t for lk in self._links.values() if (t := lk.next_arrival()) is not None]
         return min(due) if due else None
 

@@ -115,7 +115,7 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
         max_msg_size=TRANSPORT_MAX_BYTES, compress=False, decode_text=False, autoping=True
     )
     await ws.prepare(request)
-    c = hub.add_conn(ws)
+    c = hub.add_conn(ws, request.transport)
     flood = _Flood(FLOOD_FRAMES_PER_S)
     room: Room | None = None
     slot = -1

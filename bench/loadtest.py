@@ -1,0 +1,652 @@
+"""``haptinet loadtest``: how many terminals one server process carries at 100 Hz.
+
+Theory of operation.
+
+* The server is ``haptinet serve`` in its own process on loopback (:class:`ServerProcess`); with
+  two or more cores it is pinned to core 0 and the load generator to the other cores
+  (``os.sched_setaffinity``), so the two never steal each other's time slices.
+* Rooms of ``--users-per-room`` terminals are created through the JSON API (the bench therapist
+  login) with 0-ms links and started once every terminal is in.
+* The **light agents** are packet generators that speak the real protocol — hello, then a
+  ``state`` every 10 ms that follows the room's target (``game.trajectory.make_trajectory`` from
+  the trial's ``start``) with noise, a ``ping`` and a ``report`` about once a second. They are
+  spread over worker processes; each worker is one asyncio loop holding many raw WebSocket
+  clients (a minimal RFC 6455 client on ``asyncio.Protocol``: a generic client library would cost
+  more CPU per packet than the server does, and the generator must not be the bottleneck). Their
+  10-ms phases are spread evenly, as independent terminals' clocks would be.
+* **Added latency** of a relayed packet = the receiving worker's ``time.monotonic()`` when the
+  bytes arrive − the sending worker's ``time.monotonic()`` just before it wrote the state: one
+  CLOCK_MONOTONIC shared by every process of the machine, and a room's terminals live in one worker,
+  so the sender's send time is looked up by (room, slot, seq). It includes both loopback hops and
+  the generator's own event loop: an upper bound on what the server adds.
+* **Dropped** = expected relays (each state to K − 1 partners) − received; **late** = > 5 ms.
+* **Server CPU** from ``/proc/<pid>/stat``; **tick**: the hub's 100 Hz referee tick lateness
+  (p99/max over its last 1000 ticks) from ``/api/status``.
+* ``--full-physics M`` adds M rooms of real ``haptinet agent`` processes (simulated robots and
+  people, one trial of steady strokes at R = 10 N) beside the load; their trial's steady resultant
+  force vs R comes from the records (``GET /api/trials/{id}``).
+
+Everything binds loopback and stops by itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import base64
+import contextlib
+import json
+import math
+import multiprocessing as mp
+import os
+import random
+import sys
+import tempfile
+import time
+from array import array
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+import orjson
+
+from game.trajectory import Trajectory, make_trajectory
+
+LATE_MS = 5.0
+T_NET_S = 0.010
+#: Partner packets still in flight at the end of the send window get this long to arrive.
+DRAIN_S = 0.5
+
+
+# ---------------------------------------------------------------------------------------------
+# The light agent: a minimal WebSocket client on asyncio.Protocol.
+
+
+def _client_frame(payload: bytes) -> bytes:
+    """One masked text frame. RFC 6455 requires a client to mask; an all-zero key is a valid key
+    (the server cannot tell) and makes the masked payload equal the payload."""
+    n = len(payload)
+    if n < 126:
+        return bytes((0x81, 0x80 | n, 0, 0, 0, 0)) + payload
+    return bytes((0x81, 0x80 | 126, n >> 8, n & 0xFF, 0, 0, 0, 0)) + payload
+
+
+@dataclass
+class _RoomLoad:
+    index: int
+    tokens: list[str]
+    #: sent[slot][seq - 1] = monotonic send time of that state.
+    sent: list[array[float]] = field(default_factory=list)
+    traj: Trajectory | None = None
+    t0_server: float = 0.0
+    resistance: float = 10.0
+
+
+class _Terminal(asyncio.Protocol):
+    def __init__(self, w: _Worker, room: _RoomLoad, slot: int, port: int) -> None:
+        self.w = w
+        self.room = room
+        self.slot = slot
+        self.port = port
+        self.transport: asyncio.Transport | None = None
+        self.buf = bytearray()
+        self.upgraded = False
+        self.welcomed = asyncio.get_running_loop().create_future()
+        self.offset = 0.0  # server clock − monotonic, from the welcome
+        self.seq = 0
+        self.closed = False
+        self.rng = random.Random(room.index * 100 + slot)
+        self.noise = 0.0
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.Transport)
+        self.transport = transport
+        key = base64.b64encode(os.urandom(16)).decode()
+        transport.write(
+            (
+                f"GET /ws/terminal HTTP/1.1\r\nHost: 127.0.0.1:{self.port}\r\n"
+                "Upgrade: websocket\r\nConnection: Upgrade\r\n"
+                f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+            ).encode()
+        )
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.closed = True
+        if not self.welcomed.done():
+            self.welcomed.set_exception(ConnectionError("closed before welcome"))
+
+    def send(self, payload: bytes) -> None:
+        if self.transport is not None and not self.closed:
+            self.transport.write(_client_frame(payload))
+
+    def data_received(self, data: bytes) -> None:
+        now = time.monotonic()
+        buf = self.buf
+        buf += data
+        if not self.upgraded:
+            end = buf.find(b"\r\n\r\n")
+            if end < 0:
+                return
+            if b" 101 " not in buf[: buf.find(b"\r\n")]:
+                self.welcomed.set_exception(ConnectionError(bytes(buf[:80]).decode("latin1")))
+                return
+            del buf[: end + 4]
+            self.upgraded = True
+            tok = self.room.tokens[self.slot]
+            self.send(orjson.dumps({"type": "hello", "protocol": 1, "token": tok}))
+        pos = 0
+        n = len(buf)
+        while n - pos >= 2:
+            b0, b1 = buf[pos], buf[pos + 1]
+            ln = b1 & 0x7F
+            head = 2
+            if ln == 126:
+                if n - pos < 4:
+                    break
+                ln = (buf[pos + 2] << 8) | buf[pos + 3]
+                head = 4
+            elif ln == 127:
+                if n - pos < 10:
+                    break
+                ln = int.from_bytes(buf[pos + 2 : pos + 10], "big")
+                head = 10
+            if n - pos < head + ln:
+                break
+            payload = bytes(buf[pos + head : pos + head + ln])
+            pos += head + ln
+            op = b0 & 0x0F
+            if op == 1:
+                self._text(payload, now)
+            elif op == 9 and self.transport is not None:  # ping → pong (masked, zero key)
+                self.transport.write(bytes((0x8A, 0x80 | len(payload), 0, 0, 0, 0)) + payload)
+            elif op == 8:
+                self.closed = True
+        if pos:
+            del buf[:pos]
+
+    def _text(self, payload: bytes, now: float) -> None:
+        head = payload[:20]
+        if b'"partner"' in head:
+            m = orjson.loads(payload)
+            sent = self.room.sent[m["slot"]]
+            i = m["seq"] - 1
+            if 0 <= i < len(sent):
+                self.w.arrived(now - sent[i], sent[i])
+            return
+        m = orjson.loads(payload)
+        kind = m.get("type")
+        if kind == "welcome":
+            self.offset = m["t"] - now
+            if not self.welcomed.done():
+                self.welcomed.set_result(None)
+        elif kind == "start":
+            self.room.traj = make_trajectory(
+                m["trajectory"], m["trajectory_seed"], m["seconds"] + 5.0
+            )
+            self.room.t0_server = m["t0"]
+            self.room.resistance = m["resistance_n"]
+            self.w.started += 1
+        elif kind == "error":
+            self.w.errors.append(f"room {self.room.index} slot {self.slot}: {m}")
+
+    def send_state(self) -> None:
+        """One state packet: the target's motion at this game time plus a slow random walk."""
+        room = self.room
+        now = time.monotonic()
+        t = now + self.offset
+        traj = room.traj
+        gt = max(0.0, t - room.t0_server)
+        x = traj.position(gt) if traj is not None else 0.0
+        x2 = traj.position(gt + 0.001) if traj is not None else 0.0
+        self.noise = 0.98 * self.noise + self.rng.gauss(0.0, 0.0005)
+        v = (x2 - x) * 1000.0
+        self.seq += 1
+        frame = orjson.dumps(
+            {
+                "type": "state",
+                "seq": self.seq,
+                "t": t,
+                "x": x + self.noise,
+                "v": v,
+                "bx": x,
+                "bv": v,
+                "f": room.resistance / len(room.tokens) + self.rng.gauss(0.0, 0.3),
+                "flags": 0,
+            }
+        )
+        room.sent[self.slot].append(time.monotonic())
+        self.send(frame)
+
+    def send_ping_report(self) -> None:
+        t = time.monotonic()
+        self.send(orjson.dumps({"type": "ping", "id": self.seq, "t0": t}))
+        self.send(
+            orjson.dumps(
+                {
+                    "type": "report",
+                    "loop_p50_ms": 0.1,
+                    "loop_p99_ms": 0.4,
+                    "loop_max_ms": 1.0,
+                    "late_ticks": 0,
+                    "link_delay_ms": -1.0,
+                    "rtt_ms": -1.0,
+                    "flags": 0,
+                    "enabled": True,
+                }
+            )
+        )
+
+
+class _Worker:
+    def __init__(self, port: int, rooms: list[tuple[int, list[str]]]) -> None:
+        self.port = port
+        self.rooms = [_RoomLoad(i, toks) for i, toks in rooms]
+        for r in self.rooms:
+            r.sent = [array("d") for _ in r.tokens]
+        self.terms: list[_Terminal] = []
+        self.lat = array("d")
+        self.measure_from = math.inf
+        self.received = 0
+        self.started = 0
+        self.errors: list[str] = []
+
+    def arrived(self, latency_s: float, sent_at: float) -> None:
+        self.received += 1
+        if sent_at >= self.measure_from:
+            self.lat.append(latency_s)
+
+    async def connect(self) -> None:
+        loop = asyncio.get_running_loop()
+        for room in self.rooms:
+            for slot in range(len(room.tokens)):
+                _tr, proto = await loop.create_connection(
+                    lambda room=room, slot=slot: _Terminal(self, room, slot, self.port),  # type: ignore[misc]
+                    "127.0.0.1",
+                    self.port,
+                )
+                self.terms.append(proto)
+        await asyncio.gather(*(t.welcomed for t in self.terms))
+
+    async def run(self, t_start: float, t_measure: float, t_end: float) -> None:
+        """Every terminal sends a state each 10 ms from t_start to t_end, phases spread evenly;
+        a ping and a report once a second."""
+        # Independent terminals: each its own 10-ms phase (1-ms buckets), drawn at random.
+        rng = random.Random(len(self.terms))
+        buckets: list[list[_Terminal]] = [[] for _ in range(10)]
+        for t in self.terms:
+            buckets[rng.randrange(10)].append(t)
+        self.measure_from = t_measure
+        k = 0
+        nxt = t_start
+        while nxt < t_end:
+            delay = nxt - time.monotonic()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            tick = k // 10
+            for term in buckets[k % 10]:
+                term.send_state()
+                if tick % 100 == (term.slot * 37 + term.room.index) % 100:
+                    term.send_ping_report()
+            k += 1
+            nxt = t_start + k * (T_NET_S / 10)
+        await asyncio.sleep(DRAIN_S)
+
+    def result(self) -> dict[str, Any]:
+        sent = sum(len(s) for r in self.rooms for s in r.sent)
+        expected = sum(len(s) * (len(r.tokens) - 1) for r in self.rooms for s in r.sent)
+        return {
+            "sent": sent,
+            "expected": expected,
+            "received": self.received,
+            "lat": self.lat.tobytes(),
+            "errors": self.errors[:10],
+            "closed": sum(t.closed for t in self.terms),
+        }
+
+
+def _worker_main(
+    port: int, rooms: list[tuple[int, list[str]]], pipe: Connection, cpus: Any
+) -> None:
+    if cpus:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, cpus)
+
+    async def main() -> None:
+        w = _Worker(port, rooms)
+        try:
+            await w.connect()
+        except Exception as exc:  # report to the parent instead of hanging it
+            pipe.send({"error": f"connect: {exc!r}"})
+            return
+        pipe.send({"connected": len(w.terms)})
+        t_start, t_measure, t_end = pipe.recv()
+        await w.run(t_start, t_measure, t_end)
+        pipe.send(w.result())
+        for t in w.terms:
+            if t.transport is not None:
+                t.transport.close()
+
+    asyncio.run(main())
+
+
+# ---------------------------------------------------------------------------------------------
+# The run.
+
+
+def _percentile(sorted_vals: list[float], q: float) -> float:
+    if not sorted_vals:
+        return math.nan
+    return sorted_vals[min(len(sorted_vals) - 1, int(q * len(sorted_vals)))]
+
+
+def _pin(pid: int, cpus: set[int] | None) -> None:
+    if cpus:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(pid, cpus)
+
+
+_ALL_CORES: list[int] = []
+
+
+def core_split(pin: bool) -> tuple[set[int] | None, set[int] | None]:
+    """(server cores, generator cores): core 0 for the server, the rest for the load (decided
+    from this process's cores at its first call, before it pins itself)."""
+    if not _ALL_CORES:
+        try:
+            _ALL_CORES.extend(sorted(os.sched_getaffinity(0)))
+        except AttributeError:  # pragma: no cover - not Linux
+            return None, None
+    cores = _ALL_CORES
+    if not pin or len(cores) < 2:
+        return None, None
+    return {cores[0]}, set(cores[1:])
+
+
+async def _api(base: str) -> Any:
+    from bench.relay import _session
+
+    return await _session(base)
+
+
+async def one_point(
+    terminals: int,
+    users: int,
+    seconds: float,
+    workers: int,
+    full_physics: int,
+    pin: bool,
+    warmup_s: float,
+    work: Path,
+    progress: Callable[[float, str], None] | None = None,
+) -> dict[str, Any]:
+    from haptinet.launch import ServerProcess, start_agent
+
+    rooms_n = max(1, terminals // users)
+    srv_cores, gen_cores = core_split(pin)
+    _pin(os.getpid(), gen_cores)
+    srv = ServerProcess(work / f"server-{terminals}")
+    procs: list[Any] = []
+    agents: list[Any] = []
+    try:
+        await srv.wait_ready()
+        _pin(srv.proc.pid, srv_cores)
+        s = await _api(srv.base)
+        try:
+            rooms: list[tuple[str, list[str]]] = []
+            for r in range(rooms_n):
+                resp = await s.post(
+                    "/api/rooms",
+                    json={
+                        "users": users,
+                        "latency": "0ms",
+                        "seconds": seconds + warmup_s + 30.0,
+                        "countdown_s": 0.0,
+                        "predictor": "cvmp",
+                        "autostart": False,
+                        "name": f"load-{r}",
+                    },
+                )
+                body = await resp.json()
+                rooms.append((body["room"]["id"], body["tokens"]["terminals"]))
+            # Full-physics rooms: real agents, one trial of steady strokes at R = 10 N.
+            fp_rooms: list[str] = []
+            for r in range(full_physics):
+                body = await (
+                    await s.post(
+                        "/api/rooms",
+                        json={
+                            "users": users,
+                            "latency": "0ms",
+                            "seconds": seconds,
+                            "countdown_s": 1.0,
+                            "trials": 1,
+                            "autostart": True,
+                            "resistance_n": 10.0,
+                            "trajectory": "strokes",
+                            "predictor": "cvmp",
+                            "name": f"physics-{r}",
+                        },
+                    )
+                ).json()
+                fp_rooms.append(body["room"]["id"])
+                for i, tok in enumerate(body["tokens"]["terminals"]):
+                    agents.append(
+                        start_agent(srv.ws_base, tok, f"sim:seed={r + 3},member={i}", None, 0, 1)
+                    )
+            for a in agents:
+                _pin(a.pid, gen_cores)
+            # Light agents: whole rooms per worker.
+            w = max(1, min(workers, rooms_n))
+            ctx = mp.get_context("spawn")
+            pipes = []
+            for k in range(w):
+                mine = [(i, rooms[i][1]) for i in range(k, rooms_n, w)]
+                a_end, b_end = ctx.Pipe()
+                pr = ctx.Process(
+                    target=_worker_main,
+                    args=(srv.port, mine, b_end, gen_cores),
+                    daemon=True,
+                )
+                pr.start()
+                procs.append(pr)
+                pipes.append(a_end)
+            for pp in pipes:
+                msg = await asyncio.to_thread(pp.recv)
+                if "error" in msg:
+                    raise RuntimeError(msg["error"])
+            for rid, _ in rooms:
+                resp = await s.post(f"/api/rooms/{rid}/start", json={})
+                if resp.status != 200:
+                    raise RuntimeError(f"start room {rid}: {await resp.text()}")
+            t_start = time.monotonic() + 0.3
+            t_measure = t_start + warmup_s
+            t_end = t_measure + seconds
+            for pp in pipes:
+                pp.send((t_start, t_measure, t_end))
+            await asyncio.sleep(max(0.0, t_measure - time.monotonic()))
+            cpu0, w0 = srv.cpu_s(), time.monotonic()
+            cpu_trace: list[float] = []
+            last_c, last_w = cpu0, w0
+            while time.monotonic() < t_end:
+                await asyncio.sleep(min(0.5, max(0.0, t_end - time.monotonic())))
+                c, now = srv.cpu_s(), time.monotonic()
+                cpu_trace.append(round(100.0 * (c - last_c) / max(1e-3, now - last_w), 1))
+                last_c, last_w = c, now
+                if progress is not None:
+                    progress(
+                        (now - t_measure) / seconds,
+                        f"{terminals} terminals, server {cpu_trace[-1]:.0f}% CPU",
+                    )
+            cpu1, w1 = srv.cpu_s(), time.monotonic()
+            status = await (await s.get("/api/status")).json()
+            results = [await asyncio.to_thread(pp.recv) for pp in pipes]
+            physics: list[dict[str, Any]] = []
+            for a in agents:
+                await asyncio.to_thread(a.wait, seconds + 60)
+            for rid in fp_rooms:
+                trials = (await (await s.get(f"/api/rooms/{rid}/trials")).json())["trials"]
+                for t in trials:
+                    m = (await (await s.get(f"/api/trials/{t['id']}")).json())["metrics"]
+                    room_m = m["room"] if m else {}
+                    physics.append(
+                        {
+                            "room": rid,
+                            "status": t["status"],
+                            "steady_resultant_force_n": room_m.get("steady_resultant_force_n"),
+                            "force_error_vs_target_pct": room_m.get("force_error_vs_target_pct"),
+                            "tracking_mae_cm": room_m.get("tracking_mae_cm"),
+                        }
+                    )
+        finally:
+            await s.close()
+    finally:
+        for pr in procs:
+            pr.join(5)
+            if pr.is_alive():
+                pr.terminate()
+        for a in agents:
+            if a.poll() is None:
+                a.terminate()
+        srv.stop()
+    lat: list[float] = []
+    for r in results:
+        a = array("d")
+        a.frombytes(r["lat"])
+        lat.extend(a)
+    lat_ms = sorted(x * 1e3 for x in lat)
+    expected = sum(r["expected"] for r in results)
+    received = sum(r["received"] for r in results)
+    errors = [e for r in results for e in r["errors"]]
+    tick = status.get("tick", {})
+    return {
+        "terminals": sum(len(t) for _, t in rooms),
+        "rooms": rooms_n,
+        "users_per_room": users,
+        "seconds": seconds,
+        "workers": len(procs),
+        "sent": sum(r["sent"] for r in results),
+        "expected": expected,
+        "received": received,
+        "p50_ms": round(_percentile(lat_ms, 0.50), 3),
+        "p99_ms": round(_percentile(lat_ms, 0.99), 3),
+        "max_ms": round(lat_ms[-1], 3) if lat_ms else math.nan,
+        "late_over_5ms": sum(1 for x in lat_ms if x > LATE_MS),
+        "measured": len(lat_ms),
+        "dropped": expected - received,
+        "server_cpu_pct": round((cpu1 - cpu0) / (w1 - w0) * 100.0, 1),
+        "server_cpu_trace_pct": cpu_trace,
+        "tick_p99_ms": tick.get("p99_ms"),
+        "tick_max_ms": tick.get("max_ms"),
+        "direct_frames": tick.get("direct_frames"),
+        "direct_writes": tick.get("direct_writes"),
+        "queued_frames": tick.get("queued_frames"),
+        "room_crashes": status.get("room_crashes"),
+        "errors": errors,
+        "full_physics": physics,
+    }
+
+
+ROW_KEYS = ("terminals", "p50_ms", "p99_ms", "max_ms", "dropped", "server_cpu_pct")
+
+
+def summarize(points: list[dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
+    from bench.common import machine_info
+
+    # The capacity is the largest count up to which *every* measured count held p99 ≤ 5 ms with
+    # nothing dropped (a lucky pass above a failure does not count).
+    ok: list[int] = []
+    for p in sorted(points, key=lambda q: int(q["terminals"])):
+        if not (p["dropped"] == 0 and math.isfinite(p["p99_ms"]) and p["p99_ms"] <= LATE_MS):
+            break
+        ok.append(p["terminals"])
+    srv_cores, gen_cores = core_split(not args.no_pin)
+    return {
+        "rows": [{k: p[k] for k in ROW_KEYS} for p in points],
+        "max_terminals_at_p99_5ms": max(ok) if ok else 0,
+        "machine": machine_info(),
+        "cores": {
+            "server": sorted(srv_cores) if srv_cores else "unpinned",
+            "generator": sorted(gen_cores) if gen_cores else "unpinned",
+        },
+        "command": "haptinet loadtest " + " ".join(sys.argv[2:]),
+        "details": points,
+    }
+
+
+def plot(result: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = result["rows"]
+    n = [r["terminals"] for r in rows]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(n, [r["p99_ms"] for r in rows], "o-", color="C0", label="p99 added latency")
+    ax.plot(n, [r["p50_ms"] for r in rows], "o--", color="C0", alpha=0.5, label="p50")
+    ax.axhline(LATE_MS, color="C3", lw=0.8, ls=":", label="5 ms")
+    ax.set_yscale("log")
+    ax.set_xlabel("terminals (100 Hz each)")
+    ax.set_ylabel("relay latency, ms (log)")
+    ax2 = ax.twinx()
+    ax2.plot(n, [r["server_cpu_pct"] for r in rows], "s-", color="C1", label="server CPU")
+    ax2.set_ylabel("server CPU, % of one core")
+    ax2.set_ylim(0, 110)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8)
+    ax.set_title(f"one server process; max at p99 ≤ 5 ms: {result['max_terminals_at_p99_5ms']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run(args: argparse.Namespace) -> int:
+    from bench.common import RESULTS_DIR
+    from haptinet.progress import ProgressLine
+
+    counts = [int(x) for x in args.sweep.split(",")] if args.sweep else [args.terminals]
+    points = []
+    with tempfile.TemporaryDirectory(prefix="haptinet-loadtest-") as tmp:
+        for n in counts:
+            bar = ProgressLine(f"loadtest {n:4d}")
+            pt = asyncio.run(
+                one_point(
+                    n,
+                    args.users_per_room,
+                    args.seconds,
+                    args.workers,
+                    args.full_physics,
+                    not args.no_pin,
+                    args.warmup,
+                    Path(tmp),
+                    bar,
+                )
+            )
+            bar(1.0, f"p99 {pt['p99_ms']:.2f} ms, dropped {pt['dropped']}")
+            points.append(pt)
+    result = summarize(points, args)
+    if not args.no_write:
+        out = args.out or RESULTS_DIR
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "load.json").write_text(json.dumps(result, indent=2) + "\n")
+        plot(result, out / "load.png")
+    if args.json:
+        sys.stdout.write(json.dumps(result) + "\n")
+    else:
+        print(
+            f"{'terminals':>9} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} {'dropped':>7} "
+            f"{'>5 ms':>6} {'server CPU':>10} {'tick p99/max ms':>16}"
+        )
+        for p in points:
+            print(
+                f"{p['terminals']:9d} {p['p50_ms']:7.3f} {p['p99_ms']:7.3f} {p['max_ms']:7.3f} "
+                f"{p['dropped']:7d} {p['late_over_5ms']:6d} {p['server_cpu_pct']:9.1f}% "
+                f"{p['tick_p99_ms']!s:>7}/{p['tick_max_ms']!s:<7}"
+            )
+            for fp in p["full_physics"]:
+                print(f"  full physics room {fp['room']}: {fp}")
+        print(f"max terminals at p99 ≤ 5 ms, 0 dropped: {result['max_terminals_at_p99_5ms']}")
+    return 0

@@ -1,0 +1,86 @@
+"""``haptinet loadtest``: a small bounded run has the documented shape (not a performance test)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from bench.loadtest import ROW_KEYS, _client_frame
+from game import protocol as p
+from haptinet.cli import main
+
+
+def test_client_frame_is_a_masked_text_frame_with_a_zero_key() -> None:
+    short = _client_frame(b"x" * 10)
+    assert short[:2] == bytes((0x81, 0x80 | 10)) and short[2:6] == b"\0\0\0\0"
+    assert short[6:] == b"x" * 10
+    long = _client_frame(b"y" * 300)
+    assert long[:4] == bytes((0x81, 0x80 | 126, 300 >> 8, 300 & 0xFF))
+    assert long[8:] == b"y" * 300
+
+
+def test_fast_state_decode_matches_the_general_path() -> None:
+    frame = p.encode(p.State(7, 1001.5, 0.1, -0.2, 0.1, -0.2, 3.3, 2))
+    assert p.decode(frame) == p.State(7, 1001.5, 0.1, -0.2, 0.1, -0.2, 3.3, 2)
+    # An integer where a float is meant takes the general path and is still accepted.
+    assert p.decode(frame.replace(b'"x":0.1', b'"x":1')) == p.State(
+        7, 1001.5, 1.0, -0.2, 0.1, -0.2, 3.3, 2
+    )
+    for bad in (
+        frame.replace(b'"x":0.1', b'"x":1e300'),
+        frame.replace(b'"seq":7', b'"seq":7.0'),
+        frame.replace(b'"flags":2', b'"flags":true'),
+        frame.replace(b'"flags":2', b'"flags":2,"extra":1'),
+        frame.replace(b',"flags":2', b""),
+    ):
+        with pytest.raises(p.ProtocolError) as err:
+            p.decode(bad)
+        assert err.value.code == "bad_field"
+
+
+def test_partner_fast_encode_is_byte_identical() -> None:
+    s = p.State(7, 1001.5, 0.1, -0.2, 0.1, -0.2, 3.3, 2)
+    want = p.encode(p.Partner(1, 7, 1001.5, 0.1, -0.2, 0.1, -0.2, 3.3, 2, 1002.25))
+    assert p.encode_partner(1, s, 1002.25) == want
+
+
+def test_small_loadtest_json_shape(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(
+        [
+            "loadtest",
+            "--terminals",
+            "6",
+            "--seconds",
+            "2",
+            "--warmup",
+            "0.5",
+            "--workers",
+            "1",
+            "--json",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    written = json.loads((tmp_path / "load.json").read_text())
+    assert written["rows"] == out["rows"]
+    assert (tmp_path / "load.png").stat().st_size > 0
+    assert set(out) >= {"rows", "max_terminals_at_p99_5ms"}
+    assert len(out["rows"]) == 1
+    row = out["rows"][0]
+    assert tuple(row) == ROW_KEYS
+    assert row["terminals"] == 6
+    assert row["dropped"] == 0
+    for key in ("p50_ms", "p99_ms", "max_ms", "server_cpu_pct"):
+        assert math.isfinite(row[key]) and row[key] >= 0
+    assert row["p50_ms"] <= row["p99_ms"] <= row["max_ms"]
+    detail = out["details"][0]
+    # Every state went to both partners; the light agents really were relayed to.
+    assert detail["sent"] > 6 * 100 and detail["expected"] == 2 * detail["sent"]
+    assert detail["received"] == detail["expected"]
+    assert detail["errors"] == [] and detail["room_crashes"] == 0
+    assert detail["tick_p99_ms"] is not None and math.isfinite(detail["tick_p99_ms"])
