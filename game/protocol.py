@@ -59,6 +59,7 @@ ErrorCode = Literal[
     "room_closed",
     "replaced",  # the same slot connected again elsewhere
     "server_shutdown",
+    "redirect",  # the room lives on another node of the cluster: reconnect to ``url``
 ]
 
 
@@ -256,6 +257,8 @@ class Error:
     TYPE: ClassVar[str] = "error"
     code: str
     message: str
+    #: For ``redirect``: the WebSocket URL of the node that hosts the room.
+    url: str = ""
 
 
 Message = (

@@ -11,11 +11,12 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import IO
 
 from server import auth
-from server.app import open_store
+from server.app import open_records
 
 BENCH_USER = "bench"
 BENCH_PASSWORD = "bench-password-not-secret"
@@ -31,8 +32,10 @@ def _free_port() -> int:
 class ServerProcess:
     """``haptinet serve`` in its own process on a free loopback port, with a bench login."""
 
-    def __init__(self, data_dir: Path) -> None:
-        store = open_store(data_dir)
+    def __init__(
+        self, data_dir: Path, records: str | None = None, extra_args: Sequence[str] = ()
+    ) -> None:
+        store = open_records(data_dir, records)
         if store.therapist(BENCH_USER) is None:
             store.add_therapist(
                 BENCH_USER, auth.hash_password(BENCH_PASSWORD, n=2**12), time.time()
@@ -51,6 +54,8 @@ class ServerProcess:
                 str(self.port),
                 "--data-dir",
                 str(data_dir),
+                *(["--records", records] if records else []),
+                *extra_args,
             ],
             stdout=subprocess.DEVNULL,
         )

@@ -160,6 +160,9 @@ async def create_room(request: web.Request) -> web.Response:
         if code and await hub.db(hub.store.patient, code) is None:
             _fail(web.HTTPBadRequest, f"unknown patient code {code!r}: add the patient first")
     room, tokens = hub.create_room(config, who.id)
+    if hub.cluster is not None:
+        summary = hub.room_summaries()[room.id]
+        await hub.cluster.room_created(room.id, summary, hub.room_token_records(room.id))
     return _json(
         {
             "room": room.status(hub.clock.now()),
@@ -179,7 +182,15 @@ async def list_rooms(request: web.Request) -> web.Response:
     hub = request.app[HUB]
     now = hub.clock.now()
     live = [r.status(now) for r in hub.rooms.values()]
+    if hub.cluster is not None:
+        # Every node's live rooms, from the directory: a dashboard on any node sees them all.
+        here = {r["id"] for r in live}
+        node = hub.cluster.node_id
+        for r in live:
+            r["node_id"] = node
+        live += [{**r, "remote": True} for r in await hub.cluster.rooms() if r["id"] not in here]
     recorded = await hub.db(hub.store.list_rooms, True)
+    live_ids = {r["id"] for r in live}
     past = [
         {
             "id": r.id,
@@ -189,7 +200,7 @@ async def list_rooms(request: web.Request) -> web.Response:
             "closed_s": r.closed_s,
         }
         for r in recorded
-        if r.id not in hub.rooms
+        if r.id not in live_ids
     ]
     return _json({"live": live, "closed": past})
 

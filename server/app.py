@@ -10,6 +10,7 @@ import logging
 import signal
 from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from aiohttp import web
 
@@ -17,6 +18,9 @@ from server import api, lab_view, pages, sockets
 from server.hub import Hub
 from server.keys import DATA_DIR, HUB, STORE
 from server.records import Store
+
+if TYPE_CHECKING:
+    from server.cluster.node import ClusterConfig
 
 log = logging.getLogger("haptinet.server")
 
@@ -30,11 +34,30 @@ def open_store(data_dir: Path) -> Store:
     return Store(data_dir / DB_NAME)
 
 
-def make_app(data_dir: Path, store: Store | None = None) -> web.Application:
-    """The whole server as an aiohttp application (tests run it on an ephemeral port)."""
+def open_records(data_dir: Path, records: str | None = None) -> Store:
+    """SQLite under ``data_dir`` by default; a ``postgresql://…`` DSN for a cluster's shared
+    records (the PostgreSQL driver is imported only then)."""
+    if records and records.startswith(("postgresql://", "postgres://")):
+        from server.cluster.pg_records import PgStore
+
+        return PgStore(records)
+    return open_store(data_dir)
+
+
+def make_app(
+    data_dir: Path,
+    store: Store | None = None,
+    cluster: ClusterConfig | None = None,
+    records: str | None = None,
+) -> web.Application:
+    """The whole server as an aiohttp application (tests run it on an ephemeral port).
+
+    With ``cluster`` the server is one node of several: rooms are listed and join tokens
+    resolved through Redis (``server.cluster``), and ``records`` is usually a shared PostgreSQL.
+    """
     app = web.Application(client_max_size=api.MAX_BODY_BYTES)
     app[DATA_DIR] = data_dir
-    st = store if store is not None else open_store(data_dir)
+    st = store if store is not None else open_records(data_dir, records)
     app[STORE] = st
     hub = Hub(st)
     app[HUB] = hub
@@ -46,8 +69,17 @@ def make_app(data_dir: Path, store: Store | None = None) -> web.Application:
 
     async def lifecycle(app: web.Application) -> AsyncIterator[None]:
         hub.start()
+        node = None
+        if cluster is not None:
+            from server.cluster.node import ClusterNode
+
+            node = ClusterNode(cluster)
+            await node.start(hub.room_summaries)
+            hub.cluster = node
         yield
         await hub.shutdown()
+        if node is not None:
+            await node.stop()
         st.close()
 
     app.cleanup_ctx.append(lifecycle)
@@ -59,9 +91,11 @@ async def serve(
     host: str = DEFAULT_HOST,
     port: int = DEFAULT_PORT,
     ready: asyncio.Event | None = None,
+    cluster: ClusterConfig | None = None,
+    records: str | None = None,
 ) -> None:
     """Run until SIGINT/SIGTERM; on the way out every terminal gets STOP, then a closed socket."""
-    app = make_app(data_dir)
+    app = make_app(data_dir, cluster=cluster, records=records)
     runner = web.AppRunner(app, handle_signals=False, shutdown_timeout=2.0)
     await runner.setup()
     site = web.TCPSite(runner, host, port)

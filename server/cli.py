@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from server import auth
-from server.app import DEFAULT_HOST, DEFAULT_PORT, open_store, serve
+from server.app import DEFAULT_HOST, DEFAULT_PORT, open_records, open_store, serve
 from server.records import RecordsError
 
 DEFAULT_DATA_DIR = Path("haptinet-data")
@@ -32,6 +32,24 @@ def configure_serve(p: argparse.ArgumentParser) -> None:
         help=f"where the SQLite records live (default ./{DEFAULT_DATA_DIR})",
     )
     p.add_argument("--verbose", "-v", action="store_true", help="log every connection")
+    c = p.add_argument_group(
+        "cluster (optional; the default is one process with SQLite and no Redis)"
+    )
+    c.add_argument(
+        "--redis-url", default=None, help="join a cluster: room directory in Redis (redis://…)"
+    )
+    c.add_argument("--node-id", default=None, help="this node's name in the cluster")
+    c.add_argument(
+        "--public-url",
+        default=None,
+        help="how browsers and agents reach this node (default http://HOST:PORT)",
+    )
+    c.add_argument(
+        "--records",
+        default=None,
+        metavar="DSN",
+        help="records in PostgreSQL (postgresql://…), shared by the nodes; default SQLite",
+    )
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -39,9 +57,20 @@ def cmd_serve(args: argparse.Namespace) -> int:
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    store = open_store(args.data_dir)
+    cluster = None
+    if args.redis_url:
+        from server.cluster.node import ClusterConfig
+
+        cluster = ClusterConfig(
+            args.redis_url,
+            args.node_id or f"{args.host}-{args.port}",
+            args.public_url or f"http://{args.host}:{args.port}",
+        )
+    store = open_records(args.data_dir, args.records)
     n_users = store.therapist_count()
-    aborted = store.abort_unfinished(time.time())
+    # On shared records another node's trials may be running: only a lone server may assume
+    # that every unfinished trial was its own, left by a crash.
+    aborted = store.abort_unfinished(time.time()) if cluster is None else []
     store.close()
     if aborted:
         print(f"haptinet: {len(aborted)} trial(s) left running by the last server marked aborted")
@@ -50,7 +79,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"  no therapist account yet: haptinet user add NAME --data-dir {args.data_dir}")
     print("  Ctrl-C stops it: every connected terminal gets STOP first.")
     try:
-        asyncio.run(serve(args.data_dir, args.host, args.port))
+        asyncio.run(
+            serve(args.data_dir, args.host, args.port, cluster=cluster, records=args.records)
+        )
     except OSError as exc:
         print(
             f"haptinet: cannot listen on {args.host}:{args.port}: {exc.strerror}", file=sys.stderr

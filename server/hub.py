@@ -18,10 +18,10 @@ import logging
 import secrets
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 from aiohttp import WSMsgType, web
 
@@ -29,6 +29,9 @@ from server import auth
 from server.config import RoomConfig
 from server.records import Store, TokenRecord
 from server.room import RELAY_BATCH_S, RecordOp, Room, RoomError
+
+if TYPE_CHECKING:
+    from server.cluster.directory import TokenLocation
 
 log = logging.getLogger("haptinet.server")
 T = TypeVar("T")
@@ -78,6 +81,24 @@ class ServerClock:
     def loop_time(self, t_server_s: float) -> float:
         """``loop.time()`` is ``time.monotonic()``: the event loop's time of a server time."""
         return t_server_s - self.offset_s
+
+
+class ClusterNodeLike(Protocol):
+    """What the server needs of ``server.cluster.node.ClusterNode`` (imported only when the
+    server runs clustered, so the default install needs no Redis client)."""
+
+    @property
+    def node_id(self) -> str: ...
+
+    async def room_created(
+        self, room_id: str, summary: dict[str, Any], tokens: Mapping[str, TokenRecord]
+    ) -> None: ...
+
+    async def room_closed(self, room_id: str) -> None: ...
+
+    async def locate(self, token_hash: str) -> TokenLocation | None: ...
+
+    async def rooms(self) -> list[dict[str, Any]]: ...
 
 
 @dataclass
@@ -130,6 +151,8 @@ class Hub:
         self._relay_timers: dict[str, tuple[float, asyncio.TimerHandle]] = {}
         self._ticker: asyncio.Task[None] | None = None
         self.crashes = 0
+        #: Set when the server runs as a node of a cluster (``serve --redis-url``).
+        self.cluster: ClusterNodeLike | None = None
         #: Lateness (s) of the last :data:`TICK_WINDOW` referee ticks against their deadlines.
         self.tick_lateness: deque[float] = deque(maxlen=TICK_WINDOW)
         self.ticks = 0
@@ -270,6 +293,26 @@ class Hub:
             timer[1].cancel()
         rid = room.id
         self._db.submit(lambda: self.store.close_room(rid, time.time()))
+        if self.cluster is not None:
+            asyncio.get_running_loop().create_task(self.cluster.room_closed(rid))
+
+    def room_summaries(self) -> dict[str, dict[str, Any]]:
+        """What the cluster directory lists for each live room (any node's dashboard shows it)."""
+        now = self.clock.now()
+        out = {}
+        for room in self.rooms.values():
+            st = room.status(now)
+            out[room.id] = {
+                "name": st["name"],
+                "state": st["state"],
+                "users": room.config.users,
+                "trials_done": st["trials_done"],
+                "phase": st["phase"],
+            }
+        return out
+
+    def room_token_records(self, room_id: str) -> dict[str, TokenRecord]:
+        return {h: rec for h, rec in self.tokens.items() if rec.room_id == room_id}
 
     # -- moving bytes ----------------------------------------------------------------------------
 

@@ -11,6 +11,7 @@ import time
 from aiohttp import WSMsgType, web
 
 from game import protocol as p
+from server import auth
 from server.hub import Conn, Hub
 from server.keys import HUB
 from server.room import Room, RoomError
@@ -32,14 +33,16 @@ CLOSE_CODES: dict[str, int] = {
     "auth": 1008,
     "unexpected": 1008,
     "flood": 1008,
+    "redirect": 4002,
 }
 
 
 class _Reject(Exception):
-    def __init__(self, code: p.ErrorCode, message: str) -> None:
+    def __init__(self, code: p.ErrorCode, message: str, url: str = "") -> None:
         super().__init__(message)
         self.code: p.ErrorCode = code
         self.message = message
+        self.url = url
 
 
 class _Flood:
@@ -82,8 +85,8 @@ async def _next(
         raise _Reject(exc.code, exc.reason) from None
 
 
-async def _reject(hub: Hub, c: Conn, code: p.ErrorCode, message: str) -> None:
-    hub.close_conn(c, CLOSE_CODES.get(code, 1008), p.encode(p.Error(code, message)))
+async def _reject(hub: Hub, c: Conn, code: p.ErrorCode, message: str, url: str = "") -> None:
+    hub.close_conn(c, CLOSE_CODES.get(code, 1008), p.encode(p.Error(code, message, url)))
 
 
 async def _hello(hub: Hub, c: Conn, flood: _Flood, endpoint: str) -> tuple[p.Hello, Room, int, str]:
@@ -98,6 +101,13 @@ async def _hello(hub: Hub, c: Conn, flood: _Flood, endpoint: str) -> tuple[p.Hel
             f"this server speaks protocol {p.PROTOCOL_VERSION}, the client {msg.protocol}",
         )
     rec = hub.lookup_token(msg.token)
+    if rec is None and hub.cluster is not None:
+        loc = await hub.cluster.locate(auth.token_hash(msg.token))
+        if loc is not None:
+            ws_base = "ws" + loc.base_url[4:] if loc.base_url.startswith("http") else loc.base_url
+            raise _Reject(
+                "redirect", f"this room is hosted by node {loc.node_id}", f"{ws_base}/ws/{endpoint}"
+            )
     if rec is None:
         raise _Reject("auth", "unknown or expired token")
     allowed = ("terminal",) if endpoint == "terminal" else ("patient", "viewer")
@@ -146,7 +156,7 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
                 raise _Reject("unexpected", f"a terminal does not send {msg.TYPE}")
     except _Reject as rej:
         log.info("terminal connection %s rejected: [%s] %s", c.key, rej.code, rej.message)
-        await _reject(hub, c, rej.code, rej.message)
+        await _reject(hub, c, rej.code, rej.message, rej.url)
     except RoomError as exc:
         await _reject(hub, c, "unexpected", str(exc))
     finally:
@@ -186,7 +196,7 @@ async def view_socket(request: web.Request) -> web.WebSocketResponse:
             else:
                 raise _Reject("unexpected", f"a {role} is read-only and cannot send {msg.TYPE}")
     except _Reject as rej:
-        await _reject(hub, c, rej.code, rej.message)
+        await _reject(hub, c, rej.code, rej.message, rej.url)
     except RoomError as exc:
         await _reject(hub, c, "unexpected", str(exc))
     finally:

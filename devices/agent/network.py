@@ -82,6 +82,10 @@ class FatalServerError(Exception):
         self.message = message
 
 
+class Redirected(Exception):
+    """The server sent us to another node (a cluster's ``redirect`` error)."""
+
+
 class LinkError(Exception):
     """The connection is unusable (silence, refusal, a reply out of protocol): reconnect."""
 
@@ -304,6 +308,8 @@ class NetworkAgent:
                 self._link_down("refused")
                 self._request_exit(2)
                 return
+            except Redirected:
+                continue  # at once, to the node that hosts the room
             except (OSError, TimeoutError, ConnectionClosed, LinkError, ProtocolError) as exc:
                 reason = _describe(exc)
             except Exception as exc:  # e.g. a refused handshake: retry regardless
@@ -350,6 +356,11 @@ class NetworkAgent:
             raw = await asyncio.wait_for(ws.recv(decode=False), WELCOME_TIMEOUT_S)
             t3 = time.monotonic()
             reply = decode(raw, max_bytes=SERVER_FRAME_MAX)
+            if isinstance(reply, Error) and reply.code == "redirect" and reply.url:
+                # A cluster node that does not host our room names the one that does.
+                self._status(f"redirected: {reply.message} ({reply.url})")
+                self.url = reply.url
+                raise Redirected(reply.url)
             if isinstance(reply, Error):
                 self._server_error(reply)
                 raise LinkError(f"server error [{reply.code}]")
