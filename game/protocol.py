@@ -255,6 +255,9 @@ class Error:
     """Server → client, just before it closes the connection."""
 
     TYPE: ClassVar[str] = "error"
+    #: Optional fields left out of the JSON when empty (clients written before ``url`` existed
+    #: see exactly the frame they always saw).
+    OMIT_EMPTY: ClassVar[frozenset[str]] = frozenset({"url"})
     code: str
     message: str
     #: For ``redirect``: the WebSocket URL of the node that hosts the room.
@@ -387,6 +390,9 @@ def encode(msg: Message) -> bytes:
     the sender must never put NaN on the wire)."""
     d: dict[str, Any] = {"type": msg.TYPE}
     d.update(asdict(msg))
+    for key in getattr(msg, "OMIT_EMPTY", ()):
+        if d.get(key) == "":
+            del d[key]
     for key, value in d.items():
         if type(value) is float and not math.isfinite(value):
             raise ValueError(f"refusing to encode non-finite {msg.TYPE}.{key}={value!r}")

@@ -1307,6 +1307,12 @@ def _trial_record(row: Sequence[Any], seats: Mapping[int, str]) -> TrialRecord:
     )
 
 
+_ROW_TYPES: dict[type, tuple[type, ...]] = {
+    LogRow: (int, int, float, float, float, float, float, float, float, float, int),
+    FrameRow: (float, float, float, int, int),
+}
+
+
 def _row_values(
     row: object, kind: type[LogRow] | type[FrameRow], ints: frozenset[str], index: int
 ) -> tuple[int | float, ...]:
@@ -1318,6 +1324,15 @@ def _row_values(
     fields = kind._fields
     if not isinstance(row, tuple) or len(row) != len(fields):
         raise RecordsError(f"row {index} is not a {kind.__name__}: {row!r}")
+    # The common case, rows the server built from validated packets: exact int/float types and
+    # finite floats (x − x is 0.0 for a finite x, NaN for NaN and ±inf). One pass, no messages
+    # built; the records thread does this for every packet and holds the GIL while it does.
+    types = _ROW_TYPES[kind]
+    if all(
+        type(v) is int if t is int else (type(v) is float and v - v == 0.0)
+        for v, t in zip(row, types, strict=True)
+    ):
+        return tuple(row)
     return tuple(
         _int(value, f"row {index} {name}") if name in ints else _real(value, f"row {index} {name}")
         for name, value in zip(fields, row, strict=True)

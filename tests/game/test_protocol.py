@@ -29,7 +29,12 @@ EXAMPLES: list[p.Message] = [
     p.Stop("STOP pressed"),
     p.Event("catch", 2, 50.0, 1, 2, -1),
     p.Error("auth", "unknown or expired token"),
+    p.Error("redirect", "this room is hosted by node a", "ws://127.0.0.1:8081/ws/terminal"),
 ]
+
+
+def test_an_empty_optional_url_is_left_out_of_the_frame() -> None:
+    assert b"url" not in p.encode(p.Error("auth", "no"))
 
 
 @pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: m.TYPE)
