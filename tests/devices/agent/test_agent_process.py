@@ -127,7 +127,9 @@ async def test_hello_then_states_at_100_hz_on_the_server_clock(agents, tmp_path:
 
     log = load_log(tmp_path)
     n = len(log["t_game_s"])
-    assert 1550 <= n <= 1600
+    # Ticks at game times in [0, 1.6 s): 1600, or 1601 when the first one falls within float
+    # rounding of 0 and the last within rounding of 1.6 s.
+    assert 1550 <= n <= 1601
     assert np.all(np.diff(log["t_game_s"]) > 0.0009)
     assert np.allclose(log["t_server_s"] - log["t_game_s"], start.t0)
     assert log["copy_weight"].shape == (n, 0)
