@@ -326,43 +326,25 @@ class Room:
         x0 = target.position(0.0)
         n = cfg.users
         solo = phase.condition is Condition.SOLO
-        if solo:
-            # Each terminal plays alone: a one-user world, no partners, its own referee.
-            starts = [
-                p.Start(
-                    number,
-                    t0,
-                    cfg.seconds,
-                    phase.condition.value,
-                    1,
-                    0,
-                    cfg.resistance_n,
-                    cfg.predictor,
-                    cfg.trajectory,
-                    traj_seed,
-                    x0,
-                )
-                for _ in range(n)
-            ]
-            games = [[i] for i in range(n)]
-        else:
-            starts = [
-                p.Start(
-                    number,
-                    t0,
-                    cfg.seconds,
-                    phase.condition.value,
-                    n,
-                    i,
-                    cfg.resistance_n,
-                    cfg.predictor,
-                    cfg.trajectory,
-                    traj_seed,
-                    x0,
-                )
-                for i in range(n)
-            ]
-            games = [list(range(n))]
+        # In a solo phase each terminal plays alone: a one-user world (slot 0 of 1), no partners,
+        # its own referee; otherwise one shared game of all n.
+        starts = [
+            p.Start(
+                number,
+                t0,
+                cfg.seconds,
+                phase.condition.value,
+                1 if solo else n,
+                0 if solo else i,
+                cfg.resistance_n,
+                cfg.predictor,
+                cfg.trajectory,
+                traj_seed,
+                x0,
+            )
+            for i in range(n)
+        ]
+        games = [[i] for i in range(n)] if solo else [list(range(n))]
         referees = [
             Referee(len(g), target, cfg.seconds, cfg.resistance_n, traj_seed) for g in games
         ]
