@@ -229,7 +229,11 @@ async def test_rooms_are_isolated_and_viewers_get_frames(tmp_path: Path) -> None
         await c1[0].send(state_frame(1, srv.hub.clock.now(), 0.1))
         assert (await recv_until(c2[1], "partner"))["x"] == 0.2
         assert (await recv_until(c1[1], "partner"))["x"] == 0.1  # not room two's 0.2
-        frames = [await recv_until(view, "frame") for _ in range(8)]
+        # Frames from before the trial started may still be queued for the viewer: skip them.
+        first = await recv_until(view, "frame")
+        while first["state"] != "running":
+            first = await recv_until(view, "frame")
+        frames = [first, *[await recv_until(view, "frame") for _ in range(7)]]
         assert all(f["state"] == "running" and f["trial"] == 1 for f in frames)
         # The viewer sees its own room's terminals (0.1), never the other room's (0.2).
         assert any(f["replicas"][0] == 0.1 for f in frames)
