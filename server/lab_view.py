@@ -28,7 +28,6 @@ import asyncio
 import contextlib
 import logging
 import math
-import time
 import uuid
 import warnings
 from collections.abc import Sequence
@@ -37,7 +36,7 @@ from typing import Any
 import numpy as np
 import orjson
 import umsgpack
-from aiohttp import WSMsgType, web
+from aiohttp import web
 
 with warnings.catch_warnings():
     # Importing meshcat imports its zmq/tornado server module too (never started here), which
@@ -54,7 +53,15 @@ from game.params import RAIL_HALF_LENGTH_M, WorldParams
 from server.hub import Hub
 from server.keys import HUB
 from server.room import VIEW_PERIOD_S, Room, RoomState
-from server.sockets import CLOSE_CODES, FLOOD_FRAMES_PER_S, HELLO_TIMEOUT_S, TRANSPORT_MAX_BYTES
+from server.sockets import (
+    CLOSE_CODES,
+    FLOOD_FRAMES_PER_S,
+    TRANSPORT_MAX_BYTES,
+    Flood,
+    Reject,
+    accept_hello,
+    next_message,
+)
 
 log = logging.getLogger("haptinet.server")
 
@@ -352,13 +359,6 @@ def scene_frames(users: int, frame: dict[str, Any] | None = None) -> list[bytes]
 # -- the socket ----------------------------------------------------------------------------------
 
 
-class _Reject(Exception):
-    def __init__(self, code: p.ErrorCode, message: str) -> None:
-        super().__init__(message)
-        self.code: p.ErrorCode = code
-        self.message = message
-
-
 LAB_SOCKETS: web.AppKey[set[web.WebSocketResponse]] = web.AppKey("lab_sockets")
 
 
@@ -369,64 +369,18 @@ async def _close(ws: web.WebSocketResponse, code: p.ErrorCode, message: str, clo
             await ws.close(code=close)
 
 
-async def _receive(ws: web.WebSocketResponse, timeout: float | None) -> p.Message | None:
-    """The next valid client message; None when the client went away; :class:`_Reject` if bad."""
-    try:
-        msg = await ws.receive(timeout=timeout)
-    except TimeoutError:
-        raise _Reject("unexpected", f"no hello within {HELLO_TIMEOUT_S:g} s") from None
-    if msg.type in (WSMsgType.CLOSE, WSMsgType.CLOSING, WSMsgType.CLOSED, WSMsgType.ERROR):
-        return None
-    if msg.type is WSMsgType.BINARY:
-        raise _Reject("malformed", "binary frames are not part of the protocol; send JSON text")
-    if msg.type is not WSMsgType.TEXT:
-        return None
-    try:
-        return p.decode(msg.data)
-    except p.ProtocolError as exc:
-        raise _Reject(exc.code, exc.reason) from None
-
-
-async def _hello(hub: Hub, ws: web.WebSocketResponse) -> tuple[Room, int, str]:
-    msg = await _receive(ws, HELLO_TIMEOUT_S)
-    if msg is None:
-        raise _Reject("unexpected", "closed before hello")
-    if not isinstance(msg, p.Hello):
-        raise _Reject("unexpected", f"the first message must be hello, got {msg.TYPE}")
-    if msg.protocol != p.PROTOCOL_VERSION:
-        raise _Reject(
-            "version",
-            f"this server speaks protocol {p.PROTOCOL_VERSION}, the client {msg.protocol}",
-        )
-    rec = hub.lookup_token(msg.token)
-    if rec is None:
-        raise _Reject("auth", "unknown or expired token")
-    if rec.role not in ("patient", "viewer"):
-        raise _Reject("auth", f"a {rec.role} token cannot open /ws/lab")
-    room = hub.rooms.get(rec.room_id)
-    if room is None or room.state is RoomState.CLOSED:
-        raise _Reject("auth", "the room of this token is closed")
-    return room, rec.slot, rec.role
-
-
 async def _reader(ws: web.WebSocketResponse, pongs: list[str], hub: Hub) -> None:
     """Read-only socket: a ping gets a pong (sent by the pusher); anything else is refused."""
-    window_s, count = time.monotonic(), 0
+    flood = Flood(FLOOD_FRAMES_PER_S)
     while True:
-        msg = await _receive(ws, None)
+        msg = await next_message(ws, flood, None)
         if msg is None:
             return
-        now = time.monotonic()
-        if now - window_s >= 1.0:
-            window_s, count = now, 0
-        count += 1
-        if count > FLOOD_FRAMES_PER_S:
-            raise _Reject("flood", f"more than {FLOOD_FRAMES_PER_S} frames in one second")
         if isinstance(msg, p.Ping):
             t = hub.clock.now()
             pongs.append(p.encode(p.Pong(msg.id, msg.t0, t, t)).decode())
         else:
-            raise _Reject("unexpected", f"the lab view is read-only and cannot send {msg.TYPE}")
+            raise Reject("unexpected", f"the lab view is read-only and cannot send {msg.TYPE}")
 
 
 async def _pusher(ws: web.WebSocketResponse, hub: Hub, room: Room, pongs: list[str]) -> None:
@@ -442,7 +396,7 @@ async def _pusher(ws: web.WebSocketResponse, hub: Hub, room: Room, pongs: list[s
         while pongs:
             await ws.send_str(pongs.pop(0))
         if room.id not in hub.rooms or room.state is RoomState.CLOSED:
-            raise _Reject("room_closed", room.closed_reason or "the room is closed")
+            raise Reject("room_closed", room.closed_reason or "the room is closed")
         now = hub.clock.now()
         frame = room.view_frame(now)
         for data in scene.update(frame):
@@ -463,7 +417,7 @@ async def lab_socket(request: web.Request) -> web.WebSocketResponse:
     sockets.add(ws)
     tasks: list[asyncio.Task[None]] = []
     try:
-        room, slot, role = await _hello(hub, ws)
+        _, room, slot, role = await accept_hello(hub, ws, Flood(FLOOD_FRAMES_PER_S), "lab")
         welcome = p.Welcome(
             p.PROTOCOL_VERSION, room.id, role, slot, room.config.users, hub.clock.now()
         )
@@ -478,8 +432,8 @@ async def lab_socket(request: web.Request) -> web.WebSocketResponse:
         # and the error frame must not interleave with a half-sent update.
         await _cancel(tasks)
         for t in done:
-            t.result()  # a _Reject from either side is answered below
-    except _Reject as rej:
+            t.result()  # a Reject from either side is answered below
+    except Reject as rej:
         await _cancel(tasks)
         await _close(ws, rej.code, rej.message, _close_code(rej.code))
     except (ConnectionError, RuntimeError):

@@ -14,7 +14,7 @@ from game import protocol as p
 from server import auth
 from server.hub import Conn, Hub
 from server.keys import HUB
-from server.room import Room, RoomError
+from server.room import Room, RoomError, RoomState
 
 log = logging.getLogger("haptinet.server")
 
@@ -37,7 +37,9 @@ CLOSE_CODES: dict[str, int] = {
 }
 
 
-class _Reject(Exception):
+class Reject(Exception):
+    """A client frame or hello that is refused: answered with ``error`` and a close."""
+
     def __init__(self, code: p.ErrorCode, message: str, url: str = "") -> None:
         super().__init__(message)
         self.code: p.ErrorCode = code
@@ -45,7 +47,7 @@ class _Reject(Exception):
         self.url = url
 
 
-class _Flood:
+class Flood:
     def __init__(self, limit: int) -> None:
         self.limit = limit
         self.window_start = time.monotonic()
@@ -60,43 +62,45 @@ class _Flood:
         return self.count > self.limit
 
 
-async def _next(
-    ws: web.WebSocketResponse, flood: _Flood, timeout: float | None
+async def next_message(
+    ws: web.WebSocketResponse, flood: Flood, timeout: float | None
 ) -> p.Message | None:
-    """The next valid message, None when the client closed; :class:`_Reject` if it was bad."""
+    """The next valid message, None when the client closed; :class:`Reject` if it was bad."""
     try:
         msg = await ws.receive(timeout=timeout)
     except TimeoutError:
-        raise _Reject("unexpected", f"no hello within {HELLO_TIMEOUT_S:g} s") from None
+        raise Reject("unexpected", f"no hello within {HELLO_TIMEOUT_S:g} s") from None
     if msg.type in (WSMsgType.CLOSE, WSMsgType.CLOSING, WSMsgType.CLOSED):
         return None
     if msg.type is WSMsgType.ERROR:
         return None
     if flood.hit():
-        raise _Reject("flood", f"more than {flood.limit} frames in one second")
+        raise Reject("flood", f"more than {flood.limit} frames in one second")
     if msg.type is WSMsgType.BINARY:
-        raise _Reject("malformed", "binary frames are not part of the protocol; send JSON text")
+        raise Reject("malformed", "binary frames are not part of the protocol; send JSON text")
     if msg.type is not WSMsgType.TEXT:
         return None
     data = msg.data
     try:
         return p.decode(data)
     except p.ProtocolError as exc:
-        raise _Reject(exc.code, exc.reason) from None
+        raise Reject(exc.code, exc.reason) from None
 
 
 async def _reject(hub: Hub, c: Conn, code: p.ErrorCode, message: str, url: str = "") -> None:
     hub.close_conn(c, CLOSE_CODES.get(code, 1008), p.encode(p.Error(code, message, url)))
 
 
-async def _hello(hub: Hub, c: Conn, flood: _Flood, endpoint: str) -> tuple[p.Hello, Room, int, str]:
-    msg = await _next(c.ws, flood, HELLO_TIMEOUT_S)
+async def accept_hello(
+    hub: Hub, ws: web.WebSocketResponse, flood: Flood, endpoint: str
+) -> tuple[p.Hello, Room, int, str]:
+    msg = await next_message(ws, flood, HELLO_TIMEOUT_S)
     if msg is None:
-        raise _Reject("unexpected", "closed before hello")
+        raise Reject("unexpected", "closed before hello")
     if not isinstance(msg, p.Hello):
-        raise _Reject("unexpected", f"the first message must be hello, got {msg.TYPE}")
+        raise Reject("unexpected", f"the first message must be hello, got {msg.TYPE}")
     if msg.protocol != p.PROTOCOL_VERSION:
-        raise _Reject(
+        raise Reject(
             "version",
             f"this server speaks protocol {p.PROTOCOL_VERSION}, the client {msg.protocol}",
         )
@@ -105,17 +109,17 @@ async def _hello(hub: Hub, c: Conn, flood: _Flood, endpoint: str) -> tuple[p.Hel
         loc = await hub.cluster.locate(auth.token_hash(msg.token))
         if loc is not None:
             ws_base = "ws" + loc.base_url[4:] if loc.base_url.startswith("http") else loc.base_url
-            raise _Reject(
+            raise Reject(
                 "redirect", f"this room is hosted by node {loc.node_id}", f"{ws_base}/ws/{endpoint}"
             )
     if rec is None:
-        raise _Reject("auth", "unknown or expired token")
+        raise Reject("auth", "unknown or expired token")
     allowed = ("terminal",) if endpoint == "terminal" else ("patient", "viewer")
     if rec.role not in allowed:
-        raise _Reject("auth", f"a {rec.role} token cannot open /ws/{endpoint}")
+        raise Reject("auth", f"a {rec.role} token cannot open /ws/{endpoint}")
     room = hub.rooms.get(rec.room_id)
-    if room is None:
-        raise _Reject("auth", "the room of this token is closed")
+    if room is None or room.state is RoomState.CLOSED:
+        raise Reject("auth", "the room of this token is closed")
     return msg, room, rec.slot, rec.role
 
 
@@ -126,11 +130,11 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
     )
     await ws.prepare(request)
     c = hub.add_conn(ws, request.transport)
-    flood = _Flood(FLOOD_FRAMES_PER_S)
+    flood = Flood(FLOOD_FRAMES_PER_S)
     room: Room | None = None
     slot = -1
     try:
-        hello, room, slot, role = await _hello(hub, c, flood, "terminal")
+        hello, room, slot, role = await accept_hello(hub, c.ws, flood, "terminal")
         c.role, c.room_id, c.slot = role, room.id, slot
         now = hub.clock.now()
         hub.send(
@@ -138,7 +142,7 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
         )
         hub.guard(room, room.on_join, slot, c.key, now, hello.client, hello.device)
         while not c.closing:
-            msg = await _next(ws, flood, None)
+            msg = await next_message(ws, flood, None)
             if msg is None:
                 break
             now = hub.clock.now()
@@ -153,8 +157,8 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
             elif isinstance(msg, p.Stopped):
                 hub.guard(room, room.on_stopped, slot, msg, now)
             else:
-                raise _Reject("unexpected", f"a terminal does not send {msg.TYPE}")
-    except _Reject as rej:
+                raise Reject("unexpected", f"a terminal does not send {msg.TYPE}")
+    except Reject as rej:
         log.info("terminal connection %s rejected: [%s] %s", c.key, rej.code, rej.message)
         await _reject(hub, c, rej.code, rej.message, rej.url)
     except RoomError as exc:
@@ -173,10 +177,10 @@ async def view_socket(request: web.Request) -> web.WebSocketResponse:
     ws = web.WebSocketResponse(max_msg_size=TRANSPORT_MAX_BYTES, compress=False, decode_text=False)
     await ws.prepare(request)
     c = hub.add_conn(ws)
-    flood = _Flood(FLOOD_FRAMES_PER_S)
+    flood = Flood(FLOOD_FRAMES_PER_S)
     room: Room | None = None
     try:
-        _hello_msg, room, slot, role = await _hello(hub, c, flood, "view")
+        _hello_msg, room, slot, role = await accept_hello(hub, c.ws, flood, "view")
         c.role, c.room_id, c.slot = role, room.id, slot
         hub.send(
             c,
@@ -188,14 +192,14 @@ async def view_socket(request: web.Request) -> web.WebSocketResponse:
         )
         hub.guard(room, room.add_viewer, c.key)
         while not c.closing:
-            msg = await _next(ws, flood, None)
+            msg = await next_message(ws, flood, None)
             if msg is None:
                 break
             if isinstance(msg, p.Ping):
                 hub.send(c, p.encode(p.Pong(msg.id, msg.t0, hub.clock.now(), hub.clock.now())))
             else:
-                raise _Reject("unexpected", f"a {role} is read-only and cannot send {msg.TYPE}")
-    except _Reject as rej:
+                raise Reject("unexpected", f"a {role} is read-only and cannot send {msg.TYPE}")
+    except Reject as rej:
         await _reject(hub, c, rej.code, rej.message, rej.url)
     except RoomError as exc:
         await _reject(hub, c, "unexpected", str(exc))
