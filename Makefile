@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.haptinet-installed
 
-.PHONY: setup demo test lint typecheck unit bench model screenshots clean
+.PHONY: setup sysdeps demo test lint typecheck unit bench model screenshots clean
 
 # torch is pinned first and explicitly: a bare `torch` requirement on an empty venv
 # would pull a multi-GB CUDA build; 2.13.0 is the CPU wheel on this machine's disk.
@@ -17,6 +17,12 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# Chromium, redis-server and PostgreSQL for the browser and cluster tests: installed when
+# missing (as root or with sudo), or a stop with the one command that installs them. The suite
+# never skips what it cannot run.
+sysdeps:
+	scripts/system-packages
+
 demo: setup
 	$(BIN)/haptinet demo
 
@@ -27,13 +33,13 @@ lint: setup
 typecheck: setup
 	$(BIN)/mypy
 
-unit: setup
+unit: setup sysdeps
 	$(BIN)/pytest
 
 test: lint typecheck unit
 
 # The README's pictures (docs/*.png), taken by the browser tests during live trials.
-screenshots: setup
+screenshots: setup sysdeps
 	HAPTINET_DOC_SCREENSHOTS=1 $(BIN)/pytest tests/web -q
 
 bench: setup

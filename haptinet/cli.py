@@ -24,6 +24,7 @@ examples:
   haptinet serve --data-dir DIR     # the game server on 127.0.0.1:8080
   haptinet user add NAME            # the first therapist account
   haptinet agent --token TOKEN      # one terminal (simulated by default)
+  haptinet doctor                   # is this PC ready to drive a real robot terminal?
 """
 
 
@@ -263,13 +264,27 @@ def build_parser() -> argparse.ArgumentParser:
     configure_agent(p_agent)
     p_agent.set_defaults(func=agent_main)
 
+    from devices.doctor import configure_parser as configure_doctor
+    from devices.doctor import main as doctor_main
+
+    p_doctor = sub.add_parser(
+        "doctor",
+        help="readiness check of a terminal PC: timer latency, loop cost, real-time rights",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    configure_doctor(p_doctor)
+    p_doctor.set_defaults(func=doctor_main)
+
     p_demo = sub.add_parser(
         "demo",
-        help="the main job: a server and three simulated terminals in a haptic co-op room",
+        help="the main job: a server and simulated terminals in a haptic co-op room",
         description="Starts the server on 127.0.0.1, a therapist login, and three simulated "
         "device agents (separate processes) in a haptic co-op room with the ILMP over the "
-        "paper's emulated intercity links; trials run in a loop until Ctrl-C. --headless runs "
-        "the old virtual-time session instead (no network).",
+        "paper's emulated intercity links; trials run in a loop until Ctrl-C. It first measures "
+        "what one terminal's 1 kHz tick costs on this PC and runs two agents if three would not "
+        "fit; while trials run it says on screen when a terminal's loop or link falls behind "
+        "(and steps down to two if most of a trial was behind). --headless runs the old "
+        "virtual-time session instead (no network).",
     )
     p_demo.add_argument("--seconds", type=_positive_float, default=20.0, help="per trial")
     p_demo.add_argument("--seed", type=int, default=1)
@@ -278,6 +293,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--data-dir", type=Path, default=Path("data/demo"), help="records (default data/demo)"
     )
     p_demo.add_argument("--trials", type=int, default=0, help="stop after N trials (0: loop)")
+    p_demo.add_argument(
+        "--agents",
+        type=int,
+        choices=(2, 3),
+        default=None,
+        help="run exactly this many simulated terminals (default: 3 if this PC can carry them, "
+        "measured at start and while trials run; else fewer, said on screen)",
+    )
     p_demo.add_argument(
         "--headless", action="store_true", help="virtual-time session without network"
     )
@@ -298,6 +321,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         port=args.port,
         data_dir=args.data_dir,
         trials=args.trials,
+        agents=args.agents,
     )
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from devices.agent.config import DEFAULT_SERVER, AgentConfig
 from devices.agent.device_spec import SIM_KEYS, DeviceSpec, parse_device_spec
+from devices.agent.realtime import REALTIME_MODES
 
 DESCRIPTION = """\
 Run one device agent: the robot terminal's 1 kHz haptic loop (in a process of its own) and its
@@ -27,8 +28,17 @@ examples:
   haptinet agent --token T1 --device sim:seed=4 --log-dir logs/
   HAPTINET_TOKEN=T1 haptinet agent --server ws://clinic-server:8080 --exit-after-trials 3
 
+real-time:
+  With --realtime auto (the default) the 1 kHz loop asks for SCHED_FIFO priority 80 (nice -10
+  if that is refused), locks its memory (mlockall) and, for a real robot on a PC with 2 or more
+  cores, takes the highest-numbered core for itself (--cpu N picks one for any device). What was
+  granted is printed once; each refusal is printed once with how to grant it. A simulated robot
+  only warns; a real robot refused SCHED_FIFO or locked memory is not driven (exit 3) unless
+  --allow-no-realtime is given. Check a PC first with: haptinet doctor
+
 exit codes: 0 stopped (Ctrl-C, SIGTERM, --exit-after-trials); 1 the loop process died;
-            2 bad arguments or the server refused the agent (auth, version, replaced)
+            2 bad arguments or the server refused the agent (auth, version, replaced);
+            3 a real robot without SCHED_FIFO or locked memory (see --allow-no-realtime)
 """
 
 
@@ -57,6 +67,27 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be ≥ 1: {text!r}")
     return value
+
+
+def _cpu(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a core number: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be ≥ 0: {text!r}")
+    usable = _usable_cpus()
+    if usable and value not in usable:
+        cores = ", ".join(str(c) for c in sorted(usable))
+        raise argparse.ArgumentTypeError(f"core {value} is not usable here (usable: {cores})")
+    return value
+
+
+def _usable_cpus() -> set[int]:
+    try:
+        return set(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return set()
 
 
 def configure_parser(p: argparse.ArgumentParser) -> None:
@@ -102,6 +133,27 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
         help="exit 0 after N trials have ended (tests, demos)",
     )
     p.add_argument(
+        "--realtime",
+        choices=REALTIME_MODES,
+        default="auto",
+        help="auto: the loop asks for SCHED_FIFO, locked memory and (real robot) a core; "
+        "off: it asks for nothing, e.g. on a machine shared with other work (default: auto)",
+    )
+    p.add_argument(
+        "--cpu",
+        type=_cpu,
+        default=None,
+        metavar="N",
+        help="pin the 1 kHz loop to core N (default: a real robot on a PC with ≥ 2 cores takes "
+        "the highest-numbered core; simulated agents are not pinned)",
+    )
+    p.add_argument(
+        "--allow-no-realtime",
+        action="store_true",
+        help="drive a real robot even if SCHED_FIFO or mlockall is refused (not advised: a "
+        "stalled tick holds a stale force on the patient)",
+    )
+    p.add_argument(
         "--quiet",
         action="store_true",
         help="no status lines (errors and the final lateness line still print)",
@@ -125,6 +177,9 @@ def main(args: argparse.Namespace) -> int:
             log_dir=args.log_dir,
             exit_after_trials=args.exit_after_trials,
             quiet=args.quiet,
+            realtime=args.realtime,
+            cpu=args.cpu,
+            allow_no_realtime=args.allow_no_realtime,
         )
     except ValueError as exc:
         print(f"haptinet agent: error: {exc}", file=sys.stderr)

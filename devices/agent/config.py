@@ -9,6 +9,7 @@ from typing import Final
 from urllib.parse import urlsplit, urlunsplit
 
 from devices.agent.device_spec import DeviceSpec
+from devices.agent.realtime import REALTIME_MODES
 
 DEFAULT_SERVER: Final = "ws://127.0.0.1:8080"
 TERMINAL_PATH: Final = "/ws/terminal"
@@ -59,8 +60,21 @@ class AgentConfig:
     #: Exit 0 once this many trials have ended (tests, demos); ``None``: run until told to stop.
     exit_after_trials: int | None = None
     quiet: bool = False
+    #: ``auto``: the loop asks for SCHED_FIFO and locked memory; ``off``: it asks for nothing
+    #: (shared machines, tests). A real robot is refused without them unless allowed below.
+    realtime: str = "auto"
+    #: Pin the loop process to this core; ``None``: only a real robot on a ≥ 2-core PC is pinned.
+    cpu: int | None = None
+    #: Drive a real robot even when SCHED_FIFO or locked memory is refused.
+    allow_no_realtime: bool = False
 
     def __post_init__(self) -> None:
+        if self.realtime not in REALTIME_MODES:
+            raise ValueError(
+                f"realtime must be one of {', '.join(REALTIME_MODES)}, got {self.realtime!r}"
+            )
+        if self.cpu is not None and self.cpu < 0:
+            raise ValueError(f"cpu must be ≥ 0, got {self.cpu}")
         if not self.token:
             raise ValueError("a token is required (the server decides room and slot from it)")
         if not 0.0 <= self.spin_us < 1000.0:

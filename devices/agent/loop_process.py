@@ -2,11 +2,19 @@
 
 Its own process (multiprocessing, start method "spawn"), because a 1 kHz thread beside the
 asyncio network code fights the GIL: measured, its p99 lateness was ≈ 0.9 ms and WebSocket round
-trips were 5× slower. Each wake it reads every waiting message from the pipe (``conn.poll(0)``),
+trips were 5× slower. Each wake it reads every waiting message from the pipe (a ``select.poll``),
 then runs every due tick to its absolute deadline (:mod:`devices.agent.schedule`).
 
+Before it says ``ready`` it asks the OS for real-time scheduling, locked memory and (by the
+rule in :mod:`devices.agent.realtime`) a core; each refusal goes to the operator once as a
+warning, the grant once as a status line and again at the end of the run's summary. A real robot
+refused SCHED_FIFO or locked memory is not driven at all (exit 3) unless the operator allowed it.
+The automatic garbage collector is off; :class:`~devices.agent.realtime.GcPolicy` collects after
+the ticks of a wake, between trials and while idle.
+
 Exits, motors off in every case: ``quit`` from the network process or SIGINT/SIGTERM (logs
-flushed, exit 0); end of file on the pipe — the network process died — (exit 1).
+flushed, exit 0); end of file on the pipe — the network process died — (exit 1); a real robot
+without the real-time rights it needs (exit 3, before the driver is made: motors never enabled).
 """
 
 from __future__ import annotations
@@ -27,6 +35,16 @@ from devices.agent import messages as m
 from devices.agent.device_spec import DeviceSpec
 from devices.agent.driver import make_driver
 from devices.agent.haptic_loop import HapticLoop
+from devices.agent.realtime import (
+    EXIT_NO_REALTIME,
+    GcPolicy,
+    LinuxOs,
+    RealtimeGrant,
+    RealtimeRequest,
+    device_refusal,
+    request_realtime,
+    start_gc_policy,
+)
 from devices.agent.schedule import Deadlines, wait_until
 from game.params import T_LOC_S
 
@@ -42,6 +60,12 @@ class LoopConfig:
     log_dir: str | None = None
     period_s: float = T_LOC_S
     max_catch_up: int = 50
+    #: ``auto``: ask for SCHED_FIFO and locked memory; ``off``: ask for nothing (``--realtime``).
+    realtime: str = "auto"
+    #: Pin the loop to this core (``--cpu``); ``None``: the rule in :mod:`~devices.agent.realtime`.
+    cpu: int | None = None
+    #: Drive a real robot even without SCHED_FIFO or locked memory (``--allow-no-realtime``).
+    allow_no_realtime: bool = False
 
 
 class _PipeOut:
@@ -54,7 +78,7 @@ class _PipeOut:
     """
 
     def __init__(self, conn: Connection) -> None:
-        self._conn = conn
+        self.conn = conn
         self._poll = select.poll()
         self._poll.register(conn.fileno(), select.POLLOUT)
         self.dropped = 0
@@ -65,7 +89,7 @@ class _PipeOut:
             return
         try:
             if self._poll.poll(0):
-                self._conn.send(msg)
+                self.conn.send(msg)
             else:
                 self.dropped += 1
         except (OSError, ValueError):
@@ -83,6 +107,7 @@ def loop_main(conn: Connection, config: LoopConfig) -> None:
     signal.signal(signal.SIGTERM, on_signal)
 
     out = _PipeOut(conn)
+    grant = _realtime(config, out)
     driver = make_driver(config.device)
     core = HapticLoop(
         driver,
@@ -99,10 +124,9 @@ def loop_main(conn: Connection, config: LoopConfig) -> None:
         core.warm_up()
         # Everything alive now (modules, numpy, pymunk) lives for the whole run: frozen out of
         # the collector's generations, a full collection walks only what the trials allocate.
-        gc.collect()
-        gc.freeze()
+        gc_policy = start_gc_policy()
         out((m.READY, os.getpid()))
-        reason = _run(conn, core, config, stop_signal)
+        reason = _run(conn, core, config, stop_signal, gc_policy)
         code = 1 if reason == "parent_gone" else 0
     except BaseException:
         code = 1
@@ -121,6 +145,7 @@ def loop_main(conn: Connection, config: LoopConfig) -> None:
                 run.late_ticks,
                 run.overruns,
                 run.skipped_ticks,
+                grant.describe(),
             )
         )
         with contextlib.suppress(OSError):
@@ -128,9 +153,39 @@ def loop_main(conn: Connection, config: LoopConfig) -> None:
     sys.exit(code)
 
 
-def _run(conn: Connection, core: HapticLoop, config: LoopConfig, stop_signal: list[int]) -> str:
+def _realtime(config: LoopConfig, out: _PipeOut) -> RealtimeGrant:
+    """Ask for real-time; say once what was refused and what was granted; refuse a real robot."""
+    real_device = config.device.kind != "sim"
+    grant = request_realtime(RealtimeRequest(config.realtime, real_device, config.cpu), LinuxOs())
+    for refusal in grant.refusals:
+        out((m.STATUS, refusal.message, True))
+    out((m.STATUS, grant.describe(), False))
+    why = device_refusal(grant, real_device, config.device.describe(), config.allow_no_realtime)
+    if why is not None:
+        out((m.STATUS, why, True))
+        with contextlib.suppress(OSError):
+            out.conn.close()
+        sys.exit(EXIT_NO_REALTIME)
+    return grant
+
+
+def _run(
+    conn: Connection,
+    core: HapticLoop,
+    config: LoopConfig,
+    stop_signal: list[int],
+    gc_policy: GcPolicy,
+) -> str:
     clock = time.monotonic
-    poll = conn.poll
+    decide = gc_policy.decide
+    get_count = gc.get_count
+    collect = gc.collect
+    # One poll object for the whole run: ``Connection.poll(0)`` builds a selector on every call,
+    # which cost more than the tick itself on a slow PC. A pipe message has no buffering of its
+    # own in the connection, so the file descriptor being readable is the same question.
+    readable = select.poll()
+    readable.register(conn.fileno(), select.POLLIN)
+    poll = readable.poll
     recv = conn.recv
     handle = core.handle
     tick = core.tick
@@ -161,3 +216,7 @@ def _run(conn: Connection, core: HapticLoop, config: LoopConfig, stop_signal: li
         for k in ticks:
             t_k = deadline(k)
             tick(t_k, clock() - t_k)
+        # After the ticks, in the slack before the next deadline: never inside a tick.
+        gen = decide(clock(), core.trial is not None, core.trials_ended, get_count())
+        if gen is not None:
+            collect(gen)

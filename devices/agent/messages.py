@@ -31,7 +31,8 @@ stopped    t float — server time the motors went off
 report     loop_p50_ms, loop_p99_ms, loop_max_ms, late_ticks, link_delay_ms, flags, enabled — the
            network process adds rtt_ms
 ended      trial int, reason str — a trial ended locally (its log is being written)
-summary    p50_ms, p99_ms, max_ms, ticks, late_ticks, overruns, skipped_ticks — the whole run
+summary    p50_ms, p99_ms, max_ms, ticks, late_ticks, overruns, skipped_ticks, realtime str — the
+           whole run; realtime: the grant, e.g. "real-time: SCHED_FIFO 80, memory locked, cpu 1"
 status     text str, warning bool — a line for the operator (the loop never writes to stderr
            itself: a stalled terminal would block the 1 kHz loop on a print)
 =========  =========================================================================================

@@ -71,6 +71,8 @@ PROBE_AFTER_S: Final = 0.5
 BACKOFF_FIRST_S: Final = 0.1
 BACKOFF_MAX_S: Final = 2.0
 OUT_QUEUE_MAX: Final = 256
+#: The loop process normally reports ready within a second or two of its start.
+LOOP_READY_SLOW_S: Final = 20.0
 #: A welcome whose clock agrees with the last synced offset to this much is the same server.
 SAME_CLOCK_S: Final = 0.25
 
@@ -132,6 +134,11 @@ class NetworkAgent:
         self.loop_pid: int | None = None
         self.dropped_frames = 0
         self.bad_frames = 0
+        #: Set when the loop process says ``ready`` (warmed up and ticking): only then does the
+        #: agent say hello. A terminal that joined while its loop was still importing would be
+        #: handed a trial it cannot render from game time 0 (on a slow PC spawning the loop
+        #: process takes seconds): the server would see it connected yet silent.
+        self._loop_ready = asyncio.Event()
 
     # -- lifecycle ------------------------------------------------------------------------------
     async def run(self) -> int:
@@ -196,10 +203,12 @@ class NetworkAgent:
         if s is None:
             self._error("loop lateness: no summary from the loop process")
             return
-        p50, p99, mx, ticks, late, overruns, skipped = s
+        p50, p99, mx, ticks, late, overruns, skipped = s[:7]
+        realtime = f"; {s[7]}" if len(s) > 7 else ""
         _print(
             f"loop lateness over the run: p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {mx:.2f} ms; "
-            f"{late} late tick(s) of {ticks}, {overruns} overrun(s) ({skipped} ticks skipped)",
+            f"{late} late tick(s) of {ticks}, {overruns} overrun(s) ({skipped} ticks skipped)"
+            f"{realtime}",
             False,
         )
 
@@ -283,6 +292,7 @@ class NetworkAgent:
             self.summary = tuple(msg[1:])
         elif tag == m.READY:
             self.loop_pid = int(msg[1])
+            self._loop_ready.set()
 
     def _put(self, frame: bytes) -> None:
         q = self._out
@@ -295,6 +305,16 @@ class NetworkAgent:
 
     # -- the connection -------------------------------------------------------------------------
     async def _connect_forever(self) -> None:
+        # No hello before the loop is ticking; if the loop process dies first, the pipe's end of
+        # file ends the agent (``_on_pipe``) and this task is cancelled with it.
+        try:
+            await asyncio.wait_for(self._loop_ready.wait(), LOOP_READY_SLOW_S)
+        except TimeoutError:
+            self._status(
+                f"the 1 kHz loop process is not ready after {LOOP_READY_SLOW_S:g} s "
+                "(a slow or busy PC?); still waiting before connecting"
+            )
+            await self._loop_ready.wait()
         backoff = BACKOFF_FIRST_S
         failures = 0
         last_said = ""

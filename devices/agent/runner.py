@@ -3,7 +3,8 @@
 :func:`run_agent` is the programmatic entry point (``haptinet agent`` and tests use it): it
 blocks until the agent stops and returns the exit code — 0 when asked to stop (SIGINT/SIGTERM,
 ``exit_after_trials``), 1 when the loop process died, 2 when the server refused the agent
-(``auth``, ``version``, ``replaced``).
+(``auth``, ``version``, ``replaced``), 3 when the loop refused to drive a real robot without
+SCHED_FIFO and locked memory (:data:`~devices.agent.realtime.EXIT_NO_REALTIME`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import multiprocessing
 from devices.agent.config import AgentConfig
 from devices.agent.loop_process import LoopConfig, loop_main
 from devices.agent.network import NetworkAgent
+from devices.agent.realtime import EXIT_NO_REALTIME
 
 
 def loop_config(config: AgentConfig) -> LoopConfig:
@@ -22,6 +24,9 @@ def loop_config(config: AgentConfig) -> LoopConfig:
         device=config.device,
         spin_s=config.spin_us * 1e-6,
         log_dir=str(config.log_dir) if config.log_dir is not None else None,
+        realtime=config.realtime,
+        cpu=config.cpu,
+        allow_no_realtime=config.allow_no_realtime,
     )
 
 
@@ -40,10 +45,12 @@ def run_agent(config: AgentConfig) -> int:
     proc.start()
     child_end.close()
     try:
-        return asyncio.run(NetworkAgent(config, parent_end, proc).run())
+        code = asyncio.run(NetworkAgent(config, parent_end, proc).run())
     finally:
         if proc.is_alive():
             proc.terminate()  # SIGTERM: the loop turns the motors off and saves its logs
             proc.join(3.0)
         with contextlib.suppress(OSError):
             parent_end.close()
+    # The network process saw only "the loop process died"; the operator needs to know why.
+    return EXIT_NO_REALTIME if proc.exitcode == EXIT_NO_REALTIME else code

@@ -96,10 +96,20 @@ async def test_networked_trial_is_recorded_and_agrees_with_the_headless_runner(
         store.close()
     assert recorded == api
     assert [u["slot"] for u in recorded["users"]] == [0, 1, 2]
-    # 100 Hz from each of 3 terminals over the countdown and the trial (some ticks may be lost
-    # to VM stalls, none may be invented).
-    per_slot = [sum(1 for row in logged if row.slot == i) for i in range(3)]
-    assert all(0.9 * SECONDS * 100 <= n <= (SECONDS + 1.5) * 100 for n in per_slot), per_slot
+    # 100 Hz of game time from each of 3 terminals: one state per 10 ticks its loop stepped
+    # (its own 1 kHz log says how many; a stall longer than the catch-up skips ticks, and says
+    # so). Every one was recorded in order, none invented, but for the last few still on
+    # their way when the server ended the trial (as many as 10-ms states fit in the time the
+    # server measured a state takes to arrive, plus one).
+    logs = [load_log(tmp_path / f"agent{i}") for i in range(3)]
+    for i, log in enumerate(logs):
+        rows = [row for row in logged if row.slot == i]
+        ages = [row.rx_s - row.t_s for row in rows]
+        in_flight = 1 + int(np.ceil(float(np.max(ages)) / 0.010))
+        published = (len(log["t_game_s"]) + 9) // 10
+        assert [row.seq for row in rows] == list(range(1, len(rows) + 1)), i
+        assert published - in_flight <= len(rows) <= published, (i, len(rows), published)
+        assert len(rows) >= 0.5 * SECONDS * 100, (i, len(rows))
     assert len(frames) == round(SECONDS * 100)
 
     # The CSV through the API is exactly what was recorded, row by row.
@@ -110,14 +120,20 @@ async def test_networked_trial_is_recorded_and_agrees_with_the_headless_runner(
         assert float(row["x_m"]) == rec.x_m and float(row["force_n"]) == rec.force_n
         assert float(row["box_x_m"]) == rec.box_x_m and int(row["flags"]) == rec.flags
 
-    # Each agent's clock agreed with the server's: packets were stamped on the server clock.
+    # Each agent's clock agreed with the server's (whose clock starts at 1000 s): packets were
+    # stamped on the server clock. None from the future, and the fastest of ~1000 packets took
+    # a few ms at most; an offset wrong by more would break one bound or the other.
+    up_s = []
     for i in range(3):
         ages = [row.rx_s - row.t_s for row in logged if row.slot == i]
-        assert 0.0 <= float(np.median(ages)) < 0.005, (i, float(np.median(ages)))
+        assert -0.002 <= min(ages) < 0.010, (i, min(ages))
+        up_s.append(float(np.median(ages)))
 
-    # Each agent measured the emulated 30 ms on its partners' packets.
+    # Each agent measured the emulated 30 ms on its partners' packets: at least the 30 ms, and
+    # at most that plus the way a packet takes up to the server and down again, which the
+    # server measured on this machine in this run (the median age of the states it received).
     for u in recorded["users"]:
-        assert 29.0 <= u["link_delay_ms"] <= 36.0, u
+        assert 29.0 <= u["link_delay_ms"] <= 30.0 + 2e3 * max(up_s) + 3.0, (u, up_s)
 
     # Agreement with the headless runner: within 4 SD of its seed-to-seed spread (the networked
     # run differs in noise seeds, real timing and a 100 Hz referee), with a floor per metric for
@@ -141,8 +157,7 @@ async def test_networked_trial_is_recorded_and_agrees_with_the_headless_runner(
         assert abs(value - mean) <= max(4 * sd, floors[key]), (key, value, mean, sd)
 
     # The agents' own 1 kHz logs: the motors rendered force and never exceeded the limit.
-    for i in range(3):
-        log = load_log(tmp_path / f"agent{i}")
+    for log in logs:
         assert (
             float(np.mean(np.abs(log["command_n"]))) > 0.5
             and np.max(np.abs(log["command_n"])) <= 60.0

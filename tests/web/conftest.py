@@ -4,7 +4,7 @@ Fixtures: ``server`` (a ``haptinet serve`` process on loopback with a therapist 
 ``api`` (a logged-in JSON client for setting up rooms), ``page`` (a fresh Chromium page whose
 console errors and page errors fail the test), ``agents`` (simulated device agents), and
 ``shot`` (save a screenshot under ``artifacts/screenshots/`` — test artefacts, not committed).
-With ``CI=true`` a missing browser is a failure, not a skip.
+A missing browser is a failure that says how to install it (``make test`` does), never a skip.
 """
 
 from __future__ import annotations
@@ -37,10 +37,6 @@ SCREENSHOTS = Path(__file__).resolve().parents[2] / "artifacts" / "screenshots"
 USER, PASSWORD = BENCH_USER, BENCH_PASSWORD
 
 
-def _in_ci() -> bool:
-    return os.environ.get("CI", "").lower() in ("1", "true", "yes")
-
-
 # Module scope, not session: sync Playwright keeps an event loop running in this thread while it
 # is open, and pytest-asyncio tests collected after it would refuse to start their own.
 @pytest.fixture(scope="module")
@@ -48,14 +44,9 @@ def browser() -> Iterator[Any]:
     try:
         from playwright.sync_api import sync_playwright
     except ImportError as exc:  # pragma: no cover - dev extra missing
-        if _in_ci():
-            pytest.fail(f"playwright is not installed: {exc}")
-        pytest.skip("playwright is not installed")
+        pytest.fail(f"playwright is not installed (make setup): {exc}")
     if not CHROMIUM.exists():
-        msg = f"no Chromium at {CHROMIUM} (apt-get install -y chromium)"
-        if _in_ci():
-            pytest.fail(msg)
-        pytest.skip(msg)
+        pytest.fail(f"no Chromium at {CHROMIUM} (make test installs it: scripts/system-packages)")
     with sync_playwright() as pw:
         b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_FLAGS)
         yield b

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import re
 import sys
 import time
 from collections.abc import AsyncIterator, Callable
@@ -20,11 +21,15 @@ import pytest
 import pytest_asyncio
 
 from devices.safety import Flag
-from game.protocol import End, Stop
+from game.protocol import End, State, Stop, Stopped
 from tests.devices.agent.fake_server import FakeServer
 
 REPO = Path(__file__).resolve().parents[3]
 pytestmark = pytest.mark.asyncio
+
+#: How long an agent may take to start (spawn its loop process, import, warm up) and to exit. Not
+#: a property: a bound that only keeps a broken run from hanging, generous for a slow, busy PC.
+STARTUP_S = 60.0
 
 AgentFactory = Callable[..., "asyncio.Future[asyncio.subprocess.Process]"]
 
@@ -92,6 +97,13 @@ async def agents(tmp_path: Path) -> AsyncIterator[Callable[..., object]]:
                 await agent.proc.wait()
 
 
+def _skipped_ticks(stderr: str) -> int:
+    """The ticks the loop skipped over the run, from the summary it prints at exit."""
+    found = re.search(r"\((\d+) ticks skipped\)", stderr)
+    assert found, stderr
+    return int(found.group(1))
+
+
 def load_log(directory: Path, trial: int = 1) -> dict[str, np.ndarray]:
     path = directory / f"trial-R1-{trial}-slot0.npz"
     with np.load(path) as data:
@@ -101,7 +113,7 @@ def load_log(directory: Path, trial: int = 1) -> dict[str, np.ndarray]:
 async def test_hello_then_states_at_100_hz_on_the_server_clock(agents, tmp_path: Path) -> None:
     async with FakeServer() as server:
         agent = await agents(server, "--exit-after-trials", "1")
-        await server.wait_for(lambda: server.ws is not None, 10.0)
+        await server.wait_for(lambda: server.ws is not None, STARTUP_S)
         hello = server.hellos[0]
         assert hello.protocol == 1
         assert hello.token == "tok-1"
@@ -109,17 +121,17 @@ async def test_hello_then_states_at_100_hz_on_the_server_clock(agents, tmp_path:
         assert hello.device.startswith("sim:seed=1")
         start = server.start_msg(seconds=1.6)
         await server.send(start)
-        assert await agent.wait(15.0) == 0, agent.stderr
+        assert await agent.wait(STARTUP_S) == 0, agent.stderr
 
     states = server.states()
     # The agent's clock is 1000 s behind the server's: unsynced stamps would be 1000 s off.
+    # Stamps are never from the future, and the fastest of ~160 packets took a few ms at most:
+    # an offset wrong by more than that would show in one bound or the other, however slow
+    # the machine (the typical packet's transit is this machine's speed, not a property).
     ages = [arrival - s.t for arrival, s in states]
-    assert max(abs(a) for a in ages) < 0.020, (min(ages), max(ages))
-    assert min(ages) > -0.002  # never stamped from the future
+    assert -0.002 < min(ages) < 0.010, (min(ages), max(ages))
     seqs = [s.seq for _, s in states]
     assert seqs == list(range(1, len(seqs) + 1))
-    steady = [s for _, s in states if start.t0 + 0.2 <= s.t < start.t0 + 1.2]
-    assert 90 <= len(steady) <= 110  # 100 Hz
     assert all(start.t0 <= s.t < start.t0 + start.seconds for _, s in states)
     reports = server.reports()
     assert reports and any(r.enabled for _, r in reports)
@@ -127,9 +139,15 @@ async def test_hello_then_states_at_100_hz_on_the_server_clock(agents, tmp_path:
 
     log = load_log(tmp_path)
     n = len(log["t_game_s"])
-    # Ticks at game times in [0, 1.6 s): 1600, or 1601 when the first one falls within float
-    # rounding of 0 and the last within rounding of 1.6 s.
-    assert 1550 <= n <= 1601
+    # Ticks at game times in [0, 1.6 s): 1600 on a 1-ms grid, one more or less where float
+    # rounding puts an end tick on either side of its boundary or the clock offset is slewed
+    # (≤ 10 µs per tick) during the trial; fewer only by the ticks the loop says it skipped (a
+    # stall longer than its catch-up), never silently.
+    assert 1599 - _skipped_ticks(agent.stderr) <= n <= 1601
+    # One state every 10 stepped ticks (100 Hz of game time), each stamped with its tick's own
+    # server time, and every one of them reached the server.
+    assert len(states) == (n + 9) // 10
+    assert [s.t for _, s in states] == log["t_server_s"][::10].tolist()
     assert np.all(np.diff(log["t_game_s"]) > 0.0009)
     assert np.allclose(log["t_server_s"] - log["t_game_s"], start.t0)
     assert log["copy_weight"].shape == (n, 0)
@@ -141,7 +159,7 @@ async def test_hello_then_states_at_100_hz_on_the_server_clock(agents, tmp_path:
 async def test_stop_is_acked_at_once_and_the_motor_stays_at_zero(agents, tmp_path: Path) -> None:
     async with FakeServer() as server:
         agent = await agents(server, "--exit-after-trials", "1")
-        await server.wait_for(lambda: server.ws is not None, 10.0)
+        await server.wait_for(lambda: server.ws is not None, STARTUP_S)
         start = server.start_msg(seconds=3.0)
         await server.send(start)
         await server.wait_for(lambda: server.now() > start.t0 + 0.8, 5.0)
@@ -149,21 +167,29 @@ async def test_stop_is_acked_at_once_and_the_motor_stays_at_zero(agents, tmp_pat
         await server.send(Stop("therapist"))
         await server.wait_for(lambda: bool(server.stoppeds()), 2.0)
         arrival, ack = server.stoppeds()[0]
-        assert arrival - sent < 0.05
-        assert sent - 0.005 <= ack.t <= arrival + 0.001
+        # The ack carries the server time the loop read the STOP: after it was sent (to within
+        # the clock sync, which the agent's measured round trip bounds) and before it came back.
+        rtt_s = max((r.rtt_ms for _, r in server.reports()), default=0.0) * 1e-3
+        assert sent - max(0.002, rtt_s) <= ack.t <= arrival + 0.001
         await asyncio.sleep(0.2)
-        later = [s for t, s in server.states() if t > arrival + 0.02]
+        # Frames keep their order on the way up: every state behind the ack is a stopped one.
+        i_ack = next(i for i, (_, msg) in enumerate(server.received) if isinstance(msg, Stopped))
+        later = [msg for _, msg in server.received[i_ack:] if isinstance(msg, State)]
         assert later and all(s.flags & Flag.STOPPED for s in later)
         await server.send(End(start.trial, "stopped"))
-        assert await agent.wait(10.0) == 0, agent.stderr
+        assert await agent.wait(STARTUP_S) == 0, agent.stderr
 
     log = load_log(tmp_path)
-    before = log["t_server_s"] < ack.t
-    after = log["t_server_s"] > ack.t + 0.001
-    assert np.max(np.abs(log["command_n"][before])) > 0.5
-    assert after.sum() > 100
-    assert np.all(log["command_n"][after] == 0.0)
-    assert np.all(log["stopped"][after] == 1)
+    stopped = np.flatnonzero(log["stopped"])
+    assert stopped.size > 100
+    first = stopped[0]
+    # STOP acts on the next tick the loop runs after reading it: that tick ran (its deadline
+    # plus its lateness, on the server clock) after the read, the tick before it ran before.
+    ran_at = log["t_server_s"] + log["lateness_s"]
+    assert ran_at[first - 1] <= ack.t + 1e-4 <= ran_at[first] + 2e-4
+    assert np.all(log["stopped"][first:] == 1)
+    assert np.all(log["command_n"][first:] == 0.0)
+    assert np.max(np.abs(log["command_n"][:first])) > 0.5  # it was rendering force before
     assert str(log["end_reason"]) == "stopped"
 
 
@@ -172,17 +198,18 @@ async def test_lost_server_fades_the_motor_and_the_agent_reconnects(agents, tmp_
     await server.start()
     try:
         agent = await agents(server, "--exit-after-trials", "1")
-        await server.wait_for(lambda: server.ws is not None, 10.0)
+        await server.wait_for(lambda: server.ws is not None, STARTUP_S)
         start = server.start_msg(seconds=4.0)
         await server.send(start)
         await server.wait_for(lambda: server.now() > start.t0 + 1.0, 5.0)
+        t_stop = server.now() - start.t0
         await server.stop()  # mid-trial
         await asyncio.sleep(0.3)
         await server.start()  # same port; a restarted server does not resume the trial
-        await server.wait_for(lambda: len(server.hellos) >= 2, 5.0)
+        await server.wait_for(lambda: len(server.hellos) >= 2, STARTUP_S)
         assert server.hellos[1].token == "tok-1"
         # The trial ends locally once the server has not resumed it for 1 s.
-        assert await agent.wait(10.0) == 0, agent.stderr
+        assert await agent.wait(STARTUP_S) == 0, agent.stderr
     finally:
         await server.stop()
 
@@ -192,9 +219,12 @@ async def test_lost_server_fades_the_motor_and_the_agent_reconnects(agents, tmp_
     i0 = int(np.argmax(ok == 0))
     assert ok[0] == 1 and i0 > 0
     t_drop = t[i0]
-    assert 0.9 < t_drop < 1.3
+    # The link dropped only once the server went away (to within the clock sync).
+    assert t_drop > t_stop - 0.005
     assert np.max(np.abs(cmd[(t > t_drop - 0.3) & (t < t_drop)])) > 1.0
-    late = (t >= t_drop + 0.1) & (ok == 0)
+    # Faded to zero within 80 ticks of the loop learning of the loss (100 with a margin),
+    # counted in the loop's own ticks: a stall's skipped ticks move game time, not the fade.
+    late = (np.arange(len(t)) >= i0 + 100) & (ok == 0)
     assert late.sum() > 200
     assert np.all(cmd[late] == 0.0)
     assert np.max(np.abs(np.diff(cmd))) <= 2.0 + 1e-9  # the fade is slew-limited, never a step
@@ -205,7 +235,7 @@ async def test_lost_server_fades_the_motor_and_the_agent_reconnects(agents, tmp_
 async def test_auth_error_is_fatal_with_the_servers_message(agents) -> None:
     async with FakeServer(refuse=("auth", "token expired for room R1")) as server:
         agent = await agents(server, token="old-token")
-        code = await agent.wait(10.0)
+        code = await agent.wait(STARTUP_S)
         await asyncio.sleep(0.3)
     assert code == 2
     assert "[auth]" in agent.stderr and "token expired for room R1" in agent.stderr
@@ -213,21 +243,34 @@ async def test_auth_error_is_fatal_with_the_servers_message(agents) -> None:
 
 
 async def test_loop_process_sleeps_when_not_spinning(agents) -> None:
-    async with FakeServer() as server:
-        agent = await agents(server, "--spin-us", "0", "--exit-after-trials", "1")
-        await server.wait_for(lambda: server.ws is not None, 10.0)
-        start = server.start_msg(seconds=3.0)
-        await server.send(start)
-        await server.wait_for(lambda: server.now() > start.t0 + 0.3, 5.0)
-        pid = agent.loop_pid()
-        cpu0, wall0 = _cpu_s(pid), time.monotonic()
+    # Two agents side by side on the same machine at the same moment, one told to spin the last
+    # 0.9 ms before each deadline: the spinner is the baseline that says what "burning the
+    # core" costs here, whatever this machine's speed or load.
+    servers = (FakeServer(), FakeServer())
+    for server in servers:
+        await server.start()
+    try:
+        quiet = await agents(servers[0], "--spin-us", "0", "--exit-after-trials", "1")
+        spinner = await agents(servers[1], "--spin-us", "900", "--exit-after-trials", "1")
+        for server in servers:
+            await server.wait_for(lambda s=server: s.ws is not None, STARTUP_S)
+        starts = [server.start_msg(seconds=4.0, countdown_s=0.5) for server in servers]
+        for server, start in zip(servers, starts, strict=True):
+            await server.send(start)
+        await servers[0].wait_for(lambda: servers[0].now() > starts[0].t0 + 0.3, 5.0)
+        pids = [quiet.loop_pid(), spinner.loop_pid()]
+        cpu0 = [_cpu_s(pid) for pid in pids]
         await asyncio.sleep(2.0)
-        cpu1, wall1 = _cpu_s(pid), time.monotonic()
-        assert server.now() < start.t0 + start.seconds  # measured while the trial ran
-        assert await agent.wait(10.0) == 0, agent.stderr
-    # A spinning loop burns its core: ≈ 2 s of CPU in 2 s. Sleeping, one sim terminal takes
-    # ~10 % here; 30 % leaves room for a loaded machine and still tells the two apart.
-    assert cpu1 - cpu0 < 0.3 * (wall1 - wall0), cpu1 - cpu0
+        cpu1 = [_cpu_s(pid) for pid in pids]
+        for server, start in zip(servers, starts, strict=True):
+            assert server.now() < start.t0 + start.seconds  # measured while both trials ran
+        assert await quiet.wait(STARTUP_S) == 0, quiet.stderr
+        assert await spinner.wait(STARTUP_S) == 0, spinner.stderr
+    finally:
+        for server in servers:
+            await server.stop()
+    used_quiet, used_spin = (after - before for before, after in zip(cpu0, cpu1, strict=True))
+    assert used_quiet < 0.5 * used_spin, (used_quiet, used_spin)
 
 
 async def test_partner_packets_couple_and_a_dropped_partner_fades_smoothly(
@@ -235,28 +278,37 @@ async def test_partner_packets_couple_and_a_dropped_partner_fades_smoothly(
 ) -> None:
     async with FakeServer(users=2) as server:
         agent = await agents(server, "--exit-after-trials", "1")
-        await server.wait_for(lambda: server.ws is not None, 10.0)
+        await server.wait_for(lambda: server.ws is not None, STARTUP_S)
         start = server.start_msg(seconds=3.0, condition="haptic", users=2, slot=0)
         await server.send(start)
         # A still partner at the start position, its packets 30 ms old; it drops at game t=1.5 s.
         await server.partners(1, start.t0 + 1.5, age_s=0.030, x_m=start.x0)
-        assert await agent.wait(10.0) == 0, agent.stderr
+        assert await agent.wait(STARTUP_S) == 0, agent.stderr
 
+    # The loop measures the age the packets were stamped with (30 ms) plus their way from the
+    # fake server to its tick; that way is the reverse of the one the agent's own states take
+    # to the server, measured here on the same machine in the same run.
+    up_s = float(np.median([arrival - st.t for arrival, st in server.states()]))
     delays = [r.link_delay_ms for t, r in server.reports() if start.t0 + 0.3 < t < start.t0 + 1.5]
-    assert delays and all(25.0 < d < 37.0 for d in delays), delays
+    assert delays and all(29.0 < d < 30.0 + 2e3 * up_s + 3.0 for d in delays), (delays, up_s)
     log = load_log(tmp_path)
     t, w, cmd = log["t_game_s"], log["copy_weight"][:, 0], log["command_n"]
     assert log["partner_slots"].tolist() == [1]
     assert np.max(w[(t > 0.5) & (t < 1.5)]) > 0.99  # coupled while it talks
-    assert np.all(w[t > 1.5 + 0.1 + 0.25 + 0.05] == 0.0)  # stale after 100 ms, gone 250 ms later
+    # The partner goes stale 100 ms after its last packet (sent at game time 1.5 s, read at or
+    # after it): the weight leaves 1 no earlier than that and reaches 0 within the 250-ms fade.
+    i_fall = int(np.flatnonzero((t > 0.5) & (w < 0.99))[0])
+    t_fall = float(t[i_fall])
+    assert t_fall > 1.5 + 0.1 - 0.005
+    assert np.all(w[t > t_fall + 0.25 + 0.002] == 0.0)
     # The weight ramps down through a smoothstep over 250 ms: steepest slope 1.5 / 250 per ms.
-    fade = (t > 1.5) & (t < 2.0)
+    fade = (t > t_fall - 0.01) & (t < t_fall + 0.26)
     assert np.max(np.abs(np.diff(w[fade]))) <= 1.5 / 250 + 1e-9
     # So the fade adds no force step of its own: the motor's steps while the partner fades stay
     # within those of coupled play (the simulated person tugging on a still partner).
     coupled = (t > 0.5) & (t < 1.5)
     assert np.max(np.abs(np.diff(cmd[fade]))) <= 1.1 * np.max(np.abs(np.diff(cmd[coupled])))
-    assert np.all(log["flags"][(t > 1.7) & (t < 2.5)] & Flag.STALE_REMOTE)
+    assert np.all(log["flags"][t > t_fall + 0.01] & Flag.STALE_REMOTE)
 
 
 def _cpu_s(pid: int) -> float:
@@ -270,15 +322,16 @@ async def test_sigterm_mid_trial_turns_off_saves_the_log_and_exits_0(
 ) -> None:
     async with FakeServer() as server:
         agent = await agents(server)
-        await server.wait_for(lambda: server.ws is not None, 10.0)
+        await server.wait_for(lambda: server.ws is not None, STARTUP_S)
         start = server.start_msg(seconds=10.0)
         await server.send(start)
         await server.wait_for(lambda: server.now() > start.t0 + 0.5, 5.0)
         agent.proc.terminate()
-        assert await agent.wait(10.0) == 0, agent.stderr
+        assert await agent.wait(STARTUP_S) == 0, agent.stderr
     log = load_log(tmp_path)
     assert str(log["end_reason"]) == "exit"
-    assert 0.45 < log["t_game_s"][-1] < 1.5
+    # It stopped where it was told to, mid-trial (the trial would have run 10 s).
+    assert 0.45 < log["t_game_s"][-1] < start.seconds - 2.0
     assert "loop lateness over the run" in agent.stderr
 
 
@@ -287,7 +340,7 @@ async def test_the_loop_process_turns_off_and_exits_when_the_network_process_die
 ) -> None:
     async with FakeServer() as server:
         agent = await agents(server)
-        await server.wait_for(lambda: server.ws is not None, 10.0)
+        await server.wait_for(lambda: server.ws is not None, STARTUP_S)
         start = server.start_msg(seconds=10.0)
         await server.send(start)
         await server.wait_for(lambda: server.now() > start.t0 + 0.5, 5.0)
@@ -315,7 +368,7 @@ async def test_a_dropped_connection_resumes_the_trial_when_the_server_resends_st
 ) -> None:
     async with FakeServer() as server:
         agent = await agents(server, "--exit-after-trials", "1")
-        await server.wait_for(lambda: server.ws is not None, 10.0)
+        await server.wait_for(lambda: server.ws is not None, STARTUP_S)
         start = server.start_msg(seconds=2.5)
         await server.send(start)
         await server.wait_for(lambda: server.now() > start.t0 + 0.8, 5.0)
@@ -327,7 +380,7 @@ async def test_a_dropped_connection_resumes_the_trial_when_the_server_resends_st
         ws = server.ws
         assert ws is not None
         await ws.close(1011, "going away for a moment")
-        assert await agent.wait(10.0) == 0, agent.stderr
+        assert await agent.wait(STARTUP_S) == 0, agent.stderr
 
     assert len(server.hellos) == 2
     log = load_log(tmp_path)

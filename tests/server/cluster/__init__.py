@@ -1,24 +1,22 @@
 """Cluster building blocks (server/cluster) against private redis-server and PostgreSQL.
 
-The services are started by server.cluster.services. Where their binaries or the ``cluster``
-extra's Python packages are missing, the tests skip, except under CI=true, where a missing
-dependency is a failure (.ci/run installs them).
+The services are started by server.cluster.services. Their binaries come from
+``scripts/system-packages`` and the Python packages from the ``cluster`` extra, both of which
+``make test`` installs; a missing one fails the tests with the command that installs it (the
+suite never skips what it cannot run).
 """
 
 from __future__ import annotations
 
 import importlib
-import os
 from typing import NoReturn
 
 import pytest
 
 
 def missing(what: str) -> NoReturn:
-    """Skip for a missing dependency, or fail under CI (where it must have been installed)."""
-    if os.environ.get("CI") == "true":
-        pytest.fail(f"CI=true and {what}", pytrace=False)
-    pytest.skip(what, allow_module_level=True)
+    """A missing dependency fails the test, saying how to install it."""
+    pytest.fail(f"{what} (`make test` installs it: scripts/system-packages)", pytrace=False)
 
 
 def require_modules(*names: str) -> None:
