@@ -47,6 +47,7 @@ from devices.agent.realtime import (
     request_realtime,
 )
 from devices.agent.schedule import Deadlines, wait_until
+from devices.argtypes import cpu_core, positive_float, positive_int, spin_us
 from game.params import T_LOC_S
 
 READY: Final = "ready"
@@ -496,43 +497,13 @@ exit codes: 0 ready; 1 ready for simulation only; 2 not ready (or bad arguments)
 """
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0 or not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be > 0: {text!r}")
-    return value
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be ≥ 1: {text!r}")
-    return value
-
-
-def _spin_us(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 <= value < 1000.0:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1000) µs: {text!r}")
-    return value
-
-
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.description = DESCRIPTION
     p.epilog = EPILOG
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument(
         "--seconds",
-        type=_positive_float,
+        type=positive_float,
         default=30.0,
         metavar="S",
         help="how long to measure timer wake-ups (default: 30)",
@@ -544,11 +515,15 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
         help="also measure the round trip to this server: http://host:port or ws://host:port",
     )
     p.add_argument(
-        "--requests", type=_count, default=20, metavar="N", help="GETs to the server (default 20)"
+        "--requests",
+        type=positive_int,
+        default=20,
+        metavar="N",
+        help="GETs to the server (default 20)",
     )
     p.add_argument(
         "--loop-ticks",
-        type=_count,
+        type=positive_int,
         default=3000,
         metavar="N",
         help="ticks of the simulated room to measure the loop's cost on (default: 3000)",
@@ -561,11 +536,11 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
         "without it (default: auto)",
     )
     p.add_argument(
-        "--cpu", type=int, default=None, metavar="N", help="pin the timer process to core N"
+        "--cpu", type=cpu_core, default=None, metavar="N", help="pin the timer process to core N"
     )
     p.add_argument(
         "--spin-us",
-        type=_spin_us,
+        type=spin_us,
         default=0.0,
         metavar="US",
         help="busy-spin before each deadline, as the agent's --spin-us (default 0)",

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from devices.argtypes import non_negative_float, positive_float
 from game.conditions import Condition
 from game.latency import LinkProfile, parse_profile
 from game.params import RESISTANCE_LEVELS_N
@@ -26,26 +27,6 @@ examples:
   haptinet agent --token TOKEN      # one terminal (simulated by default)
   haptinet doctor                   # is this PC ready to drive a real robot terminal?
 """
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0: {text!r}")
-    return value
-
-
-def _non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if value < 0 or value != value:
-        raise argparse.ArgumentTypeError(f"must be ≥ 0: {text!r}")
-    return value
 
 
 def _condition(text: str) -> Condition:
@@ -73,7 +54,7 @@ def add_trial_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--users", type=int, default=3, help="terminals in the room (default: 3)")
     g.add_argument(
         "--resistance",
-        type=_non_negative_float,
+        type=non_negative_float,
         default=10.0,
         metavar="N",
         help=f"task resistance R in N; the paper's levels are {RESISTANCE_LEVELS_N} (default: 10)",
@@ -86,7 +67,7 @@ def add_trial_arguments(p: argparse.ArgumentParser) -> None:
         help="ILMP model file (default: the shipped predictors/models/ilmp_default.npz)",
     )
     g.add_argument(
-        "--seconds", type=_positive_float, default=20.0, help="trial length (default: 20)"
+        "--seconds", type=positive_float, default=20.0, help="trial length (default: 20)"
     )
     g.add_argument("--seed", type=int, default=1, help="root seed of everything (default: 1)")
     g.add_argument("--population-seed", type=int, default=None, help="draw the people with it")
@@ -101,9 +82,9 @@ def add_trial_arguments(p: argparse.ArgumentParser) -> None:
         help="target: the game's multi-sine, or steady strokes (the force benchmark's)",
     )
     n = p.add_argument_group("network (emulated, per directed link)")
-    n.add_argument("--delay-ms", type=_non_negative_float, default=None, help="constant delay")
-    n.add_argument("--jitter-ms", type=_non_negative_float, default=None, help="delay SD")
-    n.add_argument("--loss", type=_non_negative_float, default=None, help="loss probability")
+    n.add_argument("--delay-ms", type=non_negative_float, default=None, help="constant delay")
+    n.add_argument("--jitter-ms", type=non_negative_float, default=None, help="delay SD")
+    n.add_argument("--loss", type=non_negative_float, default=None, help="loss probability")
     n.add_argument(
         "--link",
         type=_link,
@@ -286,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(and steps down to two if most of a trial was behind). --headless runs the old "
         "virtual-time session instead (no network).",
     )
-    p_demo.add_argument("--seconds", type=_positive_float, default=20.0, help="per trial")
+    p_demo.add_argument("--seconds", type=positive_float, default=20.0, help="per trial")
     p_demo.add_argument("--seed", type=int, default=1)
     p_demo.add_argument("--port", type=int, default=8080, help="server port (default 8080)")
     p_demo.add_argument(

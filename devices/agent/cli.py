@@ -10,6 +10,7 @@ from pathlib import Path
 from devices.agent.config import DEFAULT_SERVER, AgentConfig
 from devices.agent.device_spec import SIM_KEYS, DeviceSpec, parse_device_spec
 from devices.agent.realtime import REALTIME_MODES
+from devices.argtypes import cpu_core, positive_int, spin_us
 
 DESCRIPTION = """\
 Run one device agent: the robot terminal's 1 kHz haptic loop (in a process of its own) and its
@@ -49,47 +50,6 @@ def _device(text: str) -> DeviceSpec:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _spin_us(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 <= value < 1000.0:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1000) µs: {text!r}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be ≥ 1: {text!r}")
-    return value
-
-
-def _cpu(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a core number: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be ≥ 0: {text!r}")
-    usable = _usable_cpus()
-    if usable and value not in usable:
-        cores = ", ".join(str(c) for c in sorted(usable))
-        raise argparse.ArgumentTypeError(f"core {value} is not usable here (usable: {cores})")
-    return value
-
-
-def _usable_cpus() -> set[int]:
-    try:
-        return set(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return set()
-
-
 def configure_parser(p: argparse.ArgumentParser) -> None:
     p.description = DESCRIPTION
     p.epilog = EPILOG
@@ -112,7 +72,7 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--spin-us",
-        type=_spin_us,
+        type=spin_us,
         default=0.0,
         metavar="US",
         help="busy-spin this long before each 1-ms deadline (default 0: sleep only, "
@@ -127,7 +87,7 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--exit-after-trials",
-        type=_positive_int,
+        type=positive_int,
         default=None,
         metavar="N",
         help="exit 0 after N trials have ended (tests, demos)",
@@ -141,7 +101,7 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--cpu",
-        type=_cpu,
+        type=cpu_core,
         default=None,
         metavar="N",
         help="pin the 1 kHz loop to core N (default: a real robot on a PC with ≥ 2 cores takes "

@@ -177,14 +177,24 @@ def test_whole_therapist_flow(server: Any, api: Any, agents: Any, page: Any, sho
     page.click("#btn-start")
     page.wait_for_selector("#room-state:text('running')", timeout=5_000)
     time.sleep(0.5)
-    t0 = time.monotonic()
+    # The page shows the STOP at its next status poll after the click (it re-polls at once
+    # after an action, then every 0.5 s): counted in the page's own status requests, not in
+    # seconds, which depend on how busy the machine is.
+    polls: list[str] = []
+
+    def on_response(response: Any) -> None:
+        if response.url.endswith(f"/api/rooms/{rid}") and response.request.method == "GET":
+            polls.append(response.url)
+
+    page.on("response", on_response)
     page.click("#stop-button")
     page.wait_for_function(
         "document.getElementById('room-last').textContent.includes('trial 2 stopped')"
         " && document.getElementById('room-state').textContent !== 'running'",
-        timeout=1_000,
+        timeout=30_000,
     )
-    assert time.monotonic() - t0 < 1.5
+    page.remove_listener("response", on_response)
+    assert 1 <= len(polls) <= 2, polls
     _, status = api.call("GET", f"/api/rooms/{rid}")
     assert status["last_result"]["status"] == "stopped" and status["state"] != "running"
     assert status["autostart"] is False
