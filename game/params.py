@@ -1,7 +1,11 @@
 """Physical constants of the shared virtual environment (paper: Methods, eq. 1–4).
 
-SI units inside; names carry units where a number crosses a boundary. Every value here has a
-stability test in ``tests/game/test_stability.py``.
+SI units inside; names carry units where a number crosses a boundary. Where each value comes from
+is in ``docs/design.md`` §3.1. The coupled room is held stable with these values, with people in
+the loop and without, at delays from 0 to 100 ms, by ``tests/test_headless.py``
+(``test_the_coupled_room_stays_bounded_with_people_in_the_loop``,
+``test_a_perturbed_room_settles_instead_of_oscillating``); the force laws themselves by
+``tests/game/test_coupling.py``.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ class WorldParams:
     """Parameters of one local environment E_i."""
 
     box_mass_kg: float = 1.0
-    #: Virtual coupling proxy → box, eq. 1. The dampers are twice DESIGN's starting 20 N·s/m:
+    #: Virtual coupling proxy → box, eq. 1. The dampers are twice the starting 20 N·s/m:
     #: with people in the loop, 20 let 2-user rooms at 50 ms (NMP) burst into ±30-N, 4-Hz
     #: vibrations; 40 halves their energy, and in steady strokes (no relative motion) it costs
     #: no force. ``tests/test_headless.py`` holds every delay 0–100 ms to account.
