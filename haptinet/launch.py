@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import secrets
 import socket
 import subprocess
 import sys
@@ -19,7 +20,11 @@ from server import auth
 from server.app import open_records
 
 BENCH_USER = "bench"
-BENCH_PASSWORD = "bench-password-not-secret"
+#: The bench login's password: drawn afresh by each process that imports this module and set on
+#: the account by every :class:`ServerProcess` it starts, so no password written in the tree
+#: opens a data directory a benchmark or test once used. Only the process that started the
+#: server knows it, and that is the one that logs in.
+BENCH_PASSWORD = secrets.token_urlsafe(18)
 
 
 def _free_port() -> int:
@@ -30,17 +35,24 @@ def _free_port() -> int:
 
 
 class ServerProcess:
-    """``haptinet serve`` in its own process on a free loopback port, with a bench login."""
+    """``haptinet serve`` in its own process on a free loopback port, with a bench login
+    (:data:`BENCH_USER`, :data:`BENCH_PASSWORD`; also ``.user`` and ``.password``)."""
 
     def __init__(
         self, data_dir: Path, records: str | None = None, extra_args: Sequence[str] = ()
     ) -> None:
+        self.user, self.password = BENCH_USER, BENCH_PASSWORD
+        hashed = auth.hash_password(self.password, n=2**12)
         store = open_records(data_dir, records)
-        if store.therapist(BENCH_USER) is None:
-            store.add_therapist(
-                BENCH_USER, auth.hash_password(BENCH_PASSWORD, n=2**12), time.time()
-            )
-        store.close()
+        try:
+            # A data directory (or shared records) from an earlier run has the account with that
+            # run's password: this run's replaces it.
+            if store.therapist(self.user) is None:
+                store.add_therapist(self.user, hashed, time.time())
+            else:
+                store.set_password(self.user, hashed)
+        finally:
+            store.close()
         self.port = _free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.ws_base = f"ws://127.0.0.1:{self.port}"

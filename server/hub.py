@@ -12,6 +12,7 @@ as aborted, and leaves the server and the other rooms running.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import gc
 import itertools
 import logging
@@ -21,14 +22,15 @@ from collections import deque
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar, assert_never
 
 from aiohttp import WSMsgType, web
 
 from server import auth
 from server.config import RoomConfig
+from server.record_ops import FramesAppended, LogAppended, RecordOp, TrialEnded, TrialStarted
 from server.records import Store, TokenRecord
-from server.room import RELAY_BATCH_S, RecordOp, Room, RoomError
+from server.room import RELAY_BATCH_S, Room, RoomError
 
 if TYPE_CHECKING:
     from server.cluster.directory import TokenLocation
@@ -48,6 +50,9 @@ DIRECT_WRITE_MAX_BUFFERED = 65536
 TICK_WINDOW = 1000
 #: The server clock starts here so that no client can get away with assuming it equals its own.
 SERVER_CLOCK_ORIGIN_S = 1000.0
+#: Expired therapist sessions and join tokens are deleted from the records this often (wall
+#: clock). Logins refuse an expired session anyway; this only keeps the tables from growing.
+PURGE_PERIOD_S = 60.0
 
 
 def tune_gc() -> None:
@@ -162,6 +167,8 @@ class Hub:
         self.direct_writes = 0
         #: Connections with framed bytes in ``pending``; flushed once per loop iteration.
         self._dirty: list[Conn] = []
+        #: Wall-clock time of the next purge of expired sessions (0: at the first tick).
+        self._next_purge_s = 0.0
 
     # -- records thread --------------------------------------------------------------------------
 
@@ -175,26 +182,68 @@ class Hub:
     def _apply_records(self, ops: list[RecordOp]) -> None:
         for op in ops:
             try:
-                key = (op.room_id, op.number)
-                if op.kind == "trial_start":
-                    payload = dict(op.payload)
-                    # Records keep wall-clock dates; the room speaks server-clock seconds.
-                    payload["started_s"] = self.clock.wall(payload["started_s"])
-                    rec = self.store.start_trial(op.room_id, **payload)
-                    self._trial_ids[key] = rec.id
-                elif op.kind == "log":
-                    self.store.append_log(self._trial_ids[key], op.payload)
-                elif op.kind == "frames":
-                    self.store.append_frames(self._trial_ids[key], op.payload)
-                elif op.kind == "trial_end":
-                    ended_s, status, room_m, user_m = op.payload
-                    self.store.finish_trial(
-                        self._trial_ids[key], self.clock.wall(ended_s), status, room_m, user_m
-                    )
+                self._apply_record(op)
             except Exception:  # a records failure must not kill the DB thread for everyone
                 log.exception(
-                    "records: %s for room %s trial %s failed", op.kind, op.room_id, op.number
+                    "records: %s for room %s trial %s failed",
+                    type(op).__name__,
+                    op.room_id,
+                    op.number,
                 )
+
+    def _apply_record(self, op: RecordOp) -> None:
+        key = (op.room_id, op.number)
+        # Records keep wall-clock dates; the room speaks server-clock seconds.
+        match op:
+            case TrialStarted():
+                rec = self.store.start_trial(
+                    op.room_id,
+                    op.number,
+                    op.condition,
+                    op.resistance_n,
+                    op.predictor,
+                    op.latency_profile,
+                    op.users,
+                    op.seconds,
+                    op.trajectory,
+                    op.trajectory_seed,
+                    self.clock.wall(op.started_s),
+                    op.patients,
+                    op.phase,
+                )
+                self._trial_ids[key] = rec.id
+            case LogAppended():
+                self.store.append_log(self._trial_ids[key], op.rows)
+            case FramesAppended():
+                self.store.append_frames(self._trial_ids[key], op.rows)
+            case TrialEnded():
+                self.store.finish_trial(
+                    self._trial_ids[key],
+                    self.clock.wall(op.ended_s),
+                    op.status,
+                    op.room_metrics,
+                    op.user_metrics,
+                )
+            case _:
+                assert_never(op)
+
+    def purge_if_due(self, wall_s: float) -> bool:
+        """Hand a purge of expired sessions and join tokens to the DB thread if the last one is
+        :data:`PURGE_PERIOD_S` old (the ticker calls this with ``time.time()``). True if it did."""
+        if wall_s < self._next_purge_s:
+            return False
+        self._next_purge_s = wall_s + PURGE_PERIOD_S
+        self._db.submit(self._purge, wall_s)
+        return True
+
+    def _purge(self, wall_s: float) -> None:
+        try:
+            n = self.store.purge_expired(wall_s)
+        except Exception:  # the records may be away for a moment: the next period tries again
+            log.exception("records: purging expired sessions and join tokens failed")
+            return
+        if n:
+            log.info("records: purged %d expired sessions and join tokens", n)
 
     async def flush_records(self) -> None:
         """Wait until every record handed to the DB thread so far is written."""
@@ -272,9 +321,9 @@ class Hub:
                             b'{"type":"error","code":"room_closed","message":"internal error"}',
                         )
                     )
-        if trial is not None and not any(op.kind == "trial_end" for op in room.records):
+        if trial is not None and not any(isinstance(op, TrialEnded) for op in room.records):
             room.records.append(
-                RecordOp("trial_end", room.id, trial.number, (self.clock.now(), "aborted", {}, []))
+                TrialEnded(room.id, trial.number, self.clock.now(), "aborted", {}, [])
             )
         self.drain(room)
         self._forget_room(room)
@@ -475,6 +524,9 @@ class Hub:
             now = self.clock.now()
             for room in list(self.rooms.values()):
                 self.guard(room, room.tick, now)
+            # After shutdown() the DB thread takes no work; the rooms' ticks must not die of it.
+            with contextlib.suppress(RuntimeError):
+                self.purge_if_due(time.time())
 
     def tick_stats(self) -> dict[str, Any]:
         """Lateness of the recent 100 Hz ticks against their deadlines (ms), for /api/status."""

@@ -601,14 +601,6 @@ class Store:
             row = c.execute("SELECT COUNT(*) FROM therapists").fetchone()
         return int(row[0])
 
-    def therapist_by_id(self, therapist_id: int) -> Therapist | None:
-        with self._tx() as c:
-            row = c.execute(
-                "SELECT id, username, password_hash, created_s FROM therapists WHERE id = ?",
-                (therapist_id,),
-            ).fetchone()
-        return None if row is None else Therapist(*row)
-
     def set_password(self, username: str, password_hash: str) -> None:
         """Replace a therapist's password hash. Existing sessions stay; see delete_sessions."""
         _text(password_hash, "password_hash", _MAX_TEXT_CHARS)
@@ -776,7 +768,7 @@ class Store:
                 "UPDATE rooms SET closed_s = ? WHERE id = ? AND closed_s IS NULL",
                 (closed_s, room_id),
             )
-            # A closed room admits nobody, whether or not the caller remembers to revoke.
+            # A closed room admits nobody: its join tokens go with it.
             c.execute("DELETE FROM tokens WHERE room_id = ?", (room_id,))
 
     def add_token(
@@ -799,19 +791,6 @@ class Store:
                 " VALUES (?, ?, ?, ?, ?)",
                 (token_hash, room_id, role, slot_i, expires),
             )
-
-    def token(self, token_hash: str) -> TokenRecord | None:
-        """The join token with this hash, expired or not: the caller checks ``expires_s``."""
-        with self._tx() as c:
-            row = c.execute(
-                "SELECT room_id, role, slot, expires_s FROM tokens WHERE token_hash = ?",
-                (token_hash,),
-            ).fetchone()
-        return None if row is None else TokenRecord(*row)
-
-    def revoke_tokens(self, room_id: str) -> None:
-        with self._tx(write=True) as c:
-            c.execute("DELETE FROM tokens WHERE room_id = ?", (room_id,))
 
     # --- trials ---------------------------------------------------------------------------------
 

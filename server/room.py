@@ -5,7 +5,8 @@ room's hooks with the server time and drains three outputs after each call:
 
 * ``outbox`` — ``(connection key, frame bytes)`` to send, in order;
 * ``to_close`` — ``(connection key, close code, Error frame)`` connections to end;
-* ``records`` — :class:`RecordOp` for the trial records (written by the shell's DB thread).
+* ``records`` — typed record operations (``server.record_ops``) for the trial records,
+  applied in order by the shell's DB thread.
 
 Hooks follow Colyseus's vocabulary: :meth:`on_join` (a terminal's hello was accepted),
 :meth:`on_drop` (its socket went away unplanned; the slot is held for the reconnect window),
@@ -14,7 +15,8 @@ directed link i→j by the room's emulated profile (``game.latency.Link``); :met
 what is due and :meth:`next_due` says when to call it next. :meth:`tick` (100 Hz) advances the
 referee, ends trials, runs the autostart loop and expires reconnect windows.
 
-The lifecycle is the table :data:`TRANSITIONS`; :meth:`_go` refuses anything not in it.
+The lifecycle is the table :data:`TRANSITIONS`, keyed by state and :class:`RoomEvent`;
+:func:`next_state` refuses anything not in it.
 """
 
 from __future__ import annotations
@@ -22,8 +24,8 @@ from __future__ import annotations
 import math
 import statistics
 from dataclasses import dataclass, field
-from enum import StrEnum
-from typing import Any, NamedTuple
+from enum import Enum, StrEnum
+from typing import Any
 
 import orjson
 
@@ -32,8 +34,21 @@ from game.conditions import Condition
 from game.latency import Link
 from game.trajectory import make_trajectory
 from server.config import Phase, RoomConfig
+from server.record_ops import (
+    EndStatus,
+    FramesAppended,
+    LogAppended,
+    Metrics,
+    RecordOp,
+    TrialEnded,
+    TrialStarted,
+)
 from server.records import FrameRow, LogRow
 from server.referee import Referee
+
+
+class RoomError(Exception):
+    """A request the room cannot honour now (the message says why); nothing was changed."""
 
 
 class RoomState(StrEnum):
@@ -45,20 +60,49 @@ class RoomState(StrEnum):
     CLOSED = "closed"
 
 
+class RoomEvent(Enum):
+    """What happened to a room: the events of its lifecycle (internal; never on the wire)."""
+
+    OPENED = "the room was opened"
+    ALL_TERMINALS_PRESENT = "every terminal slot is connected"
+    TERMINAL_MISSING = "a terminal slot is no longer connected"
+    TRIAL_STARTED = "a trial started"
+    TRIAL_COMPLETED = "the trial ran to its end"
+    STOPPED = "STOP was sent to every terminal"
+    #: A terminal dropped during a trial and the room's ``on_drop`` policy is "pause".
+    TERMINAL_DROPPED = "a terminal dropped during the trial"
+    THERAPIST_PAUSED = "the therapist paused the trial"
+    CLOSED = "the room was closed"
+
+
 S = RoomState
+E = RoomEvent
 #: The lifecycle: (state, event) → next state. Anything else raises :class:`RoomError`.
-TRANSITIONS: dict[tuple[RoomState, str], RoomState] = {
-    (S.CREATED, "open"): S.LOBBY,
-    (S.LOBBY, "all_present"): S.READY,
-    (S.READY, "someone_missing"): S.LOBBY,
-    (S.READY, "start"): S.RUNNING,
-    (S.RESULTS, "start"): S.RUNNING,
-    (S.RUNNING, "complete"): S.RESULTS,
-    (S.RUNNING, "stop"): S.RESULTS,
-    (S.RUNNING, "pause"): S.LOBBY,  # a terminal dropped and the room's policy is "pause"
-    (S.RUNNING, "halt"): S.RESULTS,  # the therapist paused the trial
-    **{(s, "close"): S.CLOSED for s in (S.CREATED, S.LOBBY, S.READY, S.RUNNING, S.RESULTS)},
+TRANSITIONS: dict[tuple[RoomState, RoomEvent], RoomState] = {
+    (S.CREATED, E.OPENED): S.LOBBY,
+    (S.LOBBY, E.ALL_TERMINALS_PRESENT): S.READY,
+    (S.READY, E.TERMINAL_MISSING): S.LOBBY,
+    (S.READY, E.TRIAL_STARTED): S.RUNNING,
+    (S.RESULTS, E.TRIAL_STARTED): S.RUNNING,
+    (S.RUNNING, E.TRIAL_COMPLETED): S.RESULTS,
+    (S.RUNNING, E.STOPPED): S.RESULTS,
+    # The trial is repeated once everyone is back, so the room waits in the lobby for them.
+    (S.RUNNING, E.TERMINAL_DROPPED): S.LOBBY,
+    (S.RUNNING, E.THERAPIST_PAUSED): S.RESULTS,
+    **{(s, E.CLOSED): S.CLOSED for s in (S.CREATED, S.LOBBY, S.READY, S.RUNNING, S.RESULTS)},
 }
+
+
+def next_state(state: RoomState, event: RoomEvent) -> RoomState:
+    """Where ``event`` takes a room that is ``state``; :class:`RoomError` if the lifecycle has
+    no such step (nothing is changed then)."""
+    nxt = TRANSITIONS.get((state, event))
+    if nxt is None:
+        raise RoomError(
+            f"a room that is {state.value} cannot take this event: {event.value} ({event.name})"
+        )
+    return nxt
+
 
 #: Partner packets due within this of now go out in the same batch: the event loop's timers
 #: resolve to ~1 ms anyway, and batching keeps one timer per room instead of one per packet.
@@ -67,17 +111,6 @@ RELAY_BATCH_S = 0.0005
 VIEW_PERIOD_S = 1.0 / 30.0
 #: Trial records are handed to the DB thread this often: a crash loses at most this much.
 FLUSH_PERIOD_S = 1.0
-
-
-class RoomError(Exception):
-    """A request the room cannot honour now (the message says why); nothing was changed."""
-
-
-class RecordOp(NamedTuple):
-    kind: str  # "trial_start" | "log" | "frames" | "trial_end"
-    room_id: str
-    number: int
-    payload: Any
 
 
 @dataclass
@@ -167,15 +200,12 @@ class Room:
         #: Every link 0 ms: nothing ever waits in a link, so there is never a relay timer to set.
         self._all_zero = all(self._zero_delay.values())
         self._last_view_s = -math.inf
-        self._go("open")
+        self._go(E.OPENED)
 
     # -- lifecycle -------------------------------------------------------------------------------
 
-    def _go(self, event: str) -> None:
-        nxt = TRANSITIONS.get((self.state, event))
-        if nxt is None:
-            raise RoomError(f"cannot {event} a room that is {self.state.value}")
-        self.state = nxt
+    def _go(self, event: RoomEvent) -> None:
+        self.state = next_state(self.state, event)
 
     @property
     def all_present(self) -> bool:
@@ -183,9 +213,9 @@ class Room:
 
     def _presence_changed(self) -> None:
         if self.state is S.LOBBY and self.all_present:
-            self._go("all_present")
+            self._go(E.ALL_TERMINALS_PRESENT)
         elif self.state is S.READY and not self.all_present:
-            self._go("someone_missing")
+            self._go(E.TERMINAL_MISSING)
 
     # -- hooks -----------------------------------------------------------------------------------
 
@@ -230,7 +260,7 @@ class Room:
         self._event_to_all("partner_dropped", slot)
         if self.trial is not None and self.config.on_drop == "pause":
             self._finish(now_s, "paused")
-            self._go("pause")
+            self._go(E.TERMINAL_DROPPED)
         else:
             self._presence_changed()
 
@@ -318,7 +348,7 @@ class Room:
         if phase is None:
             raise RoomError("the session plan is complete: every phase has run")
         cfg = self.config
-        self._go("start")
+        self._go(E.TRIAL_STARTED)
         number = self.trials_done + 1
         traj_seed = cfg.seed + number - 1
         target = make_trajectory(cfg.trajectory, traj_seed, cfg.seconds + 5.0)
@@ -355,24 +385,20 @@ class Room:
             if s.key is not None:
                 self.outbox.append((s.key, p.encode(starts[s.index])))
         self.records.append(
-            RecordOp(
-                "trial_start",
-                self.id,
-                number,
-                {
-                    "number": number,
-                    "condition": phase.condition.value,
-                    "resistance_n": cfg.resistance_n,
-                    "predictor": cfg.predictor,
-                    "latency_profile": cfg.latency_label(),
-                    "users": n,
-                    "seconds": cfg.seconds,
-                    "trajectory": cfg.trajectory,
-                    "trajectory_seed": traj_seed,
-                    "started_s": now_s,
-                    "patients": [cfg.patient(i) for i in range(n)],
-                    "phase": phase.name,
-                },
+            TrialStarted(
+                room_id=self.id,
+                number=number,
+                condition=phase.condition.value,
+                resistance_n=cfg.resistance_n,
+                predictor=cfg.predictor,
+                latency_profile=cfg.latency_label(),
+                users=n,
+                seconds=cfg.seconds,
+                trajectory=cfg.trajectory,
+                trajectory_seed=traj_seed,
+                started_s=now_s,
+                patients=tuple(cfg.patient(i) for i in range(n)),
+                phase=phase.name,
             )
         )
         self.trials_done = number
@@ -390,7 +416,7 @@ class Room:
         if self.trial is not None:
             self.trial.stop_sent_s = now_s
             self._finish(now_s, "stopped")
-            self._go("stop")
+            self._go(E.STOPPED)
 
     def pause(self, now_s: float) -> None:
         """The therapist pauses: the running trial ends as "paused" (it will be repeated), the
@@ -399,7 +425,7 @@ class Room:
             raise RoomError("no trial is running")
         self.autostart = False
         self._finish(now_s, "paused")
-        self._go("halt")
+        self._go(E.THERAPIST_PAUSED)
 
     def resume_autostart(self) -> None:
         self.autostart = self.config.autostart
@@ -409,7 +435,7 @@ class Room:
             return
         if self.trial is not None:
             self.stop(now_s, reason)
-        self._go("close")
+        self._go(E.CLOSED)
         self.closed_reason = reason
         err = p.encode(p.Error("room_closed", reason))
         for s in self.slots:
@@ -464,7 +490,7 @@ class Room:
                 self._flush(now_s)
             if trial.done:
                 self._finish(now_s, "complete")
-                self._go("complete")
+                self._go(E.TRIAL_COMPLETED)
         elif (
             self.autostart
             and self.state in (S.READY, S.RESULTS)
@@ -487,18 +513,18 @@ class Room:
             return
         trial.last_flush_s = now_s
         if trial.log:
-            self.records.append(RecordOp("log", self.id, trial.number, trial.log))
+            self.records.append(LogAppended(self.id, trial.number, tuple(trial.log)))
             trial.log = []
         # Solo phases have one referee per slot; their frames are recorded one game after the
         # other (a frame row has no slot: the per-slot log rows carry each terminal's motion).
         frames = [f for r in trial.referees for f in r.take_frames()]
         if frames:
-            rows = [
+            rows = tuple(
                 FrameRow(f.game_t_s, f.target_x_m, f.box_x_m, f.caught, f.dropped) for f in frames
-            ]
-            self.records.append(RecordOp("frames", self.id, trial.number, rows))
+            )
+            self.records.append(FramesAppended(self.id, trial.number, rows))
 
-    def _finish(self, now_s: float, status: str) -> None:
+    def _finish(self, now_s: float, status: EndStatus) -> None:
         trial = self.trial
         assert trial is not None
         self._flush(now_s)
@@ -509,9 +535,7 @@ class Room:
             user_m[s.index]["loop_p99_ms"] = max(lat) if lat else None
             user_m[s.index]["link_delay_ms"] = statistics.fmean(delay) if delay else None
             user_m[s.index]["packets"] = s.packets
-        self.records.append(
-            RecordOp("trial_end", self.id, trial.number, (now_s, status, room_m, user_m))
-        )
+        self.records.append(TrialEnded(self.id, trial.number, now_s, status, room_m, user_m))
         end = p.encode(p.End(trial.number, status))
         for s in self.slots:
             if s.key is not None:
@@ -538,12 +562,12 @@ class Room:
                 self.phase_complete = 0
 
     @staticmethod
-    def _metrics(trial: Trial) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    def _metrics(trial: Trial) -> tuple[Metrics, list[Metrics]]:
         """Room and per-user metrics. A shared game's score is every user's score; in a solo
         phase each user has their own game, and the room's metrics are means over the games."""
         results = [r.metrics() for r in trial.referees]
         n = sum(len(g) for g in trial.games)
-        users: list[dict[str, Any]] = [{} for _ in range(n)]
+        users: list[Metrics] = [{} for _ in range(n)]
         for (room_m, user_m), slots in zip(results, trial.games, strict=True):
             for k, slot in enumerate(slots):
                 users[slot] = {**user_m[k], "score": room_m["score"]}
@@ -551,7 +575,7 @@ class Room:
                     users[slot]["tracking_mae_cm"] = room_m.get("tracking_mae_cm")
         if len(results) == 1:
             return results[0][0], users
-        room: dict[str, Any] = {}
+        room: Metrics = {}
         for key in results[0][0]:
             vals = [r[0].get(key) for r in results]
             nums = [v for v in vals if isinstance(v, int | float)]

@@ -1,12 +1,10 @@
 """Scale-out building blocks: several server processes share one room directory and one records
 database.
 
-- :mod:`server.cluster.directory`: the room directory, node presence and dashboard events in
-  Redis (``redis.asyncio``).
+- :mod:`server.cluster.directory`: the room directory and node presence in Redis
+  (``redis.asyncio``).
 - :mod:`server.cluster.pg_records`: :class:`~server.cluster.pg_records.PgStore`, the records of
   :class:`server.records.Store` in PostgreSQL (psycopg 3).
-- :mod:`server.cluster.services`: private, throw-away redis-server and PostgreSQL instances on
-  loopback, for tests and local scale-out runs.
 
 Nothing here is imported by the default, embedded server (one process, SQLite, no Redis): the
 optional ``cluster`` extra (``pip install -e ".[cluster]"``) brings in redis-py and psycopg, and

@@ -2,8 +2,7 @@
 
 A room lives in the memory of exactly one node; the directory tells every node which rooms exist,
 which node hosts each, and where a join token leads, so a dashboard on any node lists all rooms
-and a join link opened on the wrong node can be redirected to the right one. It also carries
-dashboard events (room state changes) between nodes over pub/sub.
+and a join link opened on the wrong node can be redirected to the right one.
 
 Presence: a node writes ``haptinet:node:<id>`` with a TTL and refreshes it every ~1 s (the
 heartbeat task that :meth:`RoomDirectory.register_node` starts). A node that dies stops
@@ -23,7 +22,6 @@ Keys (all under ``<namespace>:``, ``haptinet`` by default):
 ``room:<room>:tokens``         set     the token hashes registered for the room
 ``token:<sha256>``             string  JSON ``{"room_id", "node_id", "role", "slot",
                                        "expires_s"}``, expiring when the token does
-``events``                     pubsub  JSON ``{"kind", "payload", "node_id", "t_s"}``
 =============================  ======  =========================================================
 
 Only token *hashes* (server.auth.token_hash) are stored, as in the records.
@@ -40,13 +38,12 @@ import json
 import logging
 import math
 import time
-from collections.abc import AsyncIterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, NamedTuple
 
 import redis.asyncio as aioredis
-from redis.asyncio.client import PubSub
 from redis.exceptions import RedisError
 
 from server.records import TokenRecord
@@ -87,14 +84,6 @@ class TokenLocation(NamedTuple):
     expires_s: float  # wall clock, as in server.records.TokenRecord
 
 
-@dataclass(frozen=True)
-class DirectoryEvent:
-    kind: str
-    payload: dict[str, Any]
-    node_id: str | None  # the publishing node, if it said
-    t_s: float  # wall clock at publishing
-
-
 def _str(value: Any) -> str:
     # Tolerates a client made without decode_responses rather than failing on bytes.
     return value.decode() if isinstance(value, bytes) else str(value)
@@ -126,7 +115,7 @@ class _Heartbeat:
 
 
 class RoomDirectory:
-    """Rooms, tokens and node presence of all nodes, plus dashboard events, over one Redis."""
+    """Rooms, tokens and node presence of all nodes, over one Redis."""
 
     def __init__(
         self,
@@ -403,98 +392,15 @@ class RoomDirectory:
             return None
         return TokenLocation(room_id, node_id, base_url, role, slot, expires_s)
 
-    # --- dashboard events ---------------------------------------------------------------------
-
-    async def publish_event(
-        self, kind: str, payload: Mapping[str, Any], *, node_id: str | None = None
-    ) -> int:
-        """Send an event to every subscriber on every node; returns how many received it."""
-        message = {"kind": kind, "payload": dict(payload), "node_id": node_id, "t_s": time.time()}
-        return int(await self._r.publish(self._k("events"), json.dumps(message, allow_nan=False)))
-
-    def subscribe_events(self) -> EventSubscription:
-        """``async with directory.subscribe_events() as events:`` then ``await events.get(t)``
-        or ``async for event in events``. Subscribed once the ``async with`` is entered, so
-        nothing published after that is missed."""
-        return EventSubscription(self._r.pubsub(ignore_subscribe_messages=True), self._k("events"))
-
-
-class EventSubscription:
-    """Dashboard events from all nodes, as DirectoryEvent, in publishing order."""
-
-    def __init__(self, pubsub: PubSub, channel: str) -> None:
-        self._pubsub = pubsub
-        self._channel = channel
-
-    async def __aenter__(self) -> EventSubscription:
-        await self._pubsub.subscribe(self._channel)
-        return self
-
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        with contextlib.suppress(RedisError, OSError):
-            await self._pubsub.unsubscribe(self._channel)
-        await self._pubsub.aclose()
-
-    async def get(self, timeout_s: float | None = None) -> DirectoryEvent | None:
-        """The next event, or None if none arrives within ``timeout_s`` (None: wait forever)."""
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while True:
-            left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            message = await self._pubsub.get_message(ignore_subscribe_messages=True, timeout=left)
-            if message is not None and message.get("type") == "message":
-                event = _event(message.get("data"))
-                if event is not None:
-                    return event
-            elif deadline is not None and time.monotonic() >= deadline:
-                return None
-
-    def __aiter__(self) -> AsyncIterator[DirectoryEvent]:
-        return self._iterate()
-
-    async def _iterate(self) -> AsyncIterator[DirectoryEvent]:
-        while True:
-            event = await self.get(None)
-            if event is not None:
-                yield event
-
 
 def _node_info(raw: Any) -> NodeInfo:
     data = json.loads(raw)
     return NodeInfo(str(data["node_id"]), str(data["base_url"]), float(data["registered_s"]))
 
 
-def _event(raw: Any) -> DirectoryEvent | None:
-    try:
-        data = json.loads(raw)
-        payload = data.get("payload")
-        node_id = data.get("node_id")
-        return DirectoryEvent(
-            kind=str(data["kind"]),
-            payload=payload if isinstance(payload, dict) else {},
-            node_id=None if node_id is None else str(node_id),
-            t_s=float(data.get("t_s", 0.0)),
-        )
-    except (ValueError, KeyError, TypeError, AttributeError):
-        log.warning("ignored a malformed directory event: %r", raw)
-        return None
-
-
-def tokens_for_room(tokens: Mapping[str, TokenRecord], room_id: str) -> dict[str, TokenRecord]:
-    """The entries of a hash → TokenRecord map that belong to one room (e.g. from Hub.tokens)."""
-    return {h: rec for h, rec in tokens.items() if rec.room_id == room_id}
-
-
 __all__ = [
-    "DirectoryEvent",
-    "EventSubscription",
     "NodeInfo",
     "RoomDirectory",
     "RoomLocation",
     "TokenLocation",
-    "tokens_for_room",
 ]

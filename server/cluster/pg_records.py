@@ -176,8 +176,9 @@ CREATE INDEX questionnaires_room ON questionnaires(room_id);
 
 #: (version, SQL script), in step with server.records.MIGRATIONS: version n here is version n
 #: there in PostgreSQL's dialect. A new records migration needs its entry here too (a test
-#: checks the two lists have the same length). Each script runs as one execute() (PostgreSQL
-#: takes several statements at once when there are no parameters), so dollar-quoted bodies work.
+#: compares the tables and columns the two histories create). Each script runs as one
+#: execute() (PostgreSQL takes several statements at once when there are no parameters), so
+#: dollar-quoted bodies work.
 PG_MIGRATIONS: list[tuple[int, str]] = [(1, _PG_SCHEMA_V1), (2, _PG_SCHEMA_V2)]
 
 # Store's INSERTs whose new id it reads back through cursor.lastrowid.

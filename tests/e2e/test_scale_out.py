@@ -27,7 +27,7 @@ from haptinet.launch import (  # noqa: E402 (after the dependency check)
     ServerProcess,
     start_agent,
 )
-from server.cluster.services import (  # noqa: E402
+from tests.server.cluster.services import (  # noqa: E402
     PostgresService,
     RedisService,
     ServiceUnavailable,

@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import argparse
 import asyncio
+import contextlib
 import csv
 import io
+import ipaddress
+import signal
+import socket
 from pathlib import Path
 
 import aiohttp
 import pytest
 
-from server.app import DEFAULT_HOST
+from server.app import serve
+from server.cli import configure_serve
 from tests.server.harness import PASSWORD, USER, create_room, running_server, therapist_session
 
 #: Every endpoint, with a path that would exist. {room} and {trial} are filled in per test.
@@ -40,8 +46,46 @@ ENDPOINTS = [
 ]
 
 
-def test_the_server_binds_loopback_by_default() -> None:
-    assert DEFAULT_HOST == "127.0.0.1"
+def _listening(port: int) -> list[str]:
+    """The local addresses of the TCP sockets listening on ``port`` (Linux /proc/net)."""
+    found = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(table) as f:
+            next(f)  # the header
+            for line in f:
+                local, _remote, st = line.split()[1:4]
+                addr, port_hex = local.rsplit(":", 1)
+                if st == "0A" and int(port_hex, 16) == port:  # 0A: LISTEN
+                    raw = bytes.fromhex(addr)
+                    # /proc prints each 32-bit word in host (little-endian) byte order.
+                    words = b"".join(raw[i : i + 4][::-1] for i in range(0, len(raw), 4))
+                    family = socket.AF_INET if len(raw) == 4 else socket.AF_INET6
+                    found.append(socket.inet_ntop(family, words))
+    return found
+
+
+@pytest.mark.asyncio
+async def test_the_server_binds_loopback_by_default(tmp_path: Path) -> None:
+    parser = argparse.ArgumentParser()
+    configure_serve(parser)
+    args = parser.parse_args([])  # what `haptinet serve` does when given no --host
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    ready = asyncio.Event()
+    task = asyncio.create_task(serve(tmp_path, args.host, port, ready=ready))
+    try:
+        await asyncio.wait_for(ready.wait(), 10.0)
+        addresses = _listening(port)
+        assert addresses, f"nothing listens on port {port}"
+        assert all(ipaddress.ip_address(a).is_loopback for a in addresses), addresses
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):  # serve() installed these on this loop
+            loop.remove_signal_handler(sig)
 
 
 @pytest.mark.asyncio

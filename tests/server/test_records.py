@@ -25,6 +25,17 @@ def _h(label: str) -> str:
     return hashlib.sha256(label.encode()).hexdigest()
 
 
+def _token_row(store: Store, token_hash: str) -> TokenRecord | None:
+    """The join token stored under this hash, read from its table (the server answers joins
+    from memory, so the records have no reader of their own for tokens)."""
+    with store._tx() as c:
+        row = c.execute(
+            "SELECT room_id, role, slot, expires_s FROM tokens WHERE token_hash = ?",
+            (token_hash,),
+        ).fetchone()
+    return None if row is None else TokenRecord(*row)
+
+
 @pytest.fixture
 def store() -> Iterator[Store]:
     s = Store(":memory:")
@@ -234,7 +245,6 @@ def test_usable_from_a_worker_thread(tmp_path: Path) -> None:
 def test_therapists_unique_and_validated(store: Store) -> None:
     t = store.add_therapist("dr.ana", "scrypt$hash", 5.0)
     assert store.therapist("dr.ana") == t
-    assert store.therapist_by_id(t.id) == t
     assert store.therapist("nobody") is None
     with pytest.raises(RecordsError, match=r"'dr\.ana' already exists"):
         store.add_therapist("dr.ana", "other", 6.0)
@@ -280,8 +290,9 @@ def test_purge_expired_counts_sessions_and_tokens(store: Store) -> None:
     store.add_token(_h("k30"), "r1", "viewer", -1, 30.0)
     assert store.purge_expired(15.0) == 2
     assert store.session(_h("s20"), 16.0) == t
-    assert store.token(_h("k10")) is None
-    assert store.token(_h("k30")) is not None
+    assert store.session(_h("s10"), 0.0) is None  # the row is gone, not merely expired
+    assert _token_row(store, _h("k10")) is None
+    assert _token_row(store, _h("k30")) is not None
 
 
 def test_delete_sessions_logs_out_everywhere(store: Store) -> None:
@@ -358,29 +369,27 @@ def test_rooms_round_trip_and_list_newest_first(store: Store) -> None:
         store.close_room("nope", 1.0)
 
 
-def test_token_lookup_and_revocation(store: Store) -> None:
+def test_tokens_are_stored_by_hash_and_validated(store: Store) -> None:
     _room(store)
     store.add_token(_h("t0"), "r1", "terminal", 0, 50.0)
     store.add_token(_h("t1"), "r1", "patient", 1, 5.0)
-    assert store.token(_h("t0")) == TokenRecord("r1", "terminal", 0, 50.0)
-    # Expired tokens are still returned; the caller compares expires_s with its clock.
-    assert store.token(_h("t1")) == TokenRecord("r1", "patient", 1, 5.0)
-    assert store.token(_h("other")) is None
+    assert _token_row(store, _h("t0")) == TokenRecord("r1", "terminal", 0, 50.0)
+    # An expired token stays until purged (purge_expired); whoever reads it compares expires_s.
+    assert _token_row(store, _h("t1")) == TokenRecord("r1", "patient", 1, 5.0)
+    assert _token_row(store, _h("other")) is None
     with pytest.raises(RecordsError, match="already exists"):
         store.add_token(_h("t0"), "r1", "terminal", 2, 50.0)
     with pytest.raises(RecordsError, match="unknown room 'r9'"):
         store.add_token(_h("t9"), "r9", "terminal", 0, 50.0)
     with pytest.raises(RecordsError, match="SHA-256"):
         store.add_token("raw-token", "r1", "terminal", 0, 50.0)
-    store.revoke_tokens("r1")
-    assert store.token(_h("t0")) is None and store.token(_h("t1")) is None
 
 
 def test_closing_a_room_revokes_and_refuses_tokens(store: Store) -> None:
     _room(store)
     store.add_token(_h("t0"), "r1", "terminal", 0, 50.0)
     store.close_room("r1", 2.0)
-    assert store.token(_h("t0")) is None
+    assert _token_row(store, _h("t0")) is None
     with pytest.raises(RecordsError, match="closed"):
         store.add_token(_h("t1"), "r1", "terminal", 0, 50.0)
     with pytest.raises(RecordsError, match="closed"):

@@ -8,7 +8,8 @@ import pytest
 from game import protocol as p
 from game.conditions import Condition
 from server.config import ConfigError, Phase, RoomConfig
-from server.room import TRANSITIONS, Room, RoomError, RoomState
+from server.record_ops import TrialEnded, TrialStarted
+from server.room import Room, RoomError, RoomEvent, RoomState, next_state
 
 
 def _room(**kw: object) -> Room:
@@ -28,11 +29,44 @@ def _join_all(room: Room, t: float = 1000.0) -> None:
         room.on_join(i, 100 + i, t)
 
 
-def test_lifecycle_table_has_no_way_out_of_closed() -> None:
-    assert not [k for k in TRANSITIONS if k[0] is RoomState.CLOSED]
-    for state in RoomState:
-        if state is not RoomState.CLOSED:
-            assert TRANSITIONS.get((state, "close")) is RoomState.CLOSED
+def _last_end(room: Room) -> TrialEnded:
+    end = room.records[-1]
+    assert isinstance(end, TrialEnded), end
+    return end
+
+
+S, E = RoomState, RoomEvent
+#: The lifecycle as a room must follow it, written out here rather than read from server.room:
+#: (state, event) → next state; every pair not listed must be refused.
+LIFECYCLE = {
+    (S.CREATED, E.OPENED): S.LOBBY,
+    (S.LOBBY, E.ALL_TERMINALS_PRESENT): S.READY,
+    (S.READY, E.TERMINAL_MISSING): S.LOBBY,
+    (S.READY, E.TRIAL_STARTED): S.RUNNING,
+    (S.RESULTS, E.TRIAL_STARTED): S.RUNNING,
+    (S.RUNNING, E.TRIAL_COMPLETED): S.RESULTS,
+    (S.RUNNING, E.STOPPED): S.RESULTS,
+    (S.RUNNING, E.THERAPIST_PAUSED): S.RESULTS,
+    (S.RUNNING, E.TERMINAL_DROPPED): S.LOBBY,
+    (S.CREATED, E.CLOSED): S.CLOSED,
+    (S.LOBBY, E.CLOSED): S.CLOSED,
+    (S.READY, E.CLOSED): S.CLOSED,
+    (S.RUNNING, E.CLOSED): S.CLOSED,
+    (S.RESULTS, E.CLOSED): S.CLOSED,
+}
+
+
+@pytest.mark.parametrize("state", list(RoomState))
+@pytest.mark.parametrize("event", list(RoomEvent))
+def test_every_state_and_event_moves_as_the_lifecycle_says_or_is_refused(
+    state: RoomState, event: RoomEvent
+) -> None:
+    expected = LIFECYCLE.get((state, event))
+    if expected is None:
+        with pytest.raises(RoomError, match=f"room that is {state.value} cannot take"):
+            next_state(state, event)
+    else:
+        assert next_state(state, event) is expected
 
 
 def test_room_is_ready_only_when_every_terminal_is_present() -> None:
@@ -57,7 +91,7 @@ def test_start_sends_each_terminal_its_slot_and_a_common_t0() -> None:
     assert number == 1 and room.state is RoomState.RUNNING
     assert sorted(m["slot"] for m in starts) == [0, 1, 2]
     assert {m["t0"] for m in starts} == {1003.0}
-    assert room.records[0].kind == "trial_start"
+    assert isinstance(room.records[0], TrialStarted)
 
 
 def test_relay_waits_for_the_emulated_delay_of_each_link() -> None:
@@ -96,7 +130,7 @@ def test_stop_reaches_every_terminal_at_once_and_ends_the_autostart_loop() -> No
     stops = [k for k, m in _sent(room) if m["type"] == "stop"]
     assert sorted(stops) == [100, 101, 102]  # no emulated delay on STOP
     assert room.state is RoomState.RESULTS
-    assert room.records[-1].payload[1] == "stopped"
+    assert _last_end(room).status == "stopped"
     room.tick(1010.0)
     assert room.state is RoomState.RESULTS  # a timer must not undo a therapist's STOP
 
@@ -115,8 +149,8 @@ def test_trial_completes_with_metrics_and_the_loop_starts_the_next_after_rest() 
             break
     assert room.state is RoomState.RESULTS
     end = room.records[-1]
-    assert end.kind == "trial_end" and end.payload[1] == "complete"
-    _, _, room_m, user_m = end.payload
+    assert isinstance(end, TrialEnded) and end.status == "complete"
+    room_m, user_m = end.room_metrics, end.user_metrics
     assert [u["applied_force_n"] for u in user_m] == [2.0, 2.0, 2.0]
     assert room_m["resultant_force_n"] == pytest.approx(6.0)
     room.tick(t + 0.5)
@@ -132,7 +166,7 @@ def test_drop_pauses_or_continues_as_configured_and_reconnect_resumes() -> None:
     paused.start_trial(1000.0)
     paused.on_drop(1, 101, 1000.5)
     assert paused.state is RoomState.LOBBY
-    assert paused.records[-1].payload[1] == "paused"
+    assert _last_end(paused).status == "paused"
 
     going = _room(on_drop="continue")
     _join_all(going)
@@ -248,10 +282,10 @@ def test_a_session_plan_runs_its_phases_in_order_with_parallel_solo_games() -> N
     assert events.count("phase_end") == 2 and room.phase is None
     with pytest.raises(RoomError, match="plan is complete"):
         room.start_trial(t + 1.0)
-    ends = [op.payload for op in room.records if op.kind == "trial_end"]
-    baseline_users = ends[0][3]
+    ends = [op for op in room.records if isinstance(op, TrialEnded)]
+    baseline_users = ends[0].user_metrics
     assert baseline_users[0]["score"] > baseline_users[1]["score"]
-    starts = [op.payload["phase"] for op in room.records if op.kind == "trial_start"]
+    starts = [op.phase for op in room.records if isinstance(op, TrialStarted)]
     assert starts == ["baseline", "training"]
 
 
@@ -261,6 +295,6 @@ def test_pause_by_the_therapist_repeats_the_trial() -> None:
     room.start_trial(1000.0)
     room.pause(1001.0)
     assert room.state is RoomState.RESULTS and room.phase_complete == 0
-    assert room.records[-1].payload[1] == "paused"
+    assert _last_end(room).status == "paused"
     with pytest.raises(RoomError, match="no trial"):
         room.pause(1002.0)

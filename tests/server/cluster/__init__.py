@@ -1,6 +1,6 @@
 """Cluster building blocks (server/cluster) against private redis-server and PostgreSQL.
 
-The services are started by server.cluster.services. Their binaries come from
+The services are started by tests.server.cluster.services. Their binaries come from
 ``scripts/system-packages`` and the Python packages from the ``cluster`` extra, both of which
 ``make test`` installs; a missing one fails the tests with the command that installs it (the
 suite never skips what it cannot run).

@@ -1,4 +1,4 @@
-"""The Redis room directory: two nodes, shared rooms and tokens, presence by heartbeat, events."""
+"""The Redis room directory: two nodes, shared rooms and tokens, presence by heartbeat."""
 
 from __future__ import annotations
 
@@ -16,17 +16,16 @@ from tests.server.cluster import missing, require_modules
 require_modules("redis")
 
 from server.cluster.directory import (  # noqa: E402 (after the dependency check)
-    DirectoryEvent,
     RoomDirectory,
     RoomLocation,
     TokenLocation,
 )
-from server.cluster.services import (  # noqa: E402
+from server.records import TokenRecord  # noqa: E402
+from tests.server.cluster.services import (  # noqa: E402
     RedisService,
     ServiceUnavailable,
     redis_service,
 )
-from server.records import TokenRecord  # noqa: E402
 
 _namespaces = itertools.count()
 
@@ -193,41 +192,6 @@ async def test_unregister_removes_a_node_at_once(redis_srv: RedisService, ns: st
         assert await b.rooms() == []
         assert await b.locate_token(_h("t")) is None
         assert await b.nodes() == []
-
-
-@pytest.mark.asyncio
-async def test_events_reach_every_subscriber(redis_srv: RedisService, ns: str) -> None:
-    async with (
-        RoomDirectory.from_url(redis_srv.url, namespace=ns) as a,
-        RoomDirectory.from_url(redis_srv.url, namespace=ns) as b,
-        RoomDirectory.from_url(redis_srv.url, namespace=f"{ns}-other") as other,
-        b.subscribe_events() as events_b,
-        a.subscribe_events() as events_a,
-        other.subscribe_events() as events_other,
-    ):
-        assert await events_b.get(timeout_s=0.1) is None
-        n = await a.publish_event("room_state", {"room_id": "r1", "state": "running"}, node_id="a")
-        assert n == 2  # a and b; the other namespace hears nothing
-        got = await events_b.get(timeout_s=2.0)
-        assert isinstance(got, DirectoryEvent)
-        assert (got.kind, got.payload, got.node_id) == (
-            "room_state",
-            {"room_id": "r1", "state": "running"},
-            "a",
-        )
-        assert abs(got.t_s - time.time()) < 5
-        assert (await events_a.get(timeout_s=2.0)) is not None
-        assert await events_other.get(timeout_s=0.2) is None
-
-        # In order, and through async iteration too.
-        for i in range(3):
-            await b.publish_event("tick", {"i": i})
-        seen = []
-        async for event in events_b:
-            seen.append(event.payload["i"])
-            if len(seen) == 3:
-                break
-        assert seen == [0, 1, 2]
 
 
 @pytest.mark.asyncio

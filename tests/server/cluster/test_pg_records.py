@@ -27,14 +27,14 @@ import psycopg  # noqa: E402 (after the dependency check)
 from server import records  # noqa: E402
 from server.cluster import pg_records  # noqa: E402
 from server.cluster.pg_records import PgStore  # noqa: E402
-from server.cluster.services import (  # noqa: E402
+from server.records import FrameRow, RecordsError, Store  # noqa: E402
+from tests.server import test_records as contract  # noqa: E402
+from tests.server.cluster.services import (  # noqa: E402
     PostgresService,
     ServiceUnavailable,
     postgres_service,
 )
-from server.records import FrameRow, RecordsError, Store  # noqa: E402
-from tests.server import test_records as contract  # noqa: E402
-from tests.server.test_records import _h, _log_rows, _room, _start  # noqa: E402
+from tests.server.test_records import _h, _log_rows, _room, _start, _token_row  # noqa: E402
 
 _schemas = itertools.count()
 NEXT = records.SCHEMA_VERSION + 1
@@ -90,8 +90,61 @@ def test_the_contract_tests_are_picked_up() -> None:
 # --- the database: schema versions and migrations -----------------------------------------------
 
 
-def test_migrations_are_in_step_with_sqlite_s() -> None:
-    assert [v for v, _ in pg_records.PG_MIGRATIONS] == [v for v, _ in records.MIGRATIONS]
+# A column as both backends can state it: its name, its kind of value, and whether it takes NULL.
+Column = tuple[str, str, bool]
+#: What each backend's declared types hold (PostgreSQL's are chosen to read back as SQLite's).
+_SQLITE_KIND = {"INTEGER": "integer", "REAL": "float", "TEXT": "text"}
+_PG_KIND = {"bigint": "integer", "integer": "integer", "double precision": "float", "text": "text"}
+#: The one column only PostgreSQL has: the insertion order SQLite gets from rowid (list_rooms).
+PG_ONLY = {"rooms": [("seq", "integer", False)]}
+
+
+def _sqlite_schema() -> dict[str, list[Column]]:
+    with Store(":memory:") as s, s._tx() as c:
+        tables = [
+            r[0]
+            for r in c.execute(
+                "SELECT name FROM sqlite_master WHERE type = 'table'"
+                " AND name NOT LIKE 'sqlite_%' ORDER BY name"
+            )
+        ]
+        # PRAGMA table_info: (cid, name, type, notnull, default, pk). A primary key column is
+        # NOT NULL in PostgreSQL whatever it says; SQLite's notnull flag leaves it out.
+        return {
+            t: [
+                (name, _SQLITE_KIND[decl], not notnull and not pk)
+                for _cid, name, decl, notnull, _default, pk in c.execute(
+                    f"PRAGMA table_info({t})"
+                ).fetchall()
+            ]
+            for t in tables
+        }
+
+
+def _pg_schema(pg: PostgresService, schema: str) -> dict[str, list[Column]]:
+    PgStore(pg.dsn, schema=schema).close()
+    with _raw(pg, schema) as raw:
+        rows = raw.execute(
+            "SELECT table_name, column_name, data_type, is_nullable"
+            " FROM information_schema.columns WHERE table_schema = %s"
+            " ORDER BY table_name, ordinal_position",
+            (schema,),
+        ).fetchall()
+    out: dict[str, list[Column]] = {}
+    for table, name, data_type, nullable in rows:
+        out.setdefault(table, []).append((name, _PG_KIND[data_type], nullable == "YES"))
+    return out
+
+
+def test_both_backends_create_the_same_tables_and_columns(pg: PostgresService, schema: str) -> None:
+    lite = _sqlite_schema()
+    got = _pg_schema(pg, schema)
+    # The migration histories ran in full on both (a table a migration forgot would show here).
+    assert "questionnaires" in lite and "phase" in [c[0] for c in lite["trials"]]
+    expected = {t: cols + PG_ONLY.get(t, []) for t, cols in lite.items()}
+    assert sorted(got) == sorted(expected)
+    for table, columns in expected.items():
+        assert got[table] == columns, table
 
 
 def test_new_database_is_at_the_latest_schema_version(pg: PostgresService, schema: str) -> None:
@@ -270,7 +323,7 @@ def test_two_nodes_share_the_records(pg: PostgresService, schema: str) -> None:
             a.add_patient("P01", None, "", 3.0)
         a.add_room("r1", "room", {}, t.id, 4.0)
         b.add_token(_h("tok"), "r1", "viewer", -1, 100.0)
-        tok = a.token(_h("tok"))
+        tok = _token_row(a, _h("tok"))
         assert tok is not None and tok.room_id == "r1"
 
 

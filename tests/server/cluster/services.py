@@ -1,9 +1,10 @@
 """Private, throw-away redis-server and PostgreSQL instances on loopback.
 
-For the cluster tests (and a scale-out end-to-end run): each context manager starts its own
-server from the system's binaries on 127.0.0.1 and a free port, with its files in a fresh temp
-directory, no persistence to speak of, and removes everything when the block ends. Nothing here
-touches a system-wide instance or its files, and only the processes started here are stopped.
+For the cluster tests and the scale-out end-to-end test (nothing in the production packages
+imports it): each context manager starts its own server from the system's binaries on 127.0.0.1
+and a free port, with its files in a fresh temp directory, no persistence to speak of, and
+removes everything when the block ends. Nothing here touches a system-wide instance or its
+files, and only the processes started here are stopped.
 
 PostgreSQL refuses to run as root (``initdb`` and ``postgres`` both exit), and CI runs as root:
 then both are run as an unprivileged system user (``postgres`` if it exists, which Debian's
@@ -37,7 +38,7 @@ PG_USER = "haptinet"
 
 
 class ServiceUnavailable(RuntimeError):
-    """The binaries for a service are not installed (tests skip, or fail under CI=true)."""
+    """The binaries for a service are not installed (the tests fail, saying how to install them)."""
 
 
 class ServiceError(RuntimeError):

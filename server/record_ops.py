@@ -1,0 +1,85 @@
+"""What a room hands to the records: one frozen dataclass per operation, and their union.
+
+A room is sans-IO, so it cannot write the records itself; it appends these to ``Room.records``
+and the hub's records writer (one DB thread, in order) applies them with ``match``. Typed fields
+rather than a kind string and a payload: a field added, renamed or reordered is caught by mypy in
+both the room and the writer instead of shifting values silently. Times are server-clock seconds;
+the writer turns them into wall-clock dates for the records.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Literal, TypeAlias
+
+from server.records import FrameRow, LogRow
+
+#: A metric's value as the records take it (None: not available).
+MetricValue: TypeAlias = float | int | None
+Metrics: TypeAlias = dict[str, MetricValue]
+#: How a trial ended: ``server.records.FINISHED_STATUSES`` ("aborted": its room failed).
+EndStatus: TypeAlias = Literal["complete", "stopped", "paused", "aborted"]
+
+
+@dataclass(frozen=True, slots=True)
+class TrialStarted:
+    """A trial began (its countdown did): the records get a 'running' trial."""
+
+    room_id: str
+    number: int
+    condition: str
+    resistance_n: float
+    predictor: str
+    latency_profile: str
+    users: int
+    seconds: float
+    trajectory: str
+    trajectory_seed: int
+    started_s: float  # server clock
+    patients: tuple[str | None, ...]  # patient code per slot (None: no patient assigned)
+    phase: str
+
+
+@dataclass(frozen=True, slots=True)
+class LogAppended:
+    """Terminal state packets received since the last flush."""
+
+    room_id: str
+    number: int
+    rows: tuple[LogRow, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class FramesAppended:
+    """Referee ticks since the last flush."""
+
+    room_id: str
+    number: int
+    rows: tuple[FrameRow, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class TrialEnded:
+    """A trial ended with its results; ``user_metrics[slot]`` are that slot's."""
+
+    room_id: str
+    number: int
+    ended_s: float  # server clock
+    status: EndStatus
+    room_metrics: Mapping[str, MetricValue]
+    user_metrics: Sequence[Mapping[str, MetricValue]]
+
+
+RecordOp: TypeAlias = TrialStarted | LogAppended | FramesAppended | TrialEnded
+
+__all__ = [
+    "EndStatus",
+    "FramesAppended",
+    "LogAppended",
+    "MetricValue",
+    "Metrics",
+    "RecordOp",
+    "TrialEnded",
+    "TrialStarted",
+]
