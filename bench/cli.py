@@ -86,6 +86,44 @@ def add_bench_parser(sub: Any) -> None:
     r.add_argument("--seconds", type=float, default=10.0, help="per measurement (default 10)")
     r.set_defaults(func=_run_relay)
 
+    lp = bsub.add_parser(
+        "loop",
+        help="the device agent's 1 kHz loop: per-tick CPU by part; live lateness under load",
+        description="(1) Per-tick CPU of the agent's loop (HapticLoop + simulated robot + "
+        "recorder + pipe) in virtual time, split into its parts, for 1 user CVMP, 3 users CVMP "
+        "and 3 users ILMP; with --baseline, the same measurement of another git revision in the "
+        "same run. (2) Live lateness: a local server (127.0.0.1) and 3 real agents in a haptic "
+        "ILMP room on 30-ms links, one trial per scenario: a idle; b a CPU hog on every core; "
+        "c agent 0's loop and network process confined to one core with a hog (a small PC); "
+        "d as b with the loop processes at SCHED_FIFO, set by the bench (needs root or rtprio); "
+        "e as b with the agents' own --realtime auto. Hogs and agents are bounded in time and "
+        "killed at the end. Writes bench/results/loop.json.",
+    )
+    lp.add_argument("--json", action="store_true", help="print the result JSON to stdout")
+    lp.add_argument("--out", type=Path, default=None, help="results dir (default bench/results)")
+    lp.add_argument(
+        "--seconds", type=float, default=60.0, help="trial length per scenario (default 60)"
+    )
+    lp.add_argument(
+        "--scenarios",
+        default="a,b,c,d",
+        help="comma list of a,b,c,d,e, or none for the CPU part only (default a,b,c,d)",
+    )
+    lp.add_argument(
+        "--baseline",
+        default=None,
+        metavar="REV",
+        help="also measure the per-tick CPU of git revision REV (checked out in a temporary "
+        "worktree, removed afterwards), e.g. the commit before an optimisation",
+    )
+    lp.add_argument(
+        "--ticks", type=int, default=5000, help="ticks per CPU measurement (default 5000)"
+    )
+    lp.add_argument(
+        "--repeats", type=int, default=3, help="CPU measurement repeats per tree (best kept; 3)"
+    )
+    lp.set_defaults(func=_run_loop)
+
 
 def add_loadtest_parser(sub: Any) -> None:
     """``haptinet loadtest`` (a top-level command: it is a capacity test, not a paper figure)."""
@@ -137,6 +175,12 @@ def _run_consistency(args: argparse.Namespace) -> int:
 
 def _run_latency(args: argparse.Namespace) -> int:
     from bench.latency import run
+
+    return run(args)
+
+
+def _run_loop(args: argparse.Namespace) -> int:
+    from bench.loop import run
 
     return run(args)
 

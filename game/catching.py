@@ -1,4 +1,4 @@
-"""The catching half of the tracking-and-catching game, on pymunk (DESIGN §6).
+"""The catching half of the tracking-and-catching game, on pymunk (docs/design.md §6).
 
 Items drop from above the box so that each lands where the target will be when it lands; the box
 catches an item when pymunk reports it touching the box from above (the item's centre above the box

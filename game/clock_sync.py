@@ -1,4 +1,4 @@
-"""Clock offset estimation from ping/pong, with a minimum-RTT filter (DESIGN §6). Pure.
+"""Clock offset estimation from ping/pong, with a minimum-RTT filter (docs/design.md §6). Pure.
 
 A client sends ``Ping(t0)`` on its own clock; the server stamps ``t1`` at receipt and ``t2`` at
 reply; the client reads ``t3`` on arrival. With a symmetric path, the offset is

@@ -3,7 +3,7 @@
 Two families, both seeded and pure (time is always an argument):
 
 - :class:`MultiSine` — a sum of sines with seeded random phases; smooth, with real reversals. This
-  is the paper's target (DESIGN §6).
+  is the paper's target (docs/design.md §6).
 - :class:`Strokes` — constant-velocity strokes joined by smooth (C1, raised-cosine) reversals, so a
   predictor's behaviour on steady motion and at reversals can be measured separately.
 

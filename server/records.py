@@ -1,8 +1,8 @@
 """The server's records: therapists, pseudonymous patients, rooms, tokens, trials, metrics, logs.
 
-One SQLite file in WAL mode (DESIGN §8). The 100 Hz trial log is appended while the trial runs,
-about once a second, each batch in its own transaction: a crash loses at most the batch in flight,
-and readers (CSV export, the dashboard) never block the writer.
+One SQLite file in WAL mode (docs/design.md §8). The 100 Hz trial log is appended while the trial
+runs, about once a second, each batch in its own transaction: a crash loses at most the batch in
+flight, and readers (CSV export, the dashboard) never block the writer.
 
 Threading: the aiohttp server owns one Store and calls it from a single worker thread, never from
 the event loop (SQLite calls block). The connection is opened with ``check_same_thread=False`` for
@@ -17,7 +17,7 @@ Schema changes: append ``(version, script)`` to MIGRATIONS and bump SCHEMA_VERSI
 applies every missing version in order, each in its own transaction with foreign keys checked at the
 end, so an old file is upgraded in place; a file newer than the code is refused, not guessed at.
 
-Patients are pseudonymous codes; no field anywhere holds a name (DESIGN §7).
+Patients are pseudonymous codes; no field anywhere holds a name (docs/design.md §7).
 """
 
 from __future__ import annotations
@@ -458,7 +458,8 @@ class Store:
         try:
             # WAL: the writer appending trial logs and readers exporting CSV do not block each
             # other. synchronous=NORMAL is durable across a process crash and may lose only the
-            # last commits on power loss, which DESIGN §8's "at most the last second" allows.
+            # last commits on power loss, which "at most the last second" (docs/design.md §8)
+            # allows.
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute("PRAGMA synchronous=NORMAL")
             self._migrate(conn)

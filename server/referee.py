@@ -1,4 +1,4 @@
-"""The referee of one trial: the target, the falling items, catches, score and metrics (DESIGN §6).
+"""The referee of one trial: target, falling items, catches, score, metrics (docs/design.md §6).
 
 Sans-IO: terminals' states come in through :meth:`Referee.observe` with the game time they were
 received at, and :meth:`Referee.advance` steps the pymunk catch field at a fixed 10 ms up to a

@@ -107,7 +107,7 @@ def next_state(state: RoomState, event: RoomEvent) -> RoomState:
 #: Partner packets due within this of now go out in the same batch: the event loop's timers
 #: resolve to ~1 ms anyway, and batching keeps one timer per room instead of one per packet.
 RELAY_BATCH_S = 0.0005
-#: Viewers get the referee's state at this rate (DESIGN §6: 30–60 Hz).
+#: Viewers get the referee's state at this rate (docs/design.md §6: 30–60 Hz).
 VIEW_PERIOD_S = 1.0 / 30.0
 #: Trial records are handed to the DB thread this often: a crash loses at most this much.
 FLUSH_PERIOD_S = 1.0

@@ -85,7 +85,7 @@ def test_the_coupled_room_stays_bounded_with_people_in_the_loop(users, predictor
 
 
 class PassiveHand:
-    """A relaxed arm holding its own rest point: no intent, only impedance (DESIGN §4)."""
+    """A relaxed arm holding its own rest point: no intent, only impedance (docs/design.md §4)."""
 
     def __init__(self, rest_m: float) -> None:
         self.rest_m = rest_m

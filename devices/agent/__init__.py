@@ -1,4 +1,4 @@
-"""The device agent: one per robot terminal, two processes (DESIGN §2, ``docs/protocol.md``).
+"""The device agent: one per robot terminal, two processes (docs/design.md §2, docs/protocol.md).
 
 * The **network process** (:mod:`devices.agent.network`, asyncio + ``websockets``) speaks the
   wire protocol to the server: hello/welcome, clock sync, relay, reconnect.
