@@ -10,9 +10,11 @@ from bench.common import machine_info, publish
 from devices.headless import TrialConfig, run_trial
 from devices.simulated_robot import SimulatedRobot
 from devices.terminal import Terminal
+from game.conditions import Condition
 from game.params import WorldParams
 from game.state import TerminalState
 from game.trajectory import make_trajectory
+from game.world import LocalEnvironment
 
 
 def terminal_tick_us(ticks: int = 20000) -> float:
@@ -35,6 +37,21 @@ def _robot_us(ticks: int) -> float:
     t0 = time.process_time()
     for _ in range(ticks):
         robot.physics_step(1.0)
+    return (time.process_time() - t0) / ticks * 1e6
+
+
+def world_step_us(kernel: str, ticks: int = 20000) -> float:
+    """CPU µs of one ``LocalEnvironment.step`` of a 3-user haptic box on ``kernel``.
+
+    The fast kernel and the pymunk reference are measured on the same inputs in the same run;
+    ``tests/game/test_world_kernel.py`` holds them to the same bits.
+    """
+    env = LocalEnvironment(WorldParams(), 3, Condition.HAPTIC, kernel=kernel)
+    proxies = [(0.01, 0.1, 1.0), (-0.01, 0.05, 1.0)]
+    boxes = [(0.001, 0.0, 1.0), (-0.001, 0.0, 1.0)]
+    t0 = time.process_time()
+    for k in range(ticks):
+        env.step(0.02 * ((k % 200) - 100) / 100.0, 0.1, proxies, boxes)
     return (time.process_time() - t0) / ticks * 1e6
 
 
@@ -76,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
     tick = min(terminal_tick_us() for _ in range(args.repeat))
     cpu = min(trial_cpu_s() for _ in range(args.repeat))
     ilmp = min(ilmp_call_us() for _ in range(args.repeat))
+    box_fast = min(world_step_us("fast") for _ in range(args.repeat))
+    box_pymunk = min(world_step_us("pymunk") for _ in range(args.repeat))
     result: dict[str, Any] = {
         "benchmark": "speed",
         "command": f"haptinet bench speed --repeat {args.repeat}",
@@ -85,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         "virtual_time_speedup": round(20.0 / cpu, 2),
         "ilmp_update_us": round(ilmp[0], 2),
         "ilmp_tick_us": round(ilmp[1], 3),
+        "world_step_us": {"fast": round(box_fast, 2), "pymunk": round(box_pymunk, 2)},
         "budget": {"terminal_tick_us": 50.0, "trial_3users_20s_cpu_s": 2.0, "ilmp_update_us": 20.0},
     }
 
@@ -94,6 +114,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"virtual-time speed-up:                         {20.0 / cpu:7.2f} ×")
         print(f"ILMP update (features, MLP, guard, rollout):   {ilmp[0]:7.2f} µs  (budget 20)")
         print(f"ILMP state read each 1-ms tick:                {ilmp[1]:7.3f} µs")
+        print(
+            f"box step, fast kernel / pymunk reference:      {box_fast:7.2f} / {box_pymunk:.2f} µs"
+        )
 
     publish("speed", result, args.out, args.json, None, table)
     return 0

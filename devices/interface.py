@@ -1,4 +1,4 @@
-"""The ``HapticDevice`` interface every robot terminal driver honours (DESIGN §4)."""
+"""The ``HapticDevice`` interface every robot terminal driver honours (docs/design.md §4)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The safety layer between the haptic world and the motor (DESIGN §7).
+"""The safety layer between the haptic world and the motor (docs/design.md §7).
 
 Every motor command goes through :meth:`SafetyLayer.filter`: non-finite values become zero and
 raise a fault, the force is clipped to the device limit, and its rate of change is limited so a
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from enum import IntFlag
+from typing import Final
 
 from devices.interface import DeviceLimits
 
@@ -34,6 +35,17 @@ def smoothstep(u: float) -> float:
     return u * u * (3.0 - 2.0 * u)
 
 
+# The flags as plain ints for the 1 kHz path: arithmetic on an ``IntFlag`` goes through the enum
+# machinery (several µs a tick on a small PC, more than the filter itself); the bits are the same.
+_CLIPPED: Final = int(Flag.CLIPPED)
+_SLEWED: Final = int(Flag.SLEWED)
+_STOPPED: Final = int(Flag.STOPPED)
+_LINK_LOST: Final = int(Flag.LINK_LOST)
+_FAULT: Final = int(Flag.FAULT)
+#: What a command carries over from the last tick: the states, not the per-command events.
+_KEPT: Final = int(Flag.STOPPED | Flag.LINK_LOST | Flag.STALE_REMOTE)
+
+
 class SafetyLayer:
     def __init__(
         self, limits: DeviceLimits, dt_s: float = 0.001, link_fade_s: float = 0.08
@@ -46,12 +58,17 @@ class SafetyLayer:
         self.dt_s = dt_s
         self.link_fade_s = link_fade_s
         self.output_n = 0.0
-        self.flags = Flag.NONE
+        #: ``Flag`` bits, held as a plain int (``Flag(layer.flags)`` names them).
+        self.flags: int = 0
         self._stopped = False
         self._link_gain = 1.0
         self._link_ok = True
         self.clipped_ticks = 0
         self.faults = 0
+        # Per-tick constants of :meth:`filter`, computed once (the same numbers).
+        self._fmax = limits.max_force_n
+        self._gain_step = dt_s / link_fade_s
+        self._max_delta = limits.max_force_rate_n_per_s * dt_s
 
     @property
     def stopped(self) -> bool:
@@ -61,56 +78,62 @@ class SafetyLayer:
         """Emergency stop: the motor is off from the next command on, until :meth:`reset`."""
         self._stopped = True
         self.output_n = 0.0
-        self.flags |= Flag.STOPPED
+        self.flags |= _STOPPED
 
     def reset(self) -> None:
         """Re-arm after a STOP (a therapist's deliberate action). The output restarts from 0."""
         self._stopped = False
         self.output_n = 0.0
-        self.flags &= ~Flag.STOPPED
+        self.flags &= ~_STOPPED
 
     def link_lost(self) -> None:
         self._link_ok = False
-        self.flags |= Flag.LINK_LOST
+        self.flags |= _LINK_LOST
 
     def link_restored(self) -> None:
         self._link_ok = True
-        self.flags &= ~Flag.LINK_LOST
+        self.flags &= ~_LINK_LOST
 
     def filter(self, force_n: float) -> float:
         """Return the force to command this tick."""
         if self._stopped:
             self.output_n = 0.0
             return 0.0
-        flags = self.flags & (Flag.STOPPED | Flag.LINK_LOST | Flag.STALE_REMOTE)
+        flags = self.flags & _KEPT
         if not math.isfinite(force_n):
             # A NaN from anywhere upstream must never reach the motor.
             self.faults += 1
-            flags |= Flag.FAULT
+            flags |= _FAULT
             force_n = 0.0
-        fmax = self.limits.max_force_n
+        fmax = self._fmax
         if force_n > fmax:
             force_n = fmax
-            flags |= Flag.CLIPPED
+            flags |= _CLIPPED
         elif force_n < -fmax:
             force_n = -fmax
-            flags |= Flag.CLIPPED
+            flags |= _CLIPPED
         # The link fade multiplies the request; going down it is a ramp, not a step.
-        step = self.dt_s / self.link_fade_s
         if self._link_ok:
-            self._link_gain = min(1.0, self._link_gain + step)
+            gain = self._link_gain + self._gain_step
+            if gain > 1.0:
+                gain = 1.0
         else:
-            self._link_gain = max(0.0, self._link_gain - step)
-        force_n *= smoothstep(self._link_gain)
-        max_delta = self.limits.max_force_rate_n_per_s * self.dt_s
-        delta = force_n - self.output_n
+            gain = self._link_gain - self._gain_step
+            if gain < 0.0:
+                gain = 0.0
+        self._link_gain = gain
+        if gain < 1.0:  # at full gain the factor is exactly 1
+            force_n *= smoothstep(gain)
+        max_delta = self._max_delta
+        output = self.output_n
+        delta = force_n - output
         if delta > max_delta:
-            force_n = self.output_n + max_delta
-            flags |= Flag.SLEWED
+            force_n = output + max_delta
+            flags |= _SLEWED
         elif delta < -max_delta:
-            force_n = self.output_n - max_delta
-            flags |= Flag.SLEWED
-        if flags & Flag.CLIPPED:
+            force_n = output - max_delta
+            flags |= _SLEWED
+        if flags & _CLIPPED:
             self.clipped_ticks += 1
         self.flags = flags
         self.output_n = force_n
@@ -135,9 +158,9 @@ def delay_gain(delay_s: float, full_until_s: float = 0.05) -> float:
 class RemoteFade:
     """Per-partner weight in [0, 1] that fades a remote term out when its data go stale.
 
-    Stale means no packet for more than ``stale_after_s`` (DESIGN §7: 100 ms). The weight then
-    ramps to zero over ``fade_s`` through a smoothstep, so the local user drifts into solo haptics
-    without a force step; it ramps back in the same way when packets return.
+    Stale means no packet for more than ``stale_after_s`` (100 ms, docs/design.md §7). The weight
+    then ramps to zero over ``fade_s`` through a smoothstep, so the local user drifts into solo
+    haptics without a force step; it ramps back in the same way when packets return.
     """
 
     def __init__(
@@ -155,14 +178,27 @@ class RemoteFade:
 
     def update(self, t_s: float) -> float:
         live = t_s - self.last_rx_s <= self.stale_after_s
+        u = self._u
         if live:
-            self._u = min(1.0, self._u + self._step)
+            if u < 1.0:
+                u += self._step
+                if u > 1.0:
+                    u = 1.0
         else:
             if self._live:
                 self.fade_outs += 1
-            self._u = max(0.0, self._u - self._step)
+            if u > 0.0:
+                u -= self._step
+                if u < 0.0:
+                    u = 0.0
+        self._u = u
         self._live = live
-        return smoothstep(self._u)
+        # smoothstep(u), written out: this runs per partner on every 1 ms tick.
+        if u >= 1.0:
+            return 1.0
+        if u <= 0.0:
+            return 0.0
+        return u * u * (3.0 - 2.0 * u)
 
     @property
     def stale(self) -> bool:

@@ -16,6 +16,8 @@ import numpy as np
 from devices.interface import DeviceLimits, DeviceReading
 from game.random_blocks import NormalBlock
 
+_tuple_new = tuple.__new__
+
 
 @dataclass(frozen=True)
 class RobotParams:
@@ -73,6 +75,10 @@ class SimulatedRobot:
         self._enabled = True
         self._t_s = 0.0
         self._noise = NormalBlock(self._rng)
+        # Per-tick constants, read as plain attributes (the same numbers).
+        self._fmax = self._limits.max_force_n
+        self._travel = self._limits.travel_half_m
+        self._enc_res = p.encoder_resolution_m
 
     # -- HapticDevice -------------------------------------------------------------------------
     @property
@@ -84,7 +90,9 @@ class SimulatedRobot:
         return self._enabled
 
     def read(self) -> DeviceReading:
-        return DeviceReading(self._t_s, self._enc_x, self._v_est, self._sensor_n)
+        # The same tuple as DeviceReading(...), without the NamedTuple's Python-level __new__
+        # (two thirds of the cost of a read that runs every 1 ms tick).
+        return _tuple_new(DeviceReading, (self._t_s, self._enc_x, self._v_est, self._sensor_n))
 
     def command_force(self, force_n: float) -> None:
         self._command_n = force_n if self._enabled else 0.0
@@ -112,7 +120,7 @@ class SimulatedRobot:
             ve = self._v_est
             comp = self._comp_coulomb_n * math.tanh(ve / p.belt_v_eps_m_s) + self._comp_viscous * ve
             motor = self._command_n + comp
-            fmax = self._limits.max_force_n
+            fmax = self._fmax
             if motor > fmax:
                 motor = fmax
             elif motor < -fmax:
@@ -121,14 +129,13 @@ class SimulatedRobot:
             motor = 0.0
         belt = -p.belt_coulomb_n * math.tanh(v / p.belt_v_eps_m_s) - p.belt_viscous_n_s_per_m * v
         x = self.x_m
-        lim = self._limits.travel_half_m
+        lim = self._travel
         stop = 0.0
         if x > lim:
             stop = -p.stop_k_n_per_m * (x - lim) - p.stop_b_n_s_per_m * v
         elif x < -lim:
             stop = -p.stop_k_n_per_m * (x + lim) - p.stop_b_n_s_per_m * v
-        m_total = p.moving_mass_kg + self.hand_mass_kg
-        a = (arm_force_n + motor + belt + stop) / m_total
+        a = (arm_force_n + motor + belt + stop) / (p.moving_mass_kg + self.hand_mass_kg)
         v += a * dt
         x += v * dt
         self.a_m_s2 = a
@@ -140,7 +147,9 @@ class SimulatedRobot:
         # carriage's own mass against motor, belt and stops (m_r·a = F_s + F_motor + F_belt).
         noise = self._noise.next() * p.force_sensor_noise_n
         self._sensor_n = p.moving_mass_kg * a - motor - belt - stop + noise
-        enc = self._quantise(x)
+        # The encoder count (_quantise, written out: this runs every 1 ms tick).
+        r = self._enc_res
+        enc = math.floor(x / r) * r
         self._v_est += self._v_alpha * ((enc - self._enc_x) / dt - self._v_est)
         self._enc_x = enc
 

@@ -9,6 +9,8 @@ headless runner's link emulator, or from the device agent's network process.
 
 from __future__ import annotations
 
+from typing import Final
+
 from devices.interface import HapticDevice
 from devices.safety import Flag, RemoteFade, SafetyLayer, delay_gain
 from game.conditions import Condition
@@ -20,6 +22,10 @@ from predictors.base import Channel, MotionPredictor
 from predictors.ilmp import TrajectoryWindow
 from predictors.model_file import ModelBundle
 from predictors.registry import make_predictor
+
+# The STALE_REMOTE bit as plain ints: ``IntFlag`` arithmetic costs µs on every 1 ms tick.
+_STALE: Final = int(Flag.STALE_REMOTE)
+_NOT_STALE: Final = ~_STALE
 
 
 class Terminal:
@@ -36,13 +42,14 @@ class Terminal:
         x0_m: float = 0.0,
         target: Trajectory | None = None,
         model: ModelBundle | None = None,
+        world_kernel: str = "fast",
     ) -> None:
         if not 0 <= index < n_users:
             raise ValueError(f"terminal index {index} outside 0..{n_users - 1}")
         self.index = index
         self.n_users = n_users
         self.device = device
-        self.world = LocalEnvironment(world_params, n_users, condition, x0_m)
+        self.world = LocalEnvironment(world_params, n_users, condition, x0_m, world_kernel)
         dt = world_params.dt_s
         self.dt_s = dt
         self.remotes = [j for j in range(n_users) if j != index]
@@ -56,6 +63,7 @@ class Terminal:
         self.box_predictors: list[MotionPredictor] = [
             make_predictor(predictor, Channel.BOX, target=window, model=model) for _ in self.remotes
         ]
+        self._n_remotes = len(self.remotes)
         self.fades = [RemoteFade(stale_after_s=stale_after_s, dt_s=dt) for _ in self.remotes]
         self.safety = SafetyLayer(device.limits, dt_s=dt)
         self._send_every = max(1, round(t_net_s / dt))
@@ -100,32 +108,43 @@ class Terminal:
     def step(self, t_s: float) -> TerminalState | None:
         reading = self.device.read()
         self.last_reading = reading
-        proxies: list[RemoteTerm] = []
-        boxes: list[RemoteTerm] = []
+        world = self.world
         any_stale = False
-        for s in range(len(self.remotes)):
-            fade = self.fades[s].update(t_s)
-            p = self.proxy_predictors[s].predict(t_s)
-            b = self.box_predictors[s].predict(t_s)
-            if p is None or b is None:
-                any_stale = True
-                continue
-            if fade < 1.0:
-                any_stale = True
-            w = fade * self.delay_gain[s]
-            self.copy_proxy_x[s] = p[0]
-            self.copy_box_x[s] = b[0]
-            self.copy_weight[s] = w
-            if w > 0.0:
-                proxies.append((p[0], p[1], w))
-                boxes.append((b[0], b[1], w))
-        f_local = self.world.step(reading.position_m, reading.velocity_m_s, proxies, boxes)
-        if any_stale and self.world.coupled:
-            self.safety.flags |= Flag.STALE_REMOTE
+        if self._n_remotes:
+            proxies: list[RemoteTerm] = []
+            boxes: list[RemoteTerm] = []
+            fades = self.fades
+            proxy_predictors = self.proxy_predictors
+            box_predictors = self.box_predictors
+            gains = self.delay_gain
+            for s in range(self._n_remotes):
+                fade = fades[s].update(t_s)
+                p = proxy_predictors[s].predict(t_s)
+                b = box_predictors[s].predict(t_s)
+                if p is None or b is None:
+                    any_stale = True
+                    continue
+                if fade < 1.0:
+                    any_stale = True
+                w = fade * gains[s]
+                px, pv = p
+                bx, bv = b
+                self.copy_proxy_x[s] = px
+                self.copy_box_x[s] = bx
+                self.copy_weight[s] = w
+                if w > 0.0:
+                    proxies.append((px, pv, w))
+                    boxes.append((bx, bv, w))
+            f_local = world.step(reading.position_m, reading.velocity_m_s, proxies, boxes)
         else:
-            self.safety.flags &= ~Flag.STALE_REMOTE
+            f_local = world.step(reading.position_m, reading.velocity_m_s)
+        safety = self.safety
+        if any_stale and world.coupled:
+            safety.flags |= _STALE
+        else:
+            safety.flags &= _NOT_STALE
         # The motor renders the reaction of the local coupling: F_dev,i = −F_vc(i→o,i).
-        command = self.safety.filter(-f_local)
+        command = safety.filter(-f_local)
         self.device.command_force(command)
         self.last_command_n = command
         tick = self._tick
@@ -133,15 +152,14 @@ class Terminal:
         if tick % self._send_every:
             return None
         self.seq += 1
-        env = self.world
         return TerminalState(
             self.index,
             self.seq,
             t_s,
             reading.position_m,
             reading.velocity_m_s,
-            env.x_m,
-            env.v_m_s,
+            world.x_m,
+            world.v_m_s,
             reading.handle_force_n,
-            int(self.safety.flags),
+            int(safety.flags),
         )

@@ -26,8 +26,8 @@ def task_force(
 ) -> float:
     """Eq. 2: sum of the couplings of all proxies, each (x, v, weight).
 
-    The weight is 1 for a live proxy; it fades to 0 when a remote proxy goes stale (DESIGN §7),
-    which turns its term off smoothly instead of with a step.
+    The weight is 1 for a live proxy; it fades to 0 when a remote proxy goes stale
+    (docs/design.md §7), which turns its term off smoothly instead of with a step.
     """
     total = 0.0
     for x_p, v_p, w in proxies:

@@ -1,4 +1,4 @@
-"""Delay compensation: estimate a remote state at "now" from delayed received states (DESIGN §5)."""
+"""Delay compensation: a remote state at "now" from delayed received states (docs/design.md §5)."""
 
 from predictors.base import Channel, MotionPredictor
 from predictors.registry import PREDICTORS, check_predictor, make_predictor

@@ -37,7 +37,12 @@ class ConstantVelocityPredictor:
     def predict(self, t_s: float) -> tuple[float, float] | None:
         if not self._have:
             return None
-        age = extrapolation_age(t_s - self._t_sent, self.max_age_s)
+        # extrapolation_age, written out (this runs per partner and channel every 1 ms tick).
+        age = t_s - self._t_sent
+        if age < 0.0:
+            age = 0.0
+        elif age > self.max_age_s:
+            age = self.max_age_s
         return self._x + self._v * age, self._v
 
     def reset(self) -> None:

@@ -38,7 +38,7 @@ import numpy as np
 from game.params import T_LOC_S
 from game.state import TerminalState
 from predictors.base import Channel, channel_state
-from predictors.cvmp import extrapolation_age
+from predictors.cvmp import MAX_EXTRAPOLATION_S
 from predictors.features import POSITIONS, SERIES, FeatureSpec
 from predictors.model_file import ChannelModel
 
@@ -141,10 +141,27 @@ class ILMPredictor:
         # layer (below), so a packet costs one shift, one write and the matrix products.
         self._flat = np.zeros(spec.n_inputs)
         self._hist = self._flat[: len(spec.inputs) * h].reshape(len(spec.inputs), h)
+        # The history as one contiguous run of doubles, shifted and written through a memoryview:
+        # a 1-D shift by one moves every series one sample older (each series' oldest lands in
+        # the slot of the previous series' newest, which the write of the new column replaces),
+        # the same bytes as shifting the rows, without numpy's per-call cost on strided slices.
+        self._n_hist = len(spec.inputs) * h
+        self._cells = self._flat.data.cast("B").cast("d")
         self._packet_fields = [3 + _SERIES_INDEX[name] for name in spec.inputs]
+        #: (index in the input vector, packet field) of each series' newest sample.
+        self._newest_at = [(r * h + h - 1, f) for r, f in enumerate(self._packet_fields)]
         self._own_row = spec.inputs.index(spec.own)
+        self._own_field = self._packet_fields[self._own_row]
         self._targets_at = len(spec.inputs) * h
         self._fold(model)
+        # Per-tick constants of the guard (the same numbers as computing them each time).
+        g = self.guard
+        self._t_net = spec.t_net_s
+        self._half_t_net = 0.5 * spec.t_net_s
+        self._r0 = g.radius0_m
+        self._half_accel = 0.5 * g.accel_m_s2
+        self._accel = g.accel_m_s2
+        self._rv0 = g.radius0_m / spec.t_net_s
         # Counters the benchmark reports.
         self.predictions = 0
         self.saturated = 0
@@ -176,6 +193,7 @@ class ILMPredictor:
         self._ws = ws
         self._bs = bs
         self._outs = [np.zeros(w.shape[0]) for w in ws]
+        self._shift = np.zeros(ws[0].shape[0])
         self._relu = model.mlp.activation == "relu"
 
     def reset(self) -> None:
@@ -203,23 +221,28 @@ class ILMPredictor:
             # A lost (or the first) packet: the history no longer sits on the 10-ms grid.
             # Start it again rather than feed the model a time-warped past; CVMP bridges.
             self._count = 0
-        hist = self._hist
-        hist[:, :-1] = hist[:, 1:]
-        hist[:, -1] = [packet[i] for i in self._packet_fields]
+        cells = self._cells
+        n = self._n_hist
+        cells[0 : n - 1] = cells[1:n]
+        for i, field in self._newest_at:
+            cells[i] = packet[field]
         self._count += 1
         if self._count < spec.history:
             self._knots_x = []
             return
         flat = self._flat
         flat[self._targets_at :] = self.target.window(self._t0, spec)
-        ref = float(hist[self._own_row, -1])
+        # The latest own position, as the history holds it (a float64 of the packet's field).
+        ref = float(packet[self._own_field])
         # The layers, in place into preallocated buffers (numpy's per-call overhead, not the
         # arithmetic, is what a 64-unit network costs).
         ws, bs, outs = self._ws, self._bs, self._outs
         h = outs[0]
         np.dot(ws[0], flat, out=h)
         h += bs[0]
-        h -= ref * self._ref_gain
+        shift = self._shift
+        np.multiply(self._ref_gain, ref, out=shift)
+        h -= shift
         for i in range(1, len(ws)):
             if self._relu:
                 np.maximum(h, 0.0, out=h)
@@ -228,18 +251,15 @@ class ILMPredictor:
             np.dot(ws[i], h, out=outs[i])
             h = outs[i]
             h += bs[i]
-        v = h.tolist()
-        if spec.residual:
-            v0 = self._v0
-            v = [u + v0 for u in v]
-        self._rollout(v)
+        self._rollout(h.tolist())
         self.predictions += 1
         # Would the state at the measured delay need more than the guard allows?
         age = t_received_s - self._t0
-        d = self._position(age) - (self._x0 + self._v0 * age)
-        if abs(d) > self._radius(age):
+        d = abs(self._position(age) - (self._x0 + self._v0 * age))
+        r = self._radius(age)
+        if d > r:
             self.saturated += 1
-        if abs(d) > self.guard.fallback_radii * self._radius(age):
+        if d > self.guard.fallback_radii * r:
             if self._trust_target == 1.0:
                 self.fallbacks += 1
             self._trust_target = 0.0
@@ -252,16 +272,23 @@ class ILMPredictor:
             self._trust = max(self._trust_target, self._trust - step)
 
     def _rollout(self, v_pred: list[float]) -> None:
-        """Guard the predicted velocities, then integrate them to the 10-ms knots."""
+        """Guard the predicted velocities, then integrate them to the 10-ms knots.
+
+        ``v_pred`` is the network's output: residuals over the latest received velocity when the
+        model was trained so (``spec.residual``), else the velocities themselves.
+        """
         g = self.guard
         vmax = g.v_max_m_s
         dv = g.a_max_m_s2 * self.spec.t_net_s
         t_net = self.spec.t_net_s
-        prev = self._v0
+        residual = self.spec.residual
+        v0 = self._v0
+        prev = v0
         x = self._x0
         xs = [x]
         vs = []
-        for v in v_pred:
+        for u in v_pred:
+            v = u + v0 if residual else u
             # Human limits: speed, then the change between successive knots.
             if v > vmax:
                 v = vmax
@@ -317,20 +344,53 @@ class ILMPredictor:
         return vs[k] + (vs[k + 1] - vs[k]) * (u - k)
 
     def predict(self, t_s: float) -> tuple[float, float] | None:
+        """The guarded ILMP state at ``t_s``.
+
+        Runs per partner and channel on every 1 ms tick, so :meth:`_position`,
+        :meth:`_velocity` and :meth:`_radius` are written out here, operation for operation
+        (``tests/predictors/test_ilmp_fast_paths.py`` holds the two equal).
+        """
         if not self._have:
             return None
-        # The same age rule as CVMP, whose state the guard anchors to.
-        age = extrapolation_age(t_s - self._t0)
-        x_cv = self._x0 + self._v0 * age
-        if not self._knots_x or self._trust == 0.0:
-            return x_cv, self._v0
-        x_il = self._position(age)
-        # The copy stands for the partner's proxy as their terminal measures it (P_ji copies
-        # P_jj): its velocity is a filtered estimate that lags the motion, so read it that late.
-        v_il = self._velocity(age - VELOCITY_LAG_S)
-        r = self._radius(age)
+        # The same age rule as CVMP (cvmp.extrapolation_age), whose state the guard anchors to.
+        age = t_s - self._t0
+        if age < 0.0:
+            age = 0.0
+        elif age > MAX_EXTRAPOLATION_S:
+            age = MAX_EXTRAPOLATION_S
+        v0 = self._v0
+        x_cv = self._x0 + v0 * age
+        knots_x = self._knots_x
         w = self._trust
+        if not knots_x or w == 0.0:
+            return x_cv, v0
+        vs = self._knots_v
+        m = len(vs)
+        # x̂ at this age (_position): the knot before it plus its held velocity (age ≥ 0 here).
+        t_loc = self.t_loc_s
+        per = self._per
+        j = int(age / t_loc + 0.5)
+        i = j // per
+        if i >= m:
+            x_il = knots_x[-1] + vs[-1] * (j - m * per) * t_loc
+        else:
+            x_il = knots_x[i] + vs[i] * (j - i * per) * t_loc
+        # The copy stands for the partner's proxy as their terminal measures it (P_ji copies
+        # P_jj): its velocity is a filtered estimate that lags the motion, so read it that late
+        # (_velocity: linear through the interval mid-points).
+        age_v = age - VELOCITY_LAG_S
+        if age_v <= 0.0:
+            v_il = v0
+        else:
+            u = age_v / self._t_net - 0.5
+            if u < 0.0:
+                v_il = v0 + (vs[0] - v0) * (age_v / self._half_t_net)
+            else:
+                k = int(u)
+                v_il = vs[-1] if k >= m - 1 else vs[k] + (vs[k + 1] - vs[k]) * (u - k)
+        # The guard's soft clip around CVMP, radius r(age) = r₀ + ½·a_g·age² (_radius).
+        r = self._r0 + self._half_accel * age * age
         x = x_cv + w * r * math.tanh((x_il - x_cv) / r)
-        rv = self.guard.radius0_m / self.spec.t_net_s + self.guard.accel_m_s2 * age
-        v = self._v0 + w * rv * math.tanh((v_il - self._v0) / rv)
+        rv = self._rv0 + self._accel * age
+        v = v0 + w * rv * math.tanh((v_il - v0) / rv)
         return x, v

@@ -1,4 +1,4 @@
-"""The simulated terminal: a seeded simulated person holding a simulated robot (DESIGN §4).
+"""The simulated terminal: a seeded simulated person holding a simulated robot (docs/design.md §4).
 
 The person is ``sample_group(seed, size=group, kind=population)[member]`` (member: the assigned
 slot unless the spec names one). At each trial the robot is rebuilt at the start position, as a

@@ -1,8 +1,8 @@
 """The 1 kHz terminal log of one trial, written as ``trial-<room>-<trial>-slot<k>.npz``.
 
-One row per loop tick that stepped the terminal (game time ≥ 0), appended into compact
-``array.array`` columns (a 5-minute trial is 300 k rows; Python lists of floats would take ten
-times the memory) and saved with ``np.savez`` — no pickled objects, so ``np.load`` needs no
+One row per loop tick that stepped the terminal (game time ≥ 0), appended into one compact
+``array.array`` of doubles (a 5-minute trial is 300 k rows; Python lists of floats would take
+ten times the memory) and saved with ``np.savez`` — no pickled objects, so ``np.load`` needs no
 ``allow_pickle``. Files are written by a background thread to a temporary name and renamed, so a
 reader polling the directory never sees half a file and the loop never waits for the disk.
 
@@ -52,25 +52,40 @@ def log_name(room: str, trial: int, slot: int) -> str:
     return f"trial-{safe_room}-{trial}-slot{slot}.npz"
 
 
+#: Columns of a row, in the order :meth:`TrialRecorder.add` takes them (copy_weight follows).
+_COLUMNS = (
+    "t_game_s",
+    "t_server_s",
+    "lateness_s",
+    "command_n",
+    "handle_force_n",
+    "x_m",
+    "v_m_s",
+    "box_x_m",
+    "link_ok",
+    "stopped",
+    "flags",
+)
+_FLOAT_COLUMNS = _COLUMNS[:8]
+_WEIGHTS_AT = len(_COLUMNS)
+
+
 class TrialRecorder:
+    """The rows of one trial, appended once per tick into one interleaved float64 array.
+
+    One C call per row (``array.fromlist``) instead of one append per column: a row costs a
+    third of what twelve appends did. The flags and the two booleans are small integers, exact
+    as doubles; :meth:`arrays` hands every column out with the dtype of the table above.
+    """
+
     def __init__(self, n_partners: int, meta: dict[str, Any]) -> None:
         self.n_partners = n_partners
         self.meta = dict(meta)
-        self.t_game_s = array("d")
-        self.t_server_s = array("d")
-        self.lateness_s = array("d")
-        self.command_n = array("d")
-        self.handle_force_n = array("d")
-        self.x_m = array("d")
-        self.v_m_s = array("d")
-        self.box_x_m = array("d")
-        self.link_ok = array("B")
-        self.stopped = array("B")
-        self.flags = array("i")
-        self.copy_weight = array("d")
+        self._width = _WEIGHTS_AT + n_partners
+        self._rows = array("d")
 
     def __len__(self) -> int:
-        return len(self.t_game_s)
+        return len(self._rows) // self._width
 
     def add(
         self,
@@ -87,36 +102,35 @@ class TrialRecorder:
         flags: int,
         copy_weight: list[float],
     ) -> None:
-        self.t_game_s.append(t_game_s)
-        self.t_server_s.append(t_server_s)
-        self.lateness_s.append(lateness_s)
-        self.command_n.append(command_n)
-        self.handle_force_n.append(handle_force_n)
-        self.x_m.append(x_m)
-        self.v_m_s.append(v_m_s)
-        self.box_x_m.append(box_x_m)
-        self.link_ok.append(1 if link_ok else 0)
-        self.stopped.append(1 if stopped else 0)
-        self.flags.append(flags)
-        self.copy_weight.extend(copy_weight)
+        self._rows.fromlist(
+            [
+                t_game_s,
+                t_server_s,
+                lateness_s,
+                command_n,
+                handle_force_n,
+                x_m,
+                v_m_s,
+                box_x_m,
+                link_ok,
+                stopped,
+                flags,
+                *copy_weight,
+            ]
+        )
 
     def arrays(self) -> dict[str, np.ndarray]:
+        n = len(self)
+        rows = np.frombuffer(self._rows, dtype=np.float64, count=n * self._width).reshape(
+            n, self._width
+        )
         out: dict[str, np.ndarray] = {
-            "t_game_s": np.frombuffer(self.t_game_s, dtype=np.float64).copy(),
-            "t_server_s": np.frombuffer(self.t_server_s, dtype=np.float64).copy(),
-            "lateness_s": np.frombuffer(self.lateness_s, dtype=np.float64).copy(),
-            "command_n": np.frombuffer(self.command_n, dtype=np.float64).copy(),
-            "handle_force_n": np.frombuffer(self.handle_force_n, dtype=np.float64).copy(),
-            "x_m": np.frombuffer(self.x_m, dtype=np.float64).copy(),
-            "v_m_s": np.frombuffer(self.v_m_s, dtype=np.float64).copy(),
-            "box_x_m": np.frombuffer(self.box_x_m, dtype=np.float64).copy(),
-            "link_ok": np.frombuffer(self.link_ok, dtype=np.uint8).copy(),
-            "stopped": np.frombuffer(self.stopped, dtype=np.uint8).copy(),
-            "flags": np.asarray(self.flags, dtype=np.int32),
-            "copy_weight": np.frombuffer(self.copy_weight, dtype=np.float64)
-            .copy()
-            .reshape(len(self), self.n_partners),
+            name: rows[:, i].copy() for i, name in enumerate(_FLOAT_COLUMNS)
         }
+        out["link_ok"] = rows[:, 8].astype(np.uint8)
+        out["stopped"] = rows[:, 9].astype(np.uint8)
+        out["flags"] = rows[:, 10].astype(np.int32)
+        out["copy_weight"] = rows[:, _WEIGHTS_AT:].copy()
         for key, value in self.meta.items():
             out[key] = np.asarray(value)
         return out

@@ -1,4 +1,4 @@
-"""Simulated people holding the robot handle: parameters, populations, the model (DESIGN §4)."""
+"""Simulated people holding the robot handle: parameters, populations, model (docs/design.md §4)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""A simulated person holding the robot handle (DESIGN §4).
+"""A simulated person holding the robot handle (docs/design.md §4).
 
 Theory of operation, one 1 ms tick:
 

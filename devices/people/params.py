@@ -1,8 +1,8 @@
-"""Parameters of the simulated people — the one place they live (DESIGN §4, table of people).
+"""Parameters of the simulated people — the one place they live (docs/design.md §4, the table).
 
-Every number carries its source. "DESIGN" means the DESIGN §4 table, which gathers them from the
-motor-control literature; "estimate" marks a number the table does not give, chosen so the model
-behaves like the cited data, to be revised when real recordings exist.
+Every number carries its source. "DESIGN" means the people table of docs/design.md §4, which
+gathers them from the motor-control literature; "estimate" marks a number the table does not
+give, chosen so the model behaves like the cited data, to be revised when real recordings exist.
 
 :class:`PersonParams` is one person. The population tables (:data:`HEALTHY_RANGES`,
 :data:`PATIENT_RANGES`) give the (low, nominal, high) each parameter is drawn from by
@@ -88,7 +88,7 @@ class PersonParams:
 
     # --- internal model (feed-forward) -----------------------------------------------------------
     #: Mass the person's internal model accelerates with the intent (own hand + a typical handle).
-    #: Estimate: hand 1 kg + robot ~0.5 kg (DESIGN §4 simulated robot).
+    #: Estimate: hand 1 kg + robot ~0.5 kg (docs/design.md §4 simulated robot).
     internal_mass_kg: float = 1.5
     #: Time constant of the load adaptation (adaptive Coulomb estimate f̂·tanh(v_d/v0)): steady
     #: tracking error to ~0 within a couple of seconds. Estimate (brief).
@@ -125,7 +125,7 @@ class PersonParams:
     oppose_edge_s: float = 0.08
     oppose_v0_m_s: float = 0.01
 
-    #: Where the person may aim the intent (the rail, DESIGN §3).
+    #: Where the person may aim the intent (the rail, docs/design.md §3).
     rail_half_m: float = 0.30
 
     def __post_init__(self) -> None:

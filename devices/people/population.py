@@ -1,4 +1,4 @@
-"""Seeded populations of simulated people: a person, a group (triad), a cohort (DESIGN §4).
+"""Seeded populations of simulated people: a person, a group (triad), a cohort (docs/design.md §4).
 
 Every parameter in the population tables of :mod:`devices.people.params` is drawn from a triangular
 distribution (low, nominal = mode, high), so draws stay inside the literature's ranges and peak at

@@ -10,8 +10,27 @@ from devices.interface import DeviceLimits, HapticDevice
 from devices.simulated_robot import RobotParams, SimulatedRobot
 
 
-def test_it_is_a_haptic_device():
-    assert isinstance(SimulatedRobot(seed=1), HapticDevice)
+def test_it_honours_the_haptic_device_contract():
+    # What the terminal relies on, by behaviour (an isinstance check on a runtime-checkable
+    # Protocol only compares method names): commands reach the motor while enabled, never while
+    # disabled, and never beyond the device's force limit.
+    robot = SimulatedRobot(seed=1)
+    device: HapticDevice = robot  # what the terminal holds
+    reading = device.read()
+    assert all(
+        math.isfinite(v)
+        for v in (reading.t_s, reading.position_m, reading.velocity_m_s, reading.handle_force_n)
+    )
+    device.command_force(5.0)
+    robot.physics_step(0.0)
+    assert device.enabled and robot.motor_force_n == pytest.approx(5.0, abs=1.0)
+    robot.command_force(10 * robot.limits.max_force_n)
+    robot.physics_step(0.0)
+    assert abs(robot.motor_force_n) <= robot.limits.max_force_n
+    robot.disable()
+    robot.command_force(5.0)
+    robot.physics_step(0.0)
+    assert not robot.enabled and robot.motor_force_n == 0.0
 
 
 def test_position_is_quantised_by_the_encoder_and_velocity_is_estimated():
