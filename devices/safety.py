@@ -13,7 +13,7 @@ import math
 from enum import IntFlag
 from typing import Final
 
-from devices.interface import DeviceLimits
+from devices.interface import DeviceLimits, DeviceReading, HapticDevice
 
 
 class Flag(IntFlag):
@@ -203,3 +203,69 @@ class RemoteFade:
     @property
     def stale(self) -> bool:
         return not self._live
+
+
+class WallClockSlew:
+    """A device whose commands are slew-limited in wall-clock time, as the 1 kHz loop drives it.
+
+    :class:`SafetyLayer` limits the change per tick, which is the right rate only while ticks
+    run on time. After a stall the agent's loop replays the missed ticks back to back (the
+    ride-through catch-up of ``devices/agent/schedule.py``): each of them may change the
+    command by a tick's worth, and on a real motor a burst of 20 such commands would land within a
+    fraction of a millisecond — 20 times the limit. Here each command may differ from the last one
+    sent by at most ``max_force_rate × min(wall time since it, one period)`` (docs/design.md §7),
+    whatever the ticks say: never faster than the limit, and never a step after a hold (a stall
+    holds the old command on the motor; the first command after it still moves by one period's
+    worth only). The loop sets :attr:`now_s` before each tick. Disabling passes through at once
+    (zero force is never slew-limited) and the ramp restarts from zero.
+    """
+
+    def __init__(self, device: HapticDevice, now_s: float, period_s: float = 0.001) -> None:
+        self.device = device
+        self.now_s = now_s
+        self.sent_n = 0.0
+        self._sent_s = now_s
+        self._rate = device.limits.max_force_rate_n_per_s
+        self._period_s = period_s
+        #: Commands the wall-clock limit changed (a tick in a catch-up burst, or a clock step).
+        self.limited = 0
+
+    @property
+    def limits(self) -> DeviceLimits:
+        return self.device.limits
+
+    @property
+    def enabled(self) -> bool:
+        return self.device.enabled
+
+    def read(self) -> DeviceReading:
+        return self.device.read()
+
+    def command_force(self, force_n: float) -> None:
+        now = self.now_s
+        elapsed = now - self._sent_s
+        if elapsed > self._period_s:
+            elapsed = self._period_s
+        elif elapsed < 0.0:
+            elapsed = 0.0
+        # A hair over one tick's worth, so that on-time ticks (already limited per tick by the
+        # safety layer, in floats that may round the other way) pass bit for bit.
+        room = self._rate * elapsed * (1.0 + 1e-9) + 1e-12
+        last = self.sent_n
+        if force_n > last + room:
+            force_n = last + room
+            self.limited += 1
+        elif force_n < last - room:
+            force_n = last - room
+            self.limited += 1
+        self.sent_n = force_n
+        self._sent_s = now
+        self.device.command_force(force_n)
+
+    def enable(self) -> None:
+        self.device.enable()
+
+    def disable(self) -> None:
+        self.sent_n = 0.0
+        self._sent_s = self.now_s
+        self.device.disable()

@@ -36,7 +36,7 @@ from devices.agent import messages as m
 from devices.agent.driver import DeviceDriver, TrialSetup
 from devices.agent.lateness import LatenessStats
 from devices.agent.trial_log import LogWriter, TrialRecorder
-from devices.safety import Flag
+from devices.safety import Flag, WallClockSlew
 from devices.terminal import Terminal
 from game.conditions import Condition
 from game.params import T_LOC_S, WorldParams
@@ -62,6 +62,8 @@ class _Trial:
     start: Start
     terminal: Terminal
     recorder: TrialRecorder | None
+    #: The terminal's device, its commands slew-limited in wall-clock time (catch-up ticks).
+    guard: WallClockSlew
     #: Whether the terminal's safety layer currently has the link (mirrors ``HapticLoop``).
     link_ok: bool = True
     #: True while game time is in [0, seconds): the terminal is rendering.
@@ -240,7 +242,7 @@ class HapticLoop:
             self._status(f"trial {s.trial}: already over on the local clock; not joining")
             return
         try:
-            self._trial = self._build(s, g_now)
+            self._trial = self._build(s, g_now, now_s)
         except Exception as exc:  # a start the terminal cannot run must not end the loop
             self.driver.hold()
             self._warn(f"trial {s.trial}: cannot run it: {exc}")
@@ -257,7 +259,7 @@ class HapticLoop:
             f"{s.predictor}, R={s.resistance_n:g} N, {s.seconds:g} s)"
         )
 
-    def _build(self, s: Start, g_now: float) -> _Trial:
+    def _build(self, s: Start, g_now: float, now_s: float) -> _Trial:
         condition = Condition.parse(s.condition)
         predictor = check_predictor(s.predictor)
         joining = g_now > JOIN_AFTER_S
@@ -265,6 +267,7 @@ class HapticLoop:
         x_place = target.position(g_now) if joining else s.x0
         device = self.driver.prepare(TrialSetup(s.trial, s.slot, s.users, x_place, target))
         device.command_force(0.0)
+        guard = WallClockSlew(device, now_s)
         # A late joiner's box replica starts under its own handle; the sync terms (eq. 3) pull
         # it to the partners' replicas, instead of a coupling spring stretched across the rail.
         x0_box = device.read().position_m if joining else s.x0
@@ -276,7 +279,7 @@ class HapticLoop:
         terminal = Terminal(
             s.slot,
             s.users,
-            device,
+            guard,
             WorldParams().with_resistance(s.resistance_n),
             condition,
             predictor,
@@ -308,7 +311,7 @@ class HapticLoop:
                     "partner_slots": list(terminal.remotes),
                 },
             )
-        return _Trial(s, terminal, recorder)
+        return _Trial(s, terminal, recorder, guard)
 
     def _finish(self, reason: str) -> None:
         """The current trial is over: motors to zero, save its log, tell the network process."""
@@ -398,6 +401,8 @@ class HapticLoop:
             self.driver.hold()  # countdown: zero force (partners are heard already)
             return
         tr.stepping = True
+        guard = tr.guard
+        guard.now_s = t_local_s + lateness_s  # when this tick's command really goes out
         st = term.step(g)
         t0 = s.t0
         if st is not None:
@@ -424,7 +429,7 @@ class HapticLoop:
                 g,
                 g + t0,
                 lateness_s,
-                term.last_command_n,
+                guard.sent_n,
                 r.handle_force_n,
                 r.position_m,
                 r.velocity_m_s,

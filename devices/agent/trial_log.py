@@ -14,7 +14,7 @@ name              dtype      meaning
 t_game_s          float64    game time of the tick (server clock − t0)
 t_server_s        float64    the tick on the server clock
 lateness_s        float64    how late the tick ran against its deadline (catch-up ticks included)
-command_n         float64    motor command after the safety layer
+command_n         float64    motor command after the safety layer and the wall-clock slew limit
 handle_force_n    float64    measured handle force F_h
 x_m, v_m_s        float64    measured handle position and velocity (the proxy P_ii)
 box_x_m           float64    the local box replica O_i

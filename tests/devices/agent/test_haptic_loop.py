@@ -293,6 +293,32 @@ def test_catch_up_substeps_hand_over_a_packet_when_it_could_first_have_arrived()
     assert arrivals[first] == pytest.approx(g_first)
 
 
+def test_ticks_replayed_after_a_stall_do_not_step_the_motor_faster_than_its_limit(
+    tmp_path: Path,
+) -> None:
+    # The simulated person pushes hard against the resisted box; then the process stalls for
+    # 30 ms and the loop replays the 30 missed ticks within 0.3 ms of wall time. What reaches
+    # the motor may change by 2000 N/s of wall time (the device's limit), however many ticks the
+    # burst holds; the safety layer's own per-tick limit would have allowed 30 × 2 N.
+    h = Harness(tmp_path)
+    h.start(countdown_s=0.0, seconds=3.0, resistance_n=20.0)
+    h.run(1.0)
+    stall_end = h.t + 0.030
+    for i in range(30):
+        h.k += 1
+        h.core.tick(h.t, stall_end + 1e-5 * i - h.t)  # run 10 µs apart, 0–29 ms late
+    h.run(0.5)
+    h.send(m.END, 1, "complete")
+    h.flush_logs()
+    with np.load(tmp_path / "trial-R9-1-slot0.npz") as log:
+        cmd, lateness, t_local = log["command_n"], log["lateness_s"], log["t_game_s"]
+    ran_at = t_local + lateness  # game time and local time differ by a constant here
+    step = np.abs(np.diff(cmd))
+    wall = np.minimum(np.diff(ran_at), 0.001)
+    assert np.all(step <= 2000.0 * wall * (1 + 1e-6) + 1e-9)
+    assert np.max(np.abs(cmd)) > 2.0  # the motor was rendering force around the stall
+
+
 def test_a_start_the_terminal_cannot_run_is_refused_without_a_crash() -> None:
     h = Harness()
     h.start(predictor="telepathy")
