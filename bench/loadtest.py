@@ -385,11 +385,14 @@ async def one_point(
 
     rooms_n = max(1, terminals // users)
     srv_cores, gen_cores = core_split(pin)
-    _pin(os.getpid(), gen_cores)
+    # This process generates load too, so it moves off the server's core for the run, and back
+    # to where it was afterwards: a caller (a test, a sweep) must not be left confined.
+    own_cores = os.sched_getaffinity(0)
     srv = ServerProcess(work / f"server-{terminals}")
     procs: list[Any] = []
     agents: list[Any] = []
     try:
+        _pin(os.getpid(), gen_cores)
         await srv.wait_ready()
         _pin(srv.proc.pid, srv_cores)
         s = await _api(srv.base)
@@ -510,6 +513,7 @@ async def one_point(
             if a.poll() is None:
                 a.terminate()
         srv.stop()
+        _pin(os.getpid(), own_cores)
     lat: list[float] = []
     for r in results:
         a = array("d")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import pytest
@@ -48,6 +49,7 @@ def test_partner_fast_encode_is_byte_identical() -> None:
 
 
 def test_small_loadtest_json_shape(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cores = os.sched_getaffinity(0)
     rc = main(
         [
             "loadtest",
@@ -65,6 +67,9 @@ def test_small_loadtest_json_shape(tmp_path: Path, capsys: pytest.CaptureFixture
         ]
     )
     assert rc == 0
+    # The run pins this process away from the server's core while it lasts, never after: the
+    # rest of a test session (or a sweep's caller) keeps every core it had.
+    assert os.sched_getaffinity(0) == cores
     out = json.loads(capsys.readouterr().out)
     written = json.loads((tmp_path / "load.json").read_text())
     assert written["rows"] == out["rows"]

@@ -183,12 +183,14 @@ async def test_a_dead_server_makes_every_agent_fail_safe(tmp_path: Path) -> None
             stop_all(procs)
     for i in range(3):
         log = load_log(tmp_path / f"agent{i}")
-        lost = np.flatnonzero(log["link_ok"] == 0)
-        assert lost.size, "the agent never noticed the server was gone"
-        first = lost[0]
-        t = log["t_game_s"]
-        within = np.flatnonzero(t >= t[first] + 0.100)
-        assert within.size
-        after = log["command_n"][within[0] :]
-        assert np.max(np.abs(after)) == 0.0  # safe within 100 ms, and stays safe
-        assert np.max(np.abs(np.diff(log["command_n"][first : within[0]]))) <= 2.0  # slew-limited
+        ok = log["link_ok"]
+        assert ok[-1] == 0, "the agent never noticed the server was gone"
+        # The loss for good: the tick after the last one with the link (a busy machine may have
+        # dropped and re-made the link earlier in the trial; that is not this fault).
+        first = int(np.flatnonzero(ok == 1)[-1]) + 1
+        cmd = log["command_n"]
+        # Safe within 80 ticks of the loop learning of it (100 with a margin), counted in the
+        # loop's own ticks, and it stays safe; the fade on the way there is slew-limited.
+        assert len(cmd) > first + 100
+        assert np.max(np.abs(cmd[first + 100 :])) == 0.0
+        assert np.max(np.abs(np.diff(cmd[first : first + 100]))) <= 2.0

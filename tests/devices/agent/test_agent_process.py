@@ -250,11 +250,14 @@ async def test_loop_process_sleeps_when_not_spinning(agents) -> None:
     for server in servers:
         await server.start()
     try:
-        quiet = await agents(servers[0], "--spin-us", "0", "--exit-after-trials", "1")
-        spinner = await agents(servers[1], "--spin-us", "900", "--exit-after-trials", "1")
+        # Both at normal priority: a spinning loop at SCHED_FIFO would starve this test (and
+        # the machine) of a core; the property is about spinning, not about scheduling.
+        common = ("--realtime", "off", "--exit-after-trials", "1")
+        quiet = await agents(servers[0], "--spin-us", "0", *common)
+        spinner = await agents(servers[1], "--spin-us", "900", *common)
         for server in servers:
             await server.wait_for(lambda s=server: s.ws is not None, STARTUP_S)
-        starts = [server.start_msg(seconds=4.0, countdown_s=0.5) for server in servers]
+        starts = [server.start_msg(seconds=8.0, countdown_s=0.5) for server in servers]
         for server, start in zip(servers, starts, strict=True):
             await server.send(start)
         await servers[0].wait_for(lambda: servers[0].now() > starts[0].t0 + 0.3, 5.0)
