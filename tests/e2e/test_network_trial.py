@@ -130,10 +130,12 @@ async def test_networked_trial_is_recorded_and_agrees_with_the_headless_runner(
         up_s.append(float(np.median(ages)))
 
     # Each agent measured the emulated 30 ms on its partners' packets: at least the 30 ms, and
-    # at most that plus the way a packet takes up to the server and down again, which the
-    # server measured on this machine in this run (the median age of the states it received).
+    # at most that plus the way a packet takes up to the server and down again. The way up is
+    # measured here, on this machine in this run (the median age of the states the server
+    # received: loop → pipe → network process → server); the way down has the same hops plus
+    # one more of the same kind (the relay's timer), so it counts as twice the way up.
     for u in recorded["users"]:
-        assert 29.0 <= u["link_delay_ms"] <= 30.0 + 2e3 * max(up_s) + 3.0, (u, up_s)
+        assert 29.0 <= u["link_delay_ms"] <= 30.0 + 3e3 * max(up_s) + 3.0, (u, up_s)
 
     # Agreement with the headless runner: within 4 SD of its seed-to-seed spread (the networked
     # run differs in noise seeds, real timing and a 100 Hz referee), with a floor per metric for
