@@ -45,6 +45,7 @@ screenshots: setup sysdeps
 bench: setup
 	$(BIN)/haptinet bench speed
 	$(BIN)/haptinet bench relay
+	$(BIN)/haptinet bench loop --baseline 4cf697e --scenarios b,e,f
 	$(BIN)/haptinet bench consistency
 	$(BIN)/haptinet bench latency
 	$(BIN)/haptinet bench latency --predictors cvmp,ilmp --extra none \
