@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import pytest_asyncio
 
+from bench.loop import loop_pid
 from devices.safety import Flag
 from game.protocol import End, State, Stop, Stopped
 from tests.devices.agent.fake_server import FakeServer
@@ -46,19 +47,10 @@ class Agent:
         return await asyncio.wait_for(self.proc.wait(), timeout_s)
 
     def loop_pid(self) -> int:
-        """The spawned loop process (not the resource tracker multiprocessing also starts)."""
-        for entry in os.listdir("/proc"):
-            if not entry.isdigit():
-                continue
-            try:
-                stat = Path(f"/proc/{entry}/stat").read_text()
-                cmdline = Path(f"/proc/{entry}/cmdline").read_bytes()
-            except OSError:
-                continue
-            ppid = int(stat.rsplit(")", 1)[1].split()[1])
-            if ppid == self.proc.pid and b"spawn_main" in cmdline:
-                return int(entry)
-        raise AssertionError("no loop process found")
+        """The spawned loop process (the finder ``haptinet bench loop`` uses too)."""
+        pid = loop_pid(self.proc.pid)
+        assert pid is not None, "no loop process found"
+        return pid
 
 
 @pytest_asyncio.fixture
