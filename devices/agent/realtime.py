@@ -24,6 +24,11 @@ The requests, in order:
   one (core 0 takes most interrupts and housekeeping). A simulated agent is never pinned on its
   own: three of them on a 2-core machine would otherwise pile up on the same core.
 
+The network process (which carries the partners' packets to the loop and the loop's states to the
+server) asks for less: nice :data:`NETWORK_NICE` under ``auto``, through
+:func:`request_network_priority`. On a busy PC a packet waiting behind other programs reaches the
+loop late, and a late partner fades out of the coupling.
+
 Threads the loop process starts later (the trial-log writer) inherit its policy; they run
 between trials, briefly, and block on file I/O.
 """
@@ -44,6 +49,9 @@ from typing import Final, Protocol
 DEFAULT_PRIORITY: Final = 80
 #: The nice level asked for when SCHED_FIFO is refused.
 FALLBACK_NICE: Final = -10
+#: The nice level the network process asks for under ``auto``: above ordinary programs, below
+#: the loop's own fallback.
+NETWORK_NICE: Final = -5
 #: A finite RLIMIT_MEMLOCK must cover the current mappings plus this much growth.
 MEMLOCK_HEADROOM_BYTES: Final = 256 * 2**20
 MCL_CURRENT: Final = 1
@@ -61,6 +69,12 @@ GRANT_HOWTO: Final = (
     "/etc/security/limits.conf (for the operator's group) and log in again; or "
     "'sudo setcap cap_sys_nice,cap_ipc_lock+ep {python}'; or run the agent from a systemd "
     "unit with LimitRTPRIO=90 and LimitMEMLOCK=infinity."
+)
+
+NICE_HOWTO: Final = (
+    "To grant it: add '@haptinet - nice {nice}' to /etc/security/limits.conf (for the "
+    "operator's group) and log in again; or 'sudo setcap cap_sys_nice+ep {python}'; or run the "
+    "agent from a systemd unit with LimitNICE={nice}."
 )
 
 
@@ -235,20 +249,41 @@ def _request_fifo(req: RealtimeRequest, osapi: RealtimeOs) -> tuple[int, str]:
 
 def _request_nice(req: RealtimeRequest, osapi: RealtimeOs) -> tuple[int | None, str]:
     """The fallback: nice ``req.nice``, else the lowest RLIMIT_NICE allows; and a phrase."""
+    return _lower_nice(req.nice, osapi, " instead")
+
+
+def _lower_nice(want: int, osapi: RealtimeOs, instead: str = "") -> tuple[int | None, str]:
+    """Nice ``want``, else the lowest RLIMIT_NICE allows (``None``: unchanged); and a phrase."""
     try:
-        osapi.set_nice(req.nice)
-        return req.nice, f"at nice {req.nice} instead"
+        osapi.set_nice(want)
+        return want, f"at nice {want}{instead}"
     except OSError:
         pass
     try:
         current = osapi.get_nice()
         lowest = 20 - osapi.rlimit_nice()
-        if req.nice < lowest < current:
+        if want < lowest < current:
             osapi.set_nice(lowest)
-            return lowest, f"at nice {lowest} instead (nice {req.nice} refused too)"
+            return lowest, f"at nice {lowest}{instead} (nice {want} refused too)"
     except OSError:
         pass
-    return None, f"at normal priority (nice {req.nice} refused too)"
+    return None, f"at normal priority (nice {want} refused too)"
+
+
+def request_network_priority(mode: str, osapi: RealtimeOs) -> tuple[int | None, Refusal | None]:
+    """The network process's request: nice :data:`NETWORK_NICE` under ``auto`` (nothing under
+    ``off``). Returns the nice level set (``None``: unchanged) and the refusal, if any."""
+    if mode != "auto":
+        return None, None
+    nice, phrase = _lower_nice(NETWORK_NICE, osapi)
+    if nice == NETWORK_NICE:
+        return nice, None
+    howto = NICE_HOWTO.format(nice=NETWORK_NICE, python=osapi.python_path())
+    return nice, Refusal(
+        "nice",
+        f"the network process runs {phrase}: on a busy PC partners' packets can reach the "
+        f"loop late. {howto}",
+    )
 
 
 def _request_mlock(osapi: RealtimeOs) -> tuple[bool, str]:

@@ -12,11 +12,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import multiprocessing
+import sys
 
 from devices.agent.config import AgentConfig
 from devices.agent.loop_process import LoopConfig, loop_main
 from devices.agent.network import NetworkAgent
-from devices.agent.realtime import EXIT_NO_REALTIME
+from devices.agent.realtime import EXIT_NO_REALTIME, LinuxOs, request_network_priority
 
 
 def loop_config(config: AgentConfig) -> LoopConfig:
@@ -44,6 +45,10 @@ def run_agent(config: AgentConfig) -> int:
     )
     proc.start()
     child_end.close()
+    # Only now: the loop process must not inherit this nice level (it asks for SCHED_FIFO).
+    _nice, refusal = request_network_priority(config.realtime, LinuxOs())
+    if refusal is not None:  # a warning, said once like the loop's refusals (even with --quiet)
+        print(f"haptinet-agent: {refusal.message}", file=sys.stderr, flush=True)
     try:
         code = asyncio.run(NetworkAgent(config, parent_end, proc).run())
     finally:

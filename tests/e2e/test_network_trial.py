@@ -127,13 +127,14 @@ async def test_networked_trial_is_recorded_and_agrees_with_the_headless_runner(
     for i in range(3):
         ages = [row.rx_s - row.t_s for row in logged if row.slot == i]
         assert -0.002 <= min(ages) < 0.010, (i, min(ages))
-        up_s.append(float(np.median(ages)))
+        up_s.append(float(np.mean(ages)))
 
     # Each agent measured the emulated 30 ms on its partners' packets: at least the 30 ms, and
     # at most that plus the way a packet takes up to the server and down again. The way up is
-    # measured here, on this machine in this run (the median age of the states the server
-    # received: loop → pipe → network process → server); the way down has the same hops plus
-    # one more of the same kind (the relay's timer), so it counts as twice the way up.
+    # measured here, on this machine in this run (the mean age of the states the server
+    # received: loop → pipe → network process → server; a mean, as the agents' figure is a mean
+    # too, stalls included); the way down has the same hops plus one more of the same kind (the
+    # relay's timer), so it counts as twice the way up.
     for u in recorded["users"]:
         assert 29.0 <= u["link_delay_ms"] <= 30.0 + 3e3 * max(up_s) + 3.0, (u, up_s)
 

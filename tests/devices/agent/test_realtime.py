@@ -24,12 +24,14 @@ from devices.agent.realtime import (
     EXIT_NO_REALTIME,
     MCL_CURRENT,
     MCL_FUTURE,
+    NETWORK_NICE,
     GcPolicy,
     LinuxOs,
     RealtimeGrant,
     RealtimeRequest,
     Refusal,
     device_refusal,
+    request_network_priority,
     request_realtime,
 )
 from devices.agent.runner import loop_config, run_agent
@@ -555,3 +557,31 @@ def test_the_agent_exits_3_when_its_real_robot_is_refused(
     assert run_agent(config) == EXIT_NO_REALTIME
     err = capsys.readouterr().err
     assert "refusing to drive the real robot 'serial:" in err
+
+
+def test_the_network_process_asks_for_nice_minus_5_under_auto_and_nothing_under_off() -> None:
+    fake = FakeOs()
+    assert request_network_priority("auto", fake) == (NETWORK_NICE, None)
+    assert fake.asked("nice") == [("nice", -5)]
+    off = FakeOs()
+    assert request_network_priority("off", off) == (None, None)
+    assert off.asked("nice") == []
+
+
+def test_a_refused_network_nice_is_said_with_how_to_grant_it() -> None:
+    fake = FakeOs(nice_errno=errno.EACCES, rlimit_nice=0)
+    nice, refusal = request_network_priority("auto", fake)
+    assert nice is None and refusal is not None and refusal.what == "nice"
+    assert refusal.message.startswith(
+        "the network process runs at normal priority (nice -5 refused too)"
+    )
+    assert "'@haptinet - nice -5'" in refusal.message and "LimitNICE=-5" in refusal.message
+    assert f"setcap cap_sys_nice+ep {PYTHON}" in refusal.message
+
+
+def test_a_partly_refused_network_nice_takes_what_rlimit_nice_allows() -> None:
+    # RLIMIT_NICE 22: down to nice -2 is allowed.
+    fake = FakeOs(nice_errno=errno.EACCES, rlimit_nice=22)
+    nice, refusal = request_network_priority("auto", fake)
+    assert nice == -2 and fake.asked("nice") == [("nice", -5), ("nice", -2)]
+    assert refusal is not None and "at nice -2 (nice -5 refused too)" in refusal.message
