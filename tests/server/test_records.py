@@ -14,7 +14,18 @@ from pathlib import Path
 import pytest
 
 from server import records
-from server.records import FrameRow, LogRow, RecordsError, Store, TokenRecord, TrialRecord
+from server.records import (
+    FrameRow,
+    LogRow,
+    RecordsError,
+    Store,
+    TokenRecord,
+    TrialRecord,
+    migrations,
+)
+from server.records.migrations import AddColumn, CreateIndex, Migration, Sql
+from server.records.schema import TEXT, Column, Index
+from server.records.sqlite import SqliteBackend
 
 #: The version a hypothetical next migration would get.
 NEXT = records.SCHEMA_VERSION + 1
@@ -30,7 +41,7 @@ def _token_row(store: Store, token_hash: str) -> TokenRecord | None:
     from memory, so the records have no reader of their own for tokens)."""
     with store._tx() as c:
         row = c.execute(
-            "SELECT room_id, role, slot, expires_s FROM tokens WHERE token_hash = ?",
+            f"SELECT room_id, role, slot, expires_s FROM tokens WHERE token_hash = {c.placeholder}",
             (token_hash,),
         ).fetchone()
     return None if row is None else TokenRecord(*row)
@@ -104,7 +115,8 @@ def test_file_database_is_wal_with_parent_dirs_created(tmp_path: Path) -> None:
         raw = sqlite3.connect(path)
         assert raw.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
         raw.close()
-        conn = s._conn
+        assert isinstance(s._backend, SqliteBackend)
+        conn = s._backend.conn
         assert conn is not None
         assert conn.execute("PRAGMA foreign_keys").fetchone()[0] == 1
         assert conn.execute("PRAGMA synchronous").fetchone()[0] == 1  # NORMAL
@@ -113,7 +125,7 @@ def test_file_database_is_wal_with_parent_dirs_created(tmp_path: Path) -> None:
 def test_new_database_is_at_the_latest_schema_version(tmp_path: Path) -> None:
     path = tmp_path / "r.db"
     with Store(path) as s:
-        assert s.schema_version == records.SCHEMA_VERSION == len(records.MIGRATIONS)
+        assert s.schema_version == records.SCHEMA_VERSION == len(migrations.MIGRATIONS)
     raw = sqlite3.connect(path)
     assert raw.execute("SELECT version FROM schema_version").fetchall() == [
         (records.SCHEMA_VERSION,)
@@ -132,12 +144,13 @@ def test_old_database_is_upgraded_in_place(tmp_path: Path, monkeypatch: pytest.M
     path = tmp_path / "r.db"
     with Store(path) as s:
         s.add_patient("P01", None, "left hemiparesis", 1.0)
-    v2 = """
-        -- a hypothetical later issue: which clinic site a patient trains at
-        ALTER TABLE patients ADD COLUMN site TEXT NOT NULL DEFAULT 'unknown';
-        CREATE INDEX patients_site ON patients(site);
-    """
-    monkeypatch.setattr(records, "MIGRATIONS", [*records.MIGRATIONS, (NEXT, v2)])
+    # A hypothetical later issue: which clinic site a patient trains at.
+    site = Column("site", TEXT, default="'unknown'", since=NEXT)
+    v_next = Migration(
+        NEXT,
+        (AddColumn("patients", site), CreateIndex("patients", Index("patients_site", ("site",)))),
+    )
+    monkeypatch.setattr(migrations, "MIGRATIONS", [*migrations.MIGRATIONS, v_next])
     with Store(path) as s:
         assert s.schema_version == NEXT
         patient = s.patient("P01")
@@ -154,7 +167,7 @@ def test_old_database_is_upgraded_in_place(tmp_path: Path, monkeypatch: pytest.M
 def test_migration_splits_statements_by_sqlite_grammar(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    v2 = """
+    sqlite = """
         CREATE TABLE audit (note TEXT NOT NULL);
         INSERT INTO audit VALUES ('semi;colon');
         CREATE TRIGGER patients_audit AFTER INSERT ON patients
@@ -162,7 +175,10 @@ def test_migration_splits_statements_by_sqlite_grammar(
             INSERT INTO audit VALUES ('new;' || NEW.code);
         END;
     """
-    monkeypatch.setattr(records, "MIGRATIONS", [*records.MIGRATIONS, (NEXT, v2)])
+    step = Sql(sqlite=sqlite, postgresql="-- tests/server/cluster/test_pg_records.py has it")
+    monkeypatch.setattr(
+        migrations, "MIGRATIONS", [*migrations.MIGRATIONS, Migration(NEXT, (step,))]
+    )
     path = tmp_path / "r.db"
     with Store(path) as s:
         s.add_patient("P07", None, "", 1.0)
@@ -178,7 +194,10 @@ def test_failed_migration_is_rolled_back(tmp_path: Path, monkeypatch: pytest.Mon
     path = tmp_path / "r.db"
     Store(path).close()
     bad = "ALTER TABLE patients ADD COLUMN site TEXT; SELECT * FROM no_such_table;"
-    monkeypatch.setattr(records, "MIGRATIONS", [*records.MIGRATIONS, (NEXT, bad)])
+    step = Sql(sqlite=bad, postgresql=bad)
+    monkeypatch.setattr(
+        migrations, "MIGRATIONS", [*migrations.MIGRATIONS, Migration(NEXT, (step,))]
+    )
     with pytest.raises(
         RecordsError, match=rf"schema version {NEXT} failed.*left at version {NEXT - 1}"
     ):

@@ -3,14 +3,13 @@
 The behavioural tests of tests/server/test_records.py that take a ``store`` run here again, with
 this module's ``store`` fixture (a PgStore in a schema of its own); the SQLite-file tests have
 PostgreSQL counterparts below; and one scenario run on both backends must give identical
-records and byte-identical CSV.
+records and byte-identical CSV. The two backends' schemas are compared in
+test_pg_records_schema.py.
 """
 
 from __future__ import annotations
 
-import contextlib
 import inspect
-import itertools
 import math
 import threading
 from collections.abc import Iterator
@@ -18,42 +17,22 @@ from typing import Any
 
 import pytest
 
-from tests.server.cluster import missing, require_modules
+from tests.server.cluster import require_modules
 
 require_modules("psycopg")
 
 import psycopg  # noqa: E402 (after the dependency check)
 
 from server import records  # noqa: E402
-from server.cluster import pg_records  # noqa: E402
 from server.cluster.pg_records import PgStore  # noqa: E402
-from server.records import FrameRow, RecordsError, Store  # noqa: E402
+from server.records import FrameRow, RecordsError, Store, migrations  # noqa: E402
+from server.records import schema as rs  # noqa: E402
+from server.records.migrations import AddColumn, CreateIndex, Migration, Sql  # noqa: E402
 from tests.server import test_records as contract  # noqa: E402
-from tests.server.cluster.services import (  # noqa: E402
-    PostgresService,
-    ServiceUnavailable,
-    postgres_service,
-)
+from tests.server.cluster.services import PostgresService  # noqa: E402
 from tests.server.test_records import _h, _log_rows, _room, _start, _token_row  # noqa: E402
 
-_schemas = itertools.count()
 NEXT = records.SCHEMA_VERSION + 1
-
-
-@pytest.fixture(scope="module")
-def pg() -> Iterator[PostgresService]:
-    with contextlib.ExitStack() as stack:
-        try:
-            srv = stack.enter_context(postgres_service())
-        except ServiceUnavailable as e:
-            missing(str(e))
-        yield srv
-
-
-@pytest.fixture
-def schema() -> str:
-    """A fresh PostgreSQL schema per test: one server, no shared tables."""
-    return f"t{next(_schemas)}"
 
 
 @pytest.fixture
@@ -90,63 +69,6 @@ def test_the_contract_tests_are_picked_up() -> None:
 # --- the database: schema versions and migrations -----------------------------------------------
 
 
-# A column as both backends can state it: its name, its kind of value, and whether it takes NULL.
-Column = tuple[str, str, bool]
-#: What each backend's declared types hold (PostgreSQL's are chosen to read back as SQLite's).
-_SQLITE_KIND = {"INTEGER": "integer", "REAL": "float", "TEXT": "text"}
-_PG_KIND = {"bigint": "integer", "integer": "integer", "double precision": "float", "text": "text"}
-#: The one column only PostgreSQL has: the insertion order SQLite gets from rowid (list_rooms).
-PG_ONLY = {"rooms": [("seq", "integer", False)]}
-
-
-def _sqlite_schema() -> dict[str, list[Column]]:
-    with Store(":memory:") as s, s._tx() as c:
-        tables = [
-            r[0]
-            for r in c.execute(
-                "SELECT name FROM sqlite_master WHERE type = 'table'"
-                " AND name NOT LIKE 'sqlite_%' ORDER BY name"
-            )
-        ]
-        # PRAGMA table_info: (cid, name, type, notnull, default, pk). A primary key column is
-        # NOT NULL in PostgreSQL whatever it says; SQLite's notnull flag leaves it out.
-        return {
-            t: [
-                (name, _SQLITE_KIND[decl], not notnull and not pk)
-                for _cid, name, decl, notnull, _default, pk in c.execute(
-                    f"PRAGMA table_info({t})"
-                ).fetchall()
-            ]
-            for t in tables
-        }
-
-
-def _pg_schema(pg: PostgresService, schema: str) -> dict[str, list[Column]]:
-    PgStore(pg.dsn, schema=schema).close()
-    with _raw(pg, schema) as raw:
-        rows = raw.execute(
-            "SELECT table_name, column_name, data_type, is_nullable"
-            " FROM information_schema.columns WHERE table_schema = %s"
-            " ORDER BY table_name, ordinal_position",
-            (schema,),
-        ).fetchall()
-    out: dict[str, list[Column]] = {}
-    for table, name, data_type, nullable in rows:
-        out.setdefault(table, []).append((name, _PG_KIND[data_type], nullable == "YES"))
-    return out
-
-
-def test_both_backends_create_the_same_tables_and_columns(pg: PostgresService, schema: str) -> None:
-    lite = _sqlite_schema()
-    got = _pg_schema(pg, schema)
-    # The migration histories ran in full on both (a table a migration forgot would show here).
-    assert "questionnaires" in lite and "phase" in [c[0] for c in lite["trials"]]
-    expected = {t: cols + PG_ONLY.get(t, []) for t, cols in lite.items()}
-    assert sorted(got) == sorted(expected)
-    for table, columns in expected.items():
-        assert got[table] == columns, table
-
-
 def test_new_database_is_at_the_latest_schema_version(pg: PostgresService, schema: str) -> None:
     with PgStore(pg.dsn, schema=schema) as s:
         assert s.schema_version == records.SCHEMA_VERSION
@@ -174,11 +96,16 @@ def test_old_database_is_upgraded_in_place(
 ) -> None:
     with PgStore(pg.dsn, schema=schema) as s:
         s.add_patient("P01", None, "left hemiparesis", 1.0)
-    v_next = """
-        ALTER TABLE patients ADD COLUMN site TEXT NOT NULL DEFAULT 'unknown';
-        CREATE INDEX patients_site ON patients(site);
-    """
-    monkeypatch.setattr(pg_records, "PG_MIGRATIONS", [*pg_records.PG_MIGRATIONS, (NEXT, v_next)])
+    # The same steps as the SQLite test's: one history for both backends.
+    site = rs.Column("site", rs.TEXT, default="'unknown'", since=NEXT)
+    v_next = Migration(
+        NEXT,
+        (
+            AddColumn("patients", site),
+            CreateIndex("patients", rs.Index("patients_site", ("site",))),
+        ),
+    )
+    monkeypatch.setattr(migrations, "MIGRATIONS", [*migrations.MIGRATIONS, v_next])
     with PgStore(pg.dsn, schema=schema) as s:
         assert s.schema_version == NEXT
         patient = s.patient("P01")
@@ -191,7 +118,7 @@ def test_old_database_is_upgraded_in_place(
 def test_a_migration_may_hold_dollar_quoted_bodies(
     pg: PostgresService, schema: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    v_next = """
+    postgresql = """
         CREATE TABLE audit (id BIGSERIAL PRIMARY KEY, note TEXT NOT NULL);
         INSERT INTO audit (note) VALUES ('semi;colon');
         CREATE FUNCTION patients_audit() RETURNS trigger AS $$
@@ -203,7 +130,10 @@ def test_a_migration_may_hold_dollar_quoted_bodies(
         CREATE TRIGGER patients_audit AFTER INSERT ON patients
             FOR EACH ROW EXECUTE FUNCTION patients_audit();
     """
-    monkeypatch.setattr(pg_records, "PG_MIGRATIONS", [*pg_records.PG_MIGRATIONS, (NEXT, v_next)])
+    step = Sql(sqlite="-- tests/server/test_records.py has it", postgresql=postgresql)
+    monkeypatch.setattr(
+        migrations, "MIGRATIONS", [*migrations.MIGRATIONS, Migration(NEXT, (step,))]
+    )
     with PgStore(pg.dsn, schema=schema) as s:
         s.add_patient("P07", None, "", 1.0)
     with _raw(pg, schema) as raw:
@@ -218,7 +148,10 @@ def test_failed_migration_is_rolled_back(
 ) -> None:
     PgStore(pg.dsn, schema=schema).close()
     bad = "ALTER TABLE patients ADD COLUMN site TEXT; SELECT * FROM no_such_table;"
-    monkeypatch.setattr(pg_records, "PG_MIGRATIONS", [*pg_records.PG_MIGRATIONS, (NEXT, bad)])
+    step = Sql(sqlite=bad, postgresql=bad)
+    monkeypatch.setattr(
+        migrations, "MIGRATIONS", [*migrations.MIGRATIONS, Migration(NEXT, (step,))]
+    )
     with pytest.raises(
         RecordsError, match=rf"schema version {NEXT} failed.*left at version {NEXT - 1}"
     ):

@@ -1,0 +1,136 @@
+"""CSV export: a trial's 100 Hz log, and every trial a patient sat in with its metrics.
+
+Floats are written by repr(), so float(cell) gives the stored value back bit for bit; the bytes
+are the same whichever backend holds the records.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from typing import Any
+
+from server.records.core import StoreCore
+from server.records.model import QUESTIONNAIRE_ITEMS, RecordsError
+from server.records.trials import LOG_COLUMNS
+
+TRIAL_CSV_COLUMNS: tuple[str, ...] = (
+    "trial_id",
+    "slot",
+    "patient",
+    "seq",
+    "t_s",
+    "game_t_s",
+    "rx_s",
+    "x_m",
+    "v_m_s",
+    "box_x_m",
+    "box_v_m_s",
+    "force_n",
+    "flags",
+)
+PATIENT_CSV_TRIAL_COLUMNS: tuple[str, ...] = (
+    "trial_id",
+    "room_id",
+    "number",
+    "started_s",
+    "condition",
+    "resistance_n",
+    "predictor",
+    "latency_profile",
+    "users",
+    "seconds",
+    "status",
+    "slot",
+    "phase",
+)
+# Always present, in this order, so analysis scripts can rely on them; other metrics follow sorted.
+PATIENT_CSV_KNOWN_METRICS: tuple[str, ...] = (
+    "room_score",
+    "room_caught",
+    "room_dropped",
+    "room_tracking_mae_cm",
+    "room_resultant_force_n",
+    "user_applied_force_n",
+    "user_normalised_effort",
+)
+
+
+def fmt(value: object) -> str:
+    """A CSV cell: floats by repr() so float(cell) gives the stored value back bit for bit."""
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+class ExportRecords(StoreCore):
+    def trial_csv(self, trial_id: int) -> str:
+        """The trial's 100 Hz log as CSV (columns TRIAL_CSV_COLUMNS), in insertion order."""
+        with self._tx() as c:
+            record = self._require_trial(c, trial_id)
+            rows = c.execute(
+                f"SELECT {LOG_COLUMNS} FROM trial_log WHERE trial_id = {c.placeholder} ORDER BY id",
+                (trial_id,),
+            ).fetchall()
+        out = io.StringIO()
+        writer = csv.writer(out)
+        writer.writerow(TRIAL_CSV_COLUMNS)
+        for row in rows:
+            slot = row[0]
+            code = record.patients[slot] if 0 <= slot < len(record.patients) else None
+            writer.writerow([fmt(trial_id), fmt(slot), fmt(code), *map(fmt, row[1:])])
+        return out.getvalue()
+
+    def patient_csv(self, code: str) -> str:
+        """One row per (trial, slot) the patient sat in, oldest first, with the trial's settings,
+        its room metrics as ``room_<name>`` and the slot's metrics as ``user_<name>``."""
+        with self._tx() as c:
+            p = c.placeholder
+            patient = self._patient(c, code)
+            if patient is None:
+                raise RecordsError(f"unknown patient code {code!r}")
+            trials = c.execute(
+                "SELECT t.id, t.room_id, t.number, t.started_s, t.condition, t.resistance_n,"
+                " t.predictor, t.latency_profile, t.users, t.seconds, t.status, tp.slot, t.phase"
+                " FROM trial_patients tp JOIN trials t ON t.id = tp.trial_id"
+                f" WHERE tp.patient_id = {p} ORDER BY t.started_s, t.id, tp.slot",
+                (patient.id,),
+            ).fetchall()
+            metric_rows = c.execute(
+                "SELECT trial_id, slot, name, value FROM metrics WHERE trial_id IN"
+                f" (SELECT trial_id FROM trial_patients WHERE patient_id = {p})",
+                (patient.id,),
+            ).fetchall()
+            answers = c.execute(
+                "SELECT trial_id, slot, " + ", ".join(QUESTIONNAIRE_ITEMS) + " FROM questionnaires"
+                f" WHERE patient_id = {p} ORDER BY created_s, id",
+                (patient.id,),
+            ).fetchall()
+        metrics: dict[tuple[int, int], dict[str, float | None]] = {}
+        for trial_id, slot, name, value in metric_rows:
+            metrics.setdefault((trial_id, slot), {})[name] = value
+        lines: list[tuple[tuple[Any, ...], dict[str, float | None]]] = []
+        names: set[str] = set()
+        asked: dict[tuple[int, int], dict[str, float | None]] = {}
+        for trial_id, slot, *values in answers:
+            asked[(trial_id, slot)] = dict(zip(QUESTIONNAIRE_ITEMS, values, strict=True))
+        for row in trials:
+            trial_id, slot = row[0], row[-2]
+            cells = {f"room_{k}": v for k, v in metrics.get((trial_id, -1), {}).items()}
+            cells.update({f"user_{k}": v for k, v in metrics.get((trial_id, slot), {}).items()})
+            names.update(cells)
+            cells.update({f"q_{k}": v for k, v in asked.get((trial_id, slot), {}).items()})
+            lines.append((row, cells))
+        metric_columns = (
+            list(PATIENT_CSV_KNOWN_METRICS)
+            + sorted(names - set(PATIENT_CSV_KNOWN_METRICS))
+            + [f"q_{k}" for k in QUESTIONNAIRE_ITEMS]
+        )
+        out = io.StringIO()
+        writer = csv.writer(out)
+        writer.writerow([*PATIENT_CSV_TRIAL_COLUMNS, *metric_columns])
+        for row, cells in lines:
+            writer.writerow([*map(fmt, row), *(fmt(cells.get(name)) for name in metric_columns)])
+        return out.getvalue()

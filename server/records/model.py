@@ -1,0 +1,106 @@
+"""What the records hand out: the record types, the trial statuses, the questionnaire items.
+
+Plain frozen dataclasses and NamedTuples, no database in sight, so callers (hub, API, tests) can
+build and compare them freely.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+TRIAL_STATUSES: tuple[str, ...] = ("running", "complete", "stopped", "paused", "aborted")
+FINISHED_STATUSES: tuple[str, ...] = tuple(s for s in TRIAL_STATUSES if s != "running")
+
+#: The questionnaire items, in the paper's order (Methods, "Questionnaire").
+QUESTIONNAIRE_ITEMS: tuple[str, ...] = (
+    "engagement",
+    "haptic_realism",
+    "cooperation_difficulty",
+    "cooperation_realism",
+)
+
+
+class RecordsError(Exception):
+    """Something the caller asked for cannot be recorded or found; the message says why."""
+
+
+@dataclass(frozen=True)
+class Therapist:
+    id: int
+    username: str
+    password_hash: str
+    created_s: float
+
+
+@dataclass(frozen=True)
+class Patient:
+    id: int
+    code: str
+    therapist_id: int | None
+    notes: str
+    created_s: float
+
+
+@dataclass(frozen=True)
+class RoomRecord:
+    id: str
+    name: str
+    config: dict[str, Any]
+    therapist_id: int | None
+    created_s: float
+    closed_s: float | None
+
+
+@dataclass(frozen=True)
+class TokenRecord:
+    room_id: str
+    role: str
+    slot: int
+    expires_s: float
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    id: int
+    room_id: str
+    number: int
+    condition: str
+    resistance_n: float
+    predictor: str
+    latency_profile: str
+    users: int
+    seconds: float
+    trajectory: str
+    trajectory_seed: int
+    started_s: float
+    ended_s: float | None
+    status: str  # one of TRIAL_STATUSES
+    patients: tuple[str | None, ...]  # patient code per slot (None = no patient assigned)
+    phase: str = "training"  # the session plan's phase (schema v2)
+
+
+class LogRow(NamedTuple):
+    """One 100 Hz terminal state packet as the server received it."""
+
+    slot: int
+    seq: int
+    t_s: float
+    game_t_s: float
+    rx_s: float
+    x_m: float
+    v_m_s: float
+    box_x_m: float
+    box_v_m_s: float
+    force_n: float
+    flags: int
+
+
+class FrameRow(NamedTuple):
+    """One referee tick (100 Hz)."""
+
+    game_t_s: float
+    target_x_m: float
+    box_x_m: float
+    caught: int
+    dropped: int

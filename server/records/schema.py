@@ -1,0 +1,249 @@
+"""The records' tables, columns and indices: one definition, rendered for SQLite and PostgreSQL.
+
+Each table, column and index says in which schema version it appeared (``since``); the migration
+history (server.records.migrations) derives each version's steps from these marks, so the schema
+below is at once the current state and the record of how it grew. Types are the three SQLite
+knows — INTEGER, REAL, TEXT — and each backend maps them (server.records.backend: ``type_sql``).
+
+To add a column: append it to its table's columns with ``since=N`` (columns a later version adds
+come last, where ALTER TABLE ADD COLUMN puts them), append ``Migration(N, schema_steps(N))`` to
+server.records.migrations.MIGRATIONS and bump its SCHEMA_VERSION.
+Never change a column of a released version: write a migration step that changes it.
+
+Patients are pseudonymous codes; no column anywhere holds a name (docs/design.md §7).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+
+class ColumnType(Enum):
+    INTEGER = "INTEGER"
+    REAL = "REAL"
+    TEXT = "TEXT"
+
+
+INTEGER, REAL, TEXT = ColumnType.INTEGER, ColumnType.REAL, ColumnType.TEXT
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    type: ColumnType
+    null: bool = False  # takes NULL; a primary key never does, whatever this says
+    primary_key: bool = False
+    #: An INTEGER primary key the database numbers itself (SQLite's rowid alias, PostgreSQL's
+    #: identity column); stores read the new number back (Tx.insert_returning_id).
+    auto_id: bool = False
+    unique: bool = False
+    default: str | None = None  # an SQL literal, e.g. "''"
+    references: str | None = None  # "table(column)"
+    on_delete: str | None = None  # "CASCADE" or "SET NULL"
+    check: str | None = None  # an SQL expression valid in both dialects
+    since: int = 1
+
+
+@dataclass(frozen=True)
+class Index:
+    name: str
+    columns: tuple[str, ...]
+    since: int = 1
+
+
+@dataclass(frozen=True)
+class Table:
+    name: str
+    columns: tuple[Column, ...]
+    primary_key: tuple[str, ...] = ()  # a composite key (a single one is on its Column)
+    unique: tuple[tuple[str, ...], ...] = ()
+    indexes: tuple[Index, ...] = ()
+    #: Reads tie-break on insertion order (list_rooms): SQLite has its rowid for that, PostgreSQL
+    #: gets a column of its own (Backend.insertion_order_column, ordered by Tx.insertion_order).
+    insertion_order: bool = False
+    since: int = 1
+
+
+def _id() -> Column:
+    return Column("id", INTEGER, primary_key=True, auto_id=True)
+
+
+def _real(name: str, *, null: bool = False) -> Column:
+    return Column(name, REAL, null=null)
+
+
+def _int(name: str, *, null: bool = False) -> Column:
+    return Column(name, INTEGER, null=null)
+
+
+def _text(
+    name: str, *, primary_key: bool = False, unique: bool = False, default: str | None = None
+) -> Column:
+    return Column(name, TEXT, primary_key=primary_key, unique=unique, default=default)
+
+
+def _ref(name: str, target: str, *, null: bool = False, on_delete: str | None = None) -> Column:
+    """A column referencing ``target``'s id (rooms are keyed by text, the rest by number)."""
+    kind = TEXT if target == "rooms" else INTEGER
+    return Column(name, kind, null=null, references=f"{target}(id)", on_delete=on_delete)
+
+
+def _score(name: str, *, null: bool = False, since: int = 1) -> Column:
+    return Column(name, INTEGER, null=null, check=f"{name} BETWEEN 1 AND 5", since=since)
+
+
+TABLES: tuple[Table, ...] = (
+    Table(
+        "therapists",
+        (
+            _id(),
+            _text("username", unique=True),
+            _text("password_hash"),
+            _real("created_s"),
+        ),
+    ),
+    # Login sessions; only the SHA-256 of the session token is stored.
+    Table(
+        "sessions",
+        (
+            _text("token_hash", primary_key=True),
+            _ref("therapist_id", "therapists", on_delete="CASCADE"),
+            _real("expires_s"),
+        ),
+        indexes=(Index("sessions_therapist", ("therapist_id",)),),
+    ),
+    # Pseudonymous codes only: never a name.
+    Table(
+        "patients",
+        (
+            _id(),
+            _text("code", unique=True),
+            _ref("therapist_id", "therapists", null=True, on_delete="SET NULL"),
+            _text("notes", default="''"),
+            _real("created_s"),
+        ),
+    ),
+    Table(
+        "rooms",
+        (
+            _text("id", primary_key=True),
+            _text("name"),
+            _text("config"),  # a JSON object
+            _ref("therapist_id", "therapists", null=True, on_delete="SET NULL"),
+            _real("created_s"),
+            _real("closed_s", null=True),
+        ),
+        insertion_order=True,
+    ),
+    # Per-room join tokens (terminals, patient pages, viewers); only the SHA-256 is stored.
+    Table(
+        "tokens",
+        (
+            _text("token_hash", primary_key=True),
+            _ref("room_id", "rooms", on_delete="CASCADE"),
+            _text("role"),
+            _int("slot"),
+            _real("expires_s"),
+        ),
+        indexes=(Index("tokens_room", ("room_id",)),),
+    ),
+    Table(
+        "trials",
+        (
+            _id(),
+            _ref("room_id", "rooms"),
+            _int("number"),
+            _text("condition"),
+            _real("resistance_n"),
+            _text("predictor"),
+            _text("latency_profile"),
+            _int("users"),
+            _real("seconds"),
+            _text("trajectory"),
+            _int("trajectory_seed"),
+            _real("started_s"),
+            _real("ended_s", null=True),
+            _text("status"),  # checked in Python, so a new status needs no table rebuild
+            # The session plan's phase (version 2: the browser clients).
+            Column("phase", TEXT, default="'training'", since=2),
+        ),
+        indexes=(Index("trials_room", ("room_id",)),),
+    ),
+    # Who sat in which slot; slots without a patient have no row.
+    Table(
+        "trial_patients",
+        (
+            _ref("trial_id", "trials", on_delete="CASCADE"),
+            _int("slot"),
+            _ref("patient_id", "patients"),
+        ),
+        primary_key=("trial_id", "slot"),
+        unique=(("trial_id", "patient_id"),),
+        indexes=(Index("trial_patients_patient", ("patient_id",)),),
+    ),
+    # One row per metric, so a new metric name needs no migration. slot = -1 is the room.
+    # The primary key's index starts with trial_id, so it serves lookups by trial.
+    Table(
+        "metrics",
+        (
+            _ref("trial_id", "trials", on_delete="CASCADE"),
+            _int("slot"),
+            _text("name"),
+            _real("value", null=True),
+        ),
+        primary_key=("trial_id", "slot", "name"),
+    ),
+    # The 100 Hz terminal state packets as received. An explicit INTEGER PRIMARY KEY keeps the
+    # insertion order stable (VACUUM may renumber an implicit rowid).
+    Table(
+        "trial_log",
+        (
+            _id(),
+            _ref("trial_id", "trials", on_delete="CASCADE"),
+            _int("slot"),
+            _int("seq"),
+            *(_real(n) for n in ("t_s", "game_t_s", "rx_s", "x_m", "v_m_s", "box_x_m")),
+            *(_real(n) for n in ("box_v_m_s", "force_n")),
+            _int("flags"),
+        ),
+        indexes=(Index("trial_log_trial", ("trial_id",)),),
+    ),
+    # The referee's 100 Hz ticks.
+    Table(
+        "trial_frames",
+        (
+            _id(),
+            _ref("trial_id", "trials", on_delete="CASCADE"),
+            _real("game_t_s"),
+            _real("target_x_m"),
+            _real("box_x_m"),
+            _int("caught"),
+            _int("dropped"),
+        ),
+        indexes=(Index("trial_frames_trial", ("trial_id",)),),
+    ),
+    # The paper's post-phase questionnaire (version 2), 1–5 each; the two cooperation items are
+    # not asked after a solo phase.
+    Table(
+        "questionnaires",
+        (
+            Column("id", INTEGER, primary_key=True, auto_id=True, since=2),
+            Column("room_id", TEXT, references="rooms(id)", since=2),
+            Column("trial_id", INTEGER, null=True, references="trials(id)", since=2),
+            Column("phase", TEXT, since=2),
+            Column("slot", INTEGER, since=2),
+            Column("patient_id", INTEGER, null=True, references="patients(id)", since=2),
+            _score("engagement", since=2),
+            _score("haptic_realism", since=2),
+            _score("cooperation_difficulty", null=True, since=2),
+            _score("cooperation_realism", null=True, since=2),
+            Column("created_s", REAL, since=2),
+        ),
+        indexes=(
+            Index("questionnaires_trial", ("trial_id",), since=2),
+            Index("questionnaires_room", ("room_id",), since=2),
+        ),
+        since=2,
+    ),
+)

@@ -1,0 +1,274 @@
+"""Trials: started with their settings and seats, logged while they run, finished with metrics."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from server.records import validation as v
+from server.records.backend import marks
+from server.records.core import StoreCore
+from server.records.model import FINISHED_STATUSES, FrameRow, LogRow, RecordsError, TrialRecord
+
+LOG_COLUMNS = "slot, seq, t_s, game_t_s, rx_s, x_m, v_m_s, box_x_m, box_v_m_s, force_n, flags"
+FRAME_COLUMNS = "game_t_s, target_x_m, box_x_m, caught, dropped"
+
+
+class TrialRecords(StoreCore):
+    def start_trial(
+        self,
+        room_id: str,
+        number: int,
+        condition: str,
+        resistance_n: float,
+        predictor: str,
+        latency_profile: str,
+        users: int,
+        seconds: float,
+        trajectory: str,
+        trajectory_seed: int,
+        started_s: float,
+        patients: Sequence[str | None],
+        phase: str = "training",
+    ) -> TrialRecord:
+        """Record a trial as 'running'. ``patients[slot]`` is a patient code or None.
+
+        ``patients`` may be shorter than ``users`` (the remaining slots have no patient).
+        """
+        number_i = v.as_int(number, "trial number")
+        users_i = v.as_int(users, "users")
+        if users_i < 1:
+            raise RecordsError(f"a trial needs at least one user, got users={users_i}")
+        seed = v.as_int(trajectory_seed, "trajectory_seed")
+        resistance = v.as_real(resistance_n, "resistance_n")
+        seconds_f = v.as_real(seconds, "seconds")
+        started = v.as_real(started_s, "started_s")
+        texts = [
+            v.as_text(value, what, v.MAX_ID_CHARS)
+            for value, what in (
+                (condition, "condition"),
+                (predictor, "predictor"),
+                (latency_profile, "latency_profile"),
+                (trajectory, "trajectory"),
+                (phase, "phase"),
+            )
+        ]
+        codes = list(patients)
+        if len(codes) > users_i:
+            raise RecordsError(f"{len(codes)} patients given for a trial with {users_i} users")
+        seen: dict[str, int] = {}
+        for slot, code in enumerate(codes):
+            if code is None:
+                continue
+            if code in seen:
+                raise RecordsError(
+                    f"patient {code!r} is assigned to both slot {seen[code]} and slot {slot}"
+                )
+            seen[code] = slot
+        codes += [None] * (users_i - len(codes))
+        with self._tx(write=True) as c:
+            p = c.placeholder
+            row = c.execute(f"SELECT closed_s FROM rooms WHERE id = {p}", (room_id,)).fetchone()
+            if row is None:
+                raise RecordsError(f"unknown room {room_id!r}")
+            if row[0] is not None:
+                raise RecordsError(f"room {room_id!r} is closed; it cannot start a trial")
+            patient_ids: dict[int, int] = {}
+            for slot, code in enumerate(codes):
+                if code is None:
+                    continue
+                found = c.execute(f"SELECT id FROM patients WHERE code = {p}", (code,)).fetchone()
+                if found is None:
+                    raise RecordsError(f"unknown patient code {code!r} (slot {slot})")
+                patient_ids[slot] = int(found[0])
+            trial_id = c.insert_returning_id(
+                "INSERT INTO trials (room_id, number, condition, resistance_n, predictor,"
+                " latency_profile, users, seconds, trajectory, trajectory_seed, started_s,"
+                f" ended_s, status, phase) VALUES ({marks(c, 11)}, NULL, 'running', {p})",
+                (
+                    room_id,
+                    number_i,
+                    texts[0],
+                    resistance,
+                    texts[1],
+                    texts[2],
+                    users_i,
+                    seconds_f,
+                    texts[3],
+                    seed,
+                    started,
+                    texts[4],
+                ),
+            )
+            c.executemany(
+                f"INSERT INTO trial_patients (trial_id, slot, patient_id) VALUES ({marks(c, 3)})",
+                [(trial_id, slot, pid) for slot, pid in patient_ids.items()],
+            )
+            record = self._trial(c, trial_id)
+        assert record is not None  # inserted in the same transaction
+        return record
+
+    def append_log(self, trial_id: int, rows: Sequence[LogRow]) -> None:
+        """Append received terminal packets to a trial's log, all in one transaction."""
+        if not rows:
+            return
+        values = [v.row_values(row, LogRow, v.LOG_INT_FIELDS, i) for i, row in enumerate(rows)]
+        with self._tx(write=True) as c:
+            users = self._trial_users(c, trial_id)
+            for i, row in enumerate(values):
+                if not 0 <= row[0] < users:
+                    raise RecordsError(
+                        f"log row {i} has slot {row[0]}, but trial {trial_id} has slots "
+                        f"0–{users - 1}; nothing from this batch was written"
+                    )
+            c.executemany(
+                f"INSERT INTO trial_log (trial_id, {LOG_COLUMNS}) VALUES ({marks(c, 12)})",
+                [(trial_id, *row) for row in values],
+            )
+
+    def append_frames(self, trial_id: int, rows: Sequence[FrameRow]) -> None:
+        """Append referee ticks to a trial, all in one transaction."""
+        if not rows:
+            return
+        values = [v.row_values(row, FrameRow, v.FRAME_INT_FIELDS, i) for i, row in enumerate(rows)]
+        with self._tx(write=True) as c:
+            self._trial_users(c, trial_id)
+            c.executemany(
+                f"INSERT INTO trial_frames (trial_id, {FRAME_COLUMNS}) VALUES ({marks(c, 6)})",
+                [(trial_id, *row) for row in values],
+            )
+
+    def finish_trial(
+        self,
+        trial_id: int,
+        ended_s: float,
+        status: str,
+        room_metrics: Mapping[str, float | int | None],
+        user_metrics: Sequence[Mapping[str, float | int | None]],
+    ) -> TrialRecord:
+        """End a running trial with its results; ``user_metrics[slot]`` are that slot's metrics.
+
+        Metric values read back as float (or None); a NaN is stored as None (not available).
+        A trial is finished once: results are records, not to be overwritten.
+        """
+        if status not in FINISHED_STATUSES:
+            raise RecordsError(
+                f"a trial finishes as one of {', '.join(FINISHED_STATUSES)}; got {status!r}"
+            )
+        ended = v.as_real(ended_s, "ended_s")
+        metric_rows = v.metric_rows(trial_id, -1, room_metrics, "room metric")
+        for slot, metrics in enumerate(user_metrics):
+            metric_rows += v.metric_rows(trial_id, slot, metrics, f"slot {slot} metric")
+        with self._tx(write=True) as c:
+            p = c.placeholder
+            row = c.execute(
+                f"SELECT users, status FROM trials WHERE id = {p}", (trial_id,)
+            ).fetchone()
+            if row is None:
+                raise RecordsError(f"unknown trial {trial_id}")
+            users, current = int(row[0]), str(row[1])
+            if current != "running":
+                raise RecordsError(f"trial {trial_id} is already finished ({current})")
+            if len(user_metrics) > users:
+                raise RecordsError(
+                    f"{len(user_metrics)} users' metrics given for trial {trial_id} "
+                    f"with {users} users"
+                )
+            c.execute(
+                f"UPDATE trials SET ended_s = {p}, status = {p} WHERE id = {p}",
+                (ended, status, trial_id),
+            )
+            c.executemany(
+                f"INSERT INTO metrics (trial_id, slot, name, value) VALUES ({marks(c, 4)})",
+                metric_rows,
+            )
+            record = self._trial(c, trial_id)
+        assert record is not None
+        return record
+
+    def abort_unfinished(self, ended_s: float) -> list[int]:
+        """Mark every trial still 'running' as 'aborted' (e.g. at start-up after a crash).
+
+        Their logs stay as written. Returns the ids of the trials marked.
+        """
+        ended = v.as_real(ended_s, "ended_s")
+        with self._tx(write=True) as c:
+            ids = [
+                int(r[0])
+                for r in c.execute("SELECT id FROM trials WHERE status = 'running' ORDER BY id")
+            ]
+            c.execute(
+                "UPDATE trials SET status = 'aborted',"
+                f" ended_s = {c.placeholder} WHERE status = 'running'",
+                (ended,),
+            )
+        return ids
+
+    def trial(self, trial_id: int) -> TrialRecord | None:
+        with self._tx() as c:
+            return self._trial(c, trial_id)
+
+    def list_trials(
+        self, room_id: str | None = None, patient: str | None = None
+    ) -> list[TrialRecord]:
+        """Trials, oldest first; optionally only a room's, or only those a patient sat in."""
+        with self._tx() as c:
+            p = c.placeholder
+            where: list[str] = []
+            params: list[object] = []
+            if room_id is not None:
+                where.append(f"room_id = {p}")
+                params.append(room_id)
+            if patient is not None:
+                where.append(
+                    "id IN (SELECT tp.trial_id FROM trial_patients tp"
+                    f" JOIN patients p ON p.id = tp.patient_id WHERE p.code = {p})"
+                )
+                params.append(patient)
+            clause = f" WHERE {' AND '.join(where)}" if where else ""
+            return self._trials(c, clause, params)
+
+    def trial_metrics(self, trial_id: int) -> dict[str, Any]:
+        """``{"room": {name: value}, "users": [{"slot": 0, "patient": code | None, ...}, ...]}``.
+
+        ``users`` has one entry per slot, with whatever metrics that slot has (none while the
+        trial runs).
+        """
+        with self._tx() as c:
+            record = self._require_trial(c, trial_id)
+            rows = c.execute(
+                "SELECT slot, name, value FROM metrics"
+                f" WHERE trial_id = {c.placeholder} ORDER BY slot, name",
+                (trial_id,),
+            ).fetchall()
+        room: dict[str, float | None] = {}
+        users: list[dict[str, Any]] = [
+            {"slot": slot, "patient": code} for slot, code in enumerate(record.patients)
+        ]
+        for slot, name, value in rows:
+            if slot < 0:
+                room[name] = value
+            elif slot < len(users):
+                users[slot][name] = value
+        return {"room": room, "users": users}
+
+    def trial_log(self, trial_id: int) -> list[LogRow]:
+        """A trial's log rows in the order they were appended."""
+        with self._tx() as c:
+            self._require_trial(c, trial_id)
+            rows = c.execute(
+                f"SELECT {LOG_COLUMNS} FROM trial_log WHERE trial_id = {c.placeholder} ORDER BY id",
+                (trial_id,),
+            ).fetchall()
+        return [LogRow(*row) for row in rows]
+
+    def trial_frames(self, trial_id: int) -> list[FrameRow]:
+        """A trial's referee ticks in the order they were appended."""
+        with self._tx() as c:
+            self._require_trial(c, trial_id)
+            rows = c.execute(
+                f"SELECT {FRAME_COLUMNS} FROM trial_frames"
+                f" WHERE trial_id = {c.placeholder} ORDER BY id",
+                (trial_id,),
+            ).fetchall()
+        return [FrameRow(*row) for row in rows]

@@ -1,0 +1,167 @@
+"""The one schema and migration history on SQLite: the same tables as the released scripts created.
+
+Files written by earlier releases are on disk, so a new file must have exactly their tables,
+columns, keys and indices, and a version-1 file must upgrade as it always did. The released
+scripts are recorded in tests/server/records_legacy.py.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from server.records import RecordsError, Store, migrations, schema
+from server.records.migrations import Migration, Sql
+from server.records.sqlite import SqliteBackend
+from tests.server import records_legacy as legacy
+
+
+def _structure(conn: sqlite3.Connection) -> dict[str, Any]:
+    """Everything SQLite says about the tables: columns (type, NOT NULL, default, key), indices
+    with their columns and uniqueness, foreign keys with their actions, and creation order."""
+    tables = [
+        r[0]
+        for r in conn.execute(
+            "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%'"
+            " ORDER BY name"
+        )
+    ]
+    out: dict[str, Any] = {
+        "order": conn.execute(
+            "SELECT type, name, tbl_name FROM sqlite_master ORDER BY rowid"
+        ).fetchall()
+    }
+    for t in tables:
+        out[t] = {
+            "columns": conn.execute(f"PRAGMA table_info({t})").fetchall(),
+            "indexes": [
+                (name, unique, origin, conn.execute(f"PRAGMA index_info({name})").fetchall())
+                for _seq, name, unique, origin, _partial in conn.execute(f"PRAGMA index_list({t})")
+            ],
+            "foreign_keys": conn.execute(f"PRAGMA foreign_key_list({t})").fetchall(),
+        }
+    return out
+
+
+def _legacy_file(path: Path, *scripts: str) -> None:
+    raw = sqlite3.connect(path)
+    # The bookkeeping table first, as the released code created it before the first script.
+    raw.execute(
+        "CREATE TABLE IF NOT EXISTS schema_version ("
+        " id INTEGER PRIMARY KEY CHECK (id = 1), version INTEGER NOT NULL)"
+    )
+    for script in scripts:
+        raw.executescript(script)
+    raw.execute("INSERT INTO schema_version (id, version) VALUES (1, ?)", (len(scripts),))
+    raw.commit()
+    raw.close()
+
+
+def _store_structure(s: Store) -> dict[str, Any]:
+    assert isinstance(s._backend, SqliteBackend) and s._backend.conn is not None
+    return _structure(s._backend.conn)
+
+
+def test_a_new_file_has_the_released_schema(tmp_path: Path) -> None:
+    _legacy_file(tmp_path / "released.db", legacy.SQLITE_V1, legacy.SQLITE_V2)
+    raw = sqlite3.connect(tmp_path / "released.db")
+    expected = _structure(raw)
+    raw.close()
+    with Store(tmp_path / "new.db") as s:
+        got = _store_structure(s)
+    assert "questionnaires" in expected and len(expected["trials"]["columns"]) == 15
+    assert sorted(got) == sorted(expected)
+    for key, value in expected.items():
+        assert got[key] == value, key
+
+
+def test_a_version_1_file_is_upgraded_as_before(tmp_path: Path) -> None:
+    path = tmp_path / "v1.db"
+    _legacy_file(path, legacy.SQLITE_V1)
+    raw = sqlite3.connect(path)
+    raw.execute("INSERT INTO rooms VALUES ('r1', 'room', '{}', NULL, 1.0, NULL)")
+    raw.execute(
+        "INSERT INTO trials VALUES (1, 'r1', 1, 'solo', 10.0, 'cvmp', '0ms', 1, 20.0,"
+        " 'multisine', 7, 2.0, NULL, 'running')"
+    )
+    raw.commit()
+    raw.close()
+    with Store(path) as s:
+        assert s.schema_version == 2
+        trial = s.trial(1)
+        assert trial is not None and trial.phase == "training"  # the v2 column's default
+        upgraded = _store_structure(s)
+    _legacy_file(tmp_path / "released.db", legacy.SQLITE_V1, legacy.SQLITE_V2)
+    raw = sqlite3.connect(tmp_path / "released.db")
+    released = _structure(raw)
+    raw.close()
+    for table in released:
+        if table != "order":
+            assert upgraded[table] == released[table], table
+
+
+@pytest.fixture
+def store() -> Iterator[Store]:
+    s = Store(":memory:")
+    yield s
+    s.close()
+
+
+def test_the_database_enforces_what_the_schema_declares(store: Store) -> None:
+    # The checks in Python come first; these are the backstops the schema itself declares.
+    store.add_room("r1", "room", {}, None, 1.0)
+    with store._tx(write=True) as c:
+        p = c.placeholder
+        insert = (
+            "INSERT INTO questionnaires (room_id, phase, slot, engagement, haptic_realism,"
+            f" created_s) VALUES ({p}, {p}, {p}, {p}, {p}, {p})"
+        )
+        c.execute(insert, ("r1", "training", 0, 5, 5, 1.0))
+    with pytest.raises(RecordsError, match="refused"), store._tx(write=True) as c:
+        c.execute(insert, ("r1", "training", 0, 6, 5, 1.0))  # CHECK 1–5
+    with pytest.raises(RecordsError, match="refused"), store._tx(write=True) as c:
+        c.execute(insert, ("r9", "training", 0, 5, 5, 1.0))  # REFERENCES rooms(id)
+    with pytest.raises(RecordsError, match="refused"), store._tx(write=True) as c:
+        c.execute(f"INSERT INTO patients (code, created_s) VALUES ({p}, {p})", ("P01", None))
+    assert len(store.questionnaires()) == 1
+
+
+def test_a_history_out_of_order_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    gap = Migration(len(migrations.MIGRATIONS) + 2, (Sql(sqlite="", postgresql=""),))
+    monkeypatch.setattr(migrations, "MIGRATIONS", [*migrations.MIGRATIONS, gap])
+    with pytest.raises(RecordsError, match=r"numbered 1, 2, 3, \.\.\. in order, got \[1, 2, 4\]"):
+        Store(":memory:")
+
+
+def test_an_incomplete_migration_script_is_refused(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "r.db"
+    Store(path).close()
+    step = Sql(
+        sqlite="CREATE TABLE audit (note TEXT); INSERT INTO audit VALUES ('open", postgresql=""
+    )
+    next_version = len(migrations.MIGRATIONS) + 1
+    monkeypatch.setattr(
+        migrations, "MIGRATIONS", [*migrations.MIGRATIONS, Migration(next_version, (step,))]
+    )
+    with pytest.raises(RecordsError, match="incomplete statement"):
+        Store(path)
+    raw = sqlite3.connect(path)
+    assert raw.execute("SELECT name FROM sqlite_master WHERE name = 'audit'").fetchall() == []
+    raw.close()
+
+
+def test_each_table_grows_at_its_end() -> None:
+    # A later version's column is added by ALTER TABLE ADD COLUMN, which appends it: declared
+    # anywhere else, a new database's column order would differ from an upgraded one's.
+    for t in schema.TABLES:
+        versions = [c.since for c in t.columns]
+        assert versions == sorted(versions) and versions[0] == t.since, t.name
+        assert all(i.since >= t.since for i in t.indexes), t.name
+    assert len(migrations.MIGRATIONS) == migrations.SCHEMA_VERSION
+    assert max(c.since for t in schema.TABLES for c in t.columns) <= migrations.SCHEMA_VERSION
