@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from bench.common import default_workers
+from harness.parallel import default_workers
 
 
 def add_bench_parser(sub: Any) -> None:

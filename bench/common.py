@@ -1,4 +1,7 @@
-"""Shared plumbing of the benchmarks: parallel trials, result files, plots."""
+"""Shared plumbing of the benchmarks: result files, machine facts, summary statistics.
+
+Parallel trials are :mod:`harness.parallel`, which the CLI uses too.
+"""
 
 from __future__ import annotations
 
@@ -10,10 +13,6 @@ import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
-
-from haptinet.parallel import default_workers, run_parallel
-
-__all__ = ["default_workers", "run_parallel"]
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 

@@ -16,12 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import machine_info, mean, publish, run_parallel, sd
+from bench.common import machine_info, mean, publish, sd
 from devices.headless import TrialConfig, run_trial
 from devices.people.params import PersonParams
 from devices.people.population import sample_cohort
 from game.conditions import Condition
 from game.metrics import force_error_pct
+from harness.parallel import run_parallel
 
 #: Paper, Results: trial-averaged absolute force error vs target within 4 % / 2 % / 3 %.
 PAPER_TOLERANCE_PCT = {4.0: 4.0, 10.0: 2.0, 20.0: 3.0}

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import machine_info, mean, publish, run_parallel, sd
+from bench.common import machine_info, mean, publish, sd
 from devices.headless import TrialConfig, run_trial
 from devices.people.params import PersonParams
 from devices.people.population import sample_cohort
@@ -22,6 +22,7 @@ from devices.simulated_robot import RobotParams
 from game.conditions import Condition
 from game.latency import PROFILES, LinkProfile
 from game.metrics import slope_per_10ms, turning_points
+from harness.parallel import run_parallel
 
 #: Paper, Fig. 3F: slope of the force ratio per 10 ms of delay.
 PAPER_SLOPE = {"nmp": 0.193, "cvmp": 0.051, "ilmp": 0.009}

@@ -364,12 +364,6 @@ def core_split(pin: bool) -> tuple[set[int] | None, set[int] | None]:
     return {cores[0]}, set(cores[1:])
 
 
-async def _api(base: str) -> Any:
-    from bench.relay import _session
-
-    return await _session(base)
-
-
 async def one_point(
     terminals: int,
     users: int,
@@ -381,7 +375,7 @@ async def one_point(
     work: Path,
     progress: Callable[[float, str], None] | None = None,
 ) -> dict[str, Any]:
-    from haptinet.launch import ServerProcess, start_agent
+    from harness.launch import ServerProcess, bench_session, start_agent
 
     rooms_n = max(1, terminals // users)
     srv_cores, gen_cores = core_split(pin)
@@ -395,7 +389,7 @@ async def one_point(
         _pin(os.getpid(), gen_cores)
         await srv.wait_ready()
         _pin(srv.proc.pid, srv_cores)
-        s = await _api(srv.base)
+        s = await bench_session(srv.base)
         try:
             rooms: list[tuple[str, list[str]]] = []
             for r in range(rooms_n):
@@ -609,7 +603,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bench.common import RESULTS_DIR
-    from haptinet.progress import ProgressLine
+    from harness.progress import ProgressLine
 
     counts = [int(x) for x in args.sweep.split(",")] if args.sweep else [args.terminals]
     points = []

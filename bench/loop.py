@@ -44,7 +44,7 @@ import aiohttp
 import numpy as np
 
 from bench.common import machine_info, publish
-from haptinet.launch import BENCH_PASSWORD, BENCH_USER, ServerProcess
+from harness.launch import ServerProcess, bench_session
 
 REPO: Final = Path(__file__).resolve().parent.parent
 WORKER: Final = Path(__file__).resolve().parent / "loop_tick.py"
@@ -367,15 +367,6 @@ def _sched(pid: int) -> dict[str, Any]:
         return {"error": str(exc)}
 
 
-async def _login(srv: ServerProcess) -> aiohttp.ClientSession:
-    s = aiohttp.ClientSession(srv.base, cookie_jar=aiohttp.CookieJar(unsafe=True))
-    r = await s.post("/api/login", json={"username": BENCH_USER, "password": BENCH_PASSWORD})
-    if r.status != 200:
-        await s.close()
-        raise RuntimeError(f"bench login failed: {await r.text()}")
-    return s
-
-
 async def _wait_connected(s: aiohttp.ClientSession, room_id: str, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -572,7 +563,7 @@ async def live(seconds: float, scenarios: list[str], work: Path) -> dict[str, An
     out: list[dict[str, Any]] = []
     try:
         await srv.wait_ready()
-        s = await _login(srv)
+        s = await bench_session(srv.base)
         try:
             for sid in scenarios:
                 out.append(await scenario(srv, s, sid, seconds, work, has_realtime))

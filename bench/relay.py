@@ -25,7 +25,6 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-import aiohttp
 import numpy as np
 import orjson
 from websockets.asyncio.client import connect
@@ -33,7 +32,7 @@ from websockets.asyncio.client import connect
 from bench.common import machine_info, publish
 from game import protocol as p
 from game.latency import parse_profile
-from haptinet.launch import BENCH_PASSWORD, BENCH_USER, ServerProcess, start_agent
+from harness.launch import ServerProcess, bench_session, start_agent
 
 
 def encoding_figures(repeat: int = 5, number: int = 50_000) -> dict[str, Any]:
@@ -71,22 +70,13 @@ def encoding_figures(repeat: int = 5, number: int = 50_000) -> dict[str, Any]:
     return out
 
 
-async def _session(base: str) -> aiohttp.ClientSession:
-    s = aiohttp.ClientSession(base, cookie_jar=aiohttp.CookieJar(unsafe=True))
-    r = await s.post("/api/login", json={"username": BENCH_USER, "password": BENCH_PASSWORD})
-    if r.status != 200:
-        await s.close()
-        raise RuntimeError(f"bench login failed: {await r.text()}")
-    return s
-
-
 async def relay_latency(
     srv: ServerProcess, terminals: int, seconds: float, latency: str
 ) -> dict[str, Any]:
     """Scripted terminals in rooms of 3 send at 100 Hz; latency of every relayed packet."""
     rooms = max(1, terminals // 3)
     emulated_s = parse_profile(latency).delay_ms * 1e-3
-    s = await _session(srv.base)
+    s = await bench_session(srv.base)
     sent: dict[tuple[int, int, int], float] = {}
     lat: list[float] = []
     received = 0
@@ -167,7 +157,7 @@ async def relay_latency(
 async def agent_lateness(
     srv: ServerProcess, agents: int, seconds: float, spin_us: int, work: Path
 ) -> dict[str, Any]:
-    s = await _session(srv.base)
+    s = await bench_session(srv.base)
     try:
         cfg: dict[str, Any] = {
             "users": agents,

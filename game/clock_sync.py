@@ -42,6 +42,3 @@ class ClockSync:
 
     def to_server(self, t_local_s: float) -> float:
         return t_local_s + self.offset_s
-
-    def to_local(self, t_server_s: float) -> float:
-        return t_server_s - self.offset_s

@@ -116,11 +116,6 @@ class State:
     f: float  # handle force (N)
     flags: int  # devices.safety.Flag bits
 
-    def to_terminal_state(self, sender: int) -> TerminalState:
-        return TerminalState(
-            sender, self.seq, self.t, self.x, self.v, self.bx, self.bv, self.f, self.flags
-        )
-
     @classmethod
     def from_terminal_state(cls, s: TerminalState) -> State:
         return cls(
@@ -150,11 +145,6 @@ class Partner:
     f: float
     flags: int
     ts: float  # when the server received it (server clock)
-
-    def to_terminal_state(self) -> TerminalState:
-        return TerminalState(
-            self.slot, self.seq, self.t, self.x, self.v, self.bx, self.bv, self.f, self.flags
-        )
 
 
 @dataclass(frozen=True, slots=True)

@@ -143,7 +143,7 @@ def trial_config_from_args(args: argparse.Namespace) -> Any:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from devices.headless import run_trial
-    from haptinet.progress import ProgressLine
+    from harness.progress import ProgressLine
 
     config = trial_config_from_args(args)
     progress = None if args.json else ProgressLine("sim")

@@ -11,7 +11,7 @@ from __future__ import annotations
 from devices.headless import TrialConfig, run_trial
 from game.conditions import Condition
 from game.latency import PROFILES
-from haptinet.progress import ProgressLine
+from harness.progress import ProgressLine
 
 
 def run_demo(seconds: float = 20.0, seed: int = 1) -> int:

@@ -30,7 +30,7 @@ from aiohttp import web
 
 from game.latency import parse_profile
 from haptinet import capacity
-from haptinet.launch import start_agent
+from harness.launch import start_agent
 from server import auth
 from server.app import make_app, open_store
 from server.config import RoomConfig

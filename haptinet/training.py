@@ -6,8 +6,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from haptinet.parallel import default_workers
-from haptinet.progress import ProgressLine
+from harness.parallel import default_workers
+from harness.progress import ProgressLine
 
 
 def add_parsers(sub: Any) -> None:

@@ -91,7 +91,7 @@ class SimulatedHuman:
         self._reflex_v = p.reflex_threshold_m_s
 
         # Tremor as a force whose free-hand displacement amplitude is tremor_amplitude_m:
-        # |K − mω² + iBω|·A (the "mm equivalent" of the DESIGN table).
+        # |K − mω² + iBω|·A (the tremor row of the people table, docs/design.md §4, gives mm).
         self._tremor = p.tremor_hz > 0.0 and p.tremor_amplitude_m > 0.0
         w = 2.0 * math.pi * p.tremor_hz
         self._tremor_dphase = w * self._dt

@@ -58,7 +58,7 @@ def sample_person(kind: str, rng: np.random.Generator, strategy: str | None = No
             HEALTHY_STIFFNESS_MAX_N_PER_M, values["arm_stiffness_n_per_m"]
         )
         return replace(HEALTHY_NOMINAL, strategy=strategy, **values)
-    # A patient's strength is a ratio of a healthy adult's (DESIGN: 0.5× healthy, 0.1–0.75).
+    # A patient's strength is a ratio of a healthy adult's (docs/design.md §4: 0.5×, 0.1–0.75).
     values["max_force_n"] = values["max_force_n"] * _draw(rng, HEALTHY_RANGES["max_force_n"])
     values["arm_stiffness_max_n_per_m"] = (
         PATIENT_STIFFNESS_MAX_FACTOR * values["arm_stiffness_n_per_m"]
@@ -77,7 +77,8 @@ def _group(rng: np.random.Generator, size: int, kind: str) -> list[PersonParams]
     if size < 2:
         return people
     strategies = ["assist"] * size
-    # Weaker partner tends to follow (DESIGN; Reed & Peshkin 2008); healthy: sometimes anyone.
+    # Weaker partner tends to follow (docs/design.md §4; Reed & Peshkin 2008); healthy: sometimes
+    # anyone.
     u_follow = float(rng.random())
     pick_follow = int(rng.integers(size))
     pick_oppose = int(rng.integers(size - 1))

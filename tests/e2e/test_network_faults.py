@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from haptinet.launch import start_agent
+from harness.launch import start_agent
 from tests.e2e.cluster import agent_output, agents, cluster, load_log, stop_all, wait_exit, wait_for
 
 DELAY_S = 0.030

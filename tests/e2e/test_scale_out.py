@@ -21,7 +21,7 @@ from tests.server.cluster import missing, require_modules
 
 require_modules("redis", "psycopg")
 
-from haptinet.launch import (  # noqa: E402 (after the dependency check)
+from harness.launch import (  # noqa: E402 (after the dependency check)
     BENCH_PASSWORD,
     BENCH_USER,
     ServerProcess,

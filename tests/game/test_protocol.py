@@ -51,7 +51,7 @@ def test_every_message_type_has_an_example() -> None:
 def test_state_fast_path_is_byte_identical() -> None:
     s = TerminalState(0, 9, 1000.01, 0.1, 0.2, 0.3, 0.4, 5.0, 3)
     assert p.encode_state(s) == p.encode(p.State.from_terminal_state(s))
-    assert p.State.from_terminal_state(s).to_terminal_state(0) == s
+    assert p.State.from_terminal_state(s) == p.State(9, 1000.01, 0.1, 0.2, 0.3, 0.4, 5.0, 3)
 
 
 @pytest.mark.parametrize(

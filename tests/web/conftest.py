@@ -21,7 +21,7 @@ from typing import Any
 
 import pytest
 
-from haptinet.launch import BENCH_PASSWORD, BENCH_USER, ServerProcess, start_agent
+from harness.launch import BENCH_PASSWORD, BENCH_USER, ServerProcess, start_agent
 
 CHROMIUM = Path(os.environ.get("HAPTINET_CHROMIUM", "/usr/bin/chromium"))
 CHROMIUM_FLAGS = [

@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import TypeVar
 
-from haptinet.progress import ProgressLine
+from harness.progress import ProgressLine
 
 A = TypeVar("A")
 R = TypeVar("R")

@@ -1,4 +1,5 @@
-"""Start the server and device agents as separate processes (benchmarks, end-to-end tests).
+"""Start the server and device agents as separate processes (benchmarks, end-to-end tests),
+and log in to such a server as the bench therapist.
 
 Everything binds loopback; every process is bounded in time by its caller.
 """
@@ -15,6 +16,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import IO
+
+import aiohttp
 
 from server import auth
 from server.app import open_records
@@ -114,6 +117,19 @@ class ServerProcess:
                 self.proc.wait(10)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
+
+
+async def bench_session(base: str) -> aiohttp.ClientSession:
+    """An HTTP session on ``base`` (a :class:`ServerProcess`'s ``.base``) logged in as
+    :data:`BENCH_USER`; the caller closes it. Raises ``RuntimeError`` with the server's answer
+    when the login is refused."""
+    # The session cookie is set for 127.0.0.1, an IP address: aiohttp's default jar drops those.
+    s = aiohttp.ClientSession(base, cookie_jar=aiohttp.CookieJar(unsafe=True))
+    r = await s.post("/api/login", json={"username": BENCH_USER, "password": BENCH_PASSWORD})
+    if r.status != 200:
+        await s.close()
+        raise RuntimeError(f"bench login failed: {await r.text()}")
+    return s
 
 
 def start_agent(
