@@ -8,7 +8,7 @@ Theory of operation.
 * Rooms of ``--users-per-room`` terminals are created through the JSON API (the bench therapist
   login) with 0-ms links and started once every terminal is in.
 * The **light agents** are packet generators that speak the real protocol — hello, then a
-  ``state`` every 10 ms that follows the room's target (``game.trajectory.make_trajectory`` from
+  ``state`` every 10 ms that follows the room's target (``game.trial_plan.trial_trajectory`` from
   the trial's ``start``) with noise, a ``ping`` and a ``report`` about once a second. They are
   spread over worker processes; each worker is one asyncio loop holding many raw WebSocket
   clients (a minimal RFC 6455 client on ``asyncio.Protocol``: a generic client library would cost
@@ -52,7 +52,8 @@ from typing import Any
 
 import orjson
 
-from game.trajectory import Trajectory, make_trajectory
+from game.trajectory import Trajectory
+from game.trial_plan import trial_trajectory
 
 LATE_MS = 5.0
 T_NET_S = 0.010
@@ -182,9 +183,7 @@ class _Terminal(asyncio.Protocol):
             if not self.welcomed.done():
                 self.welcomed.set_result(None)
         elif kind == "start":
-            self.room.traj = make_trajectory(
-                m["trajectory"], m["trajectory_seed"], m["seconds"] + 5.0
-            )
+            self.room.traj = trial_trajectory(m["trajectory"], m["trajectory_seed"], m["seconds"])
             self.room.t0_server = m["t0"]
             self.room.resistance = m["resistance_n"]
             self.w.started += 1

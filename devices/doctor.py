@@ -341,16 +341,16 @@ def measure_loop_cost(
     delay_s = 0.030
     t_base = 100.0
     seconds = (ticks + warm_ticks) * T_LOC_S + 1.0
-    inbox: list[list[tuple[float, m.Msg]]] = [[] for _ in range(users)]
+    inbox: list[list[tuple[float, m.ToLoopWire]]] = [[] for _ in range(users)]
     loops: list[HapticLoop] = []
 
     clock = [t_base]
 
-    def relay_from(slot: int) -> Callable[[m.Msg], None]:
-        def relay(msg: m.Msg) -> None:
+    def relay_from(slot: int) -> Callable[[m.FromLoop], None]:
+        def relay(msg: m.FromLoop) -> None:
             if msg[0] != m.STATE:
                 return
-            part = (m.PARTNER, slot, *msg[1:])
+            part: m.PartnerWire = (m.PARTNER, slot, *msg[1:])
             for j in range(users):
                 if j != slot:
                     inbox[j].append((clock[0] + delay_s, part))

@@ -4,6 +4,11 @@ One trial = n simulated people on n simulated robots, each robot driven by its o
 :class:`~devices.terminal.Terminal`, all linked through per-directed-link emulators at 100 Hz,
 and a referee (target, falling items, score) watching the mean box. Virtual time: the loop runs
 as fast as the CPU allows and is bit-for-bit repeatable for a seed.
+
+The trial is a :class:`~devices.trial_session.TrialSession` over the rig :func:`build_rig` makes
+from the config's :class:`~game.trial_plan.TrialPlan` (root seed layout, ``game.seeds``); this
+module adds the 1 kHz log and the analysis (:func:`game.trial_metrics.trial_metrics`, plus the
+remote-copy metrics only a headless trial can see).
 """
 
 from __future__ import annotations
@@ -20,18 +25,27 @@ from devices.people.params import PersonParams
 from devices.people.population import sample_group
 from devices.simulated_robot import RobotParams, SimulatedRobot
 from devices.terminal import Terminal
+from devices.trial_session import PersonOnRobot, Plant, Rig, TrialSession
 from game import metrics
 from game.catching import CatchField, CatchSpec
 from game.conditions import Condition
 from game.latency import Link, LinkProfile
 from game.params import T_LOC_S, WorldParams
+from game.seeds import SeedLayout
 from game.state import TerminalState
-from game.trajectory import Trajectory, make_trajectory
+from game.trajectory import Trajectory
+from game.trial_metrics import WARMUP_S, analysed, trial_metrics
+from game.trial_plan import TrialPlan
 from predictors.registry import load_bundle
 
 
 @dataclass(frozen=True)
 class TrialConfig:
+    """A headless trial as the CLI, the benchmarks and the dataset ask for it: the game's
+    :class:`~game.trial_plan.TrialPlan` (:attr:`plan`, made from these fields with the root seed
+    layout) and who plays it — the population drawn or the people given, the robots' parameters
+    and the ILMP model file."""
+
     condition: Condition = Condition.HAPTIC
     users: int = 3
     resistance_n: float = 10.0
@@ -49,27 +63,37 @@ class TrialConfig:
     trajectory: str = "multisine"
     #: Explicit people (overrides the population draw); must have ``users`` entries.
     people: tuple[PersonParams, ...] | None = None
-    #: Samples before this are not analysed: people start from rest, remote terms ramp in.
-    warmup_s: float = 1.0
     world: WorldParams = field(default_factory=WorldParams)
     robot: RobotParams = field(default_factory=RobotParams)
     #: ILMP model file (default: the shipped model); a path so configs stay picklable.
     model_path: str | None = None
+    #: The game's side of this trial (derived from the fields above).
+    plan: TrialPlan = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if self.users < 1:
-            raise ValueError("users must be ≥ 1")
-        if self.condition is Condition.SOLO and self.users != 1:
-            raise ValueError("the solo condition has exactly one user")
-        if not self.seconds > self.warmup_s:
-            raise ValueError(f"seconds must exceed the {self.warmup_s:g}-s warm-up")
-        if self.resistance_n < 0 or not math.isfinite(self.resistance_n):
-            raise ValueError("resistance must be a finite force ≥ 0 N")
+        object.__setattr__(self, "plan", self.plan_for(self.seed))
+        if not self.seconds > WARMUP_S:
+            raise ValueError(f"seconds must exceed the {WARMUP_S:g}-s warm-up")
         if self.people is not None and len(self.people) != self.users:
             raise ValueError("people must have one entry per user")
 
+    def plan_for(self, seed: int) -> TrialPlan:
+        """This trial's plan with the root seed ``seed`` (pinned population/target seeds stay)."""
+        return TrialPlan(
+            condition=self.condition,
+            users=self.users,
+            resistance_n=self.resistance_n,
+            predictor=self.predictor,
+            seconds=self.seconds,
+            trajectory=self.trajectory,
+            seeds=SeedLayout.root(seed, self.users, self.population_seed, self.trajectory_seed),
+            link=self.link,
+            pair_links=self.pair_links,
+            world=self.world,
+        )
+
     def describe(self) -> dict[str, Any]:
-        pop_seed, traj_seed, _ = self._seeds()
+        seeds = self.plan.seeds
         d: dict[str, Any] = {
             "condition": self.condition.value,
             "users": self.users,
@@ -83,21 +107,14 @@ class TrialConfig:
             ),
             "seconds": self.seconds,
             "seed": self.seed,
-            "population_seed": pop_seed,
-            "trajectory_seed": traj_seed,
+            "population_seed": seeds.population,
+            "trajectory_seed": seeds.trajectory,
             "population": self.population,
             "trajectory": self.trajectory,
         }
         if self.predictor == "ilmp":
             d["model"] = self.model_path or "default"
         return d
-
-    def _seeds(self) -> tuple[int, int, list[int]]:
-        ss = np.random.SeedSequence(self.seed)
-        children = [int(c.generate_state(1)[0]) for c in ss.spawn(4 + 4 * self.users)]
-        pop = self.population_seed if self.population_seed is not None else children[0] % 2**31
-        traj = self.trajectory_seed if self.trajectory_seed is not None else children[1] % 2**31
-        return pop, traj, children[2:]
 
 
 @dataclass
@@ -130,48 +147,80 @@ class TrialResult:
 ProgressFn = Callable[[float], None]
 
 
-def run_trial(
-    config: TrialConfig, *, keep_log: bool = False, progress: ProgressFn | None = None
-) -> TrialResult:
-    """Run one trial in virtual time and return its metrics (and, if asked, its 1 kHz log)."""
+@dataclass(kw_only=True)
+class HeadlessRig(Rig):
+    """A headless trial's rig: simulated people on simulated robots, the links, the referee."""
+
+    robots: list[SimulatedRobot]
+    target: Trajectory
+    field: CatchField
+
+
+def build_rig(config: TrialConfig, seed: int | None = None) -> HeadlessRig:
+    """Everything one headless trial steps, seeded by the root layout (``game.seeds``)."""
+    plan = config.plan if seed is None else config.plan_for(seed)
+    seeds = plan.seeds
     dt = T_LOC_S
-    n = config.users
-    pop_seed, traj_seed, seeds = config._seeds()
+    n = plan.users
     people = (
         list(config.people)
         if config.people is not None
-        else sample_group(pop_seed, size=n, kind=config.population)
+        else sample_group(_population_seed(seeds), size=n, kind=config.population)
     )
-    target: Trajectory = make_trajectory(config.trajectory, traj_seed, config.seconds + 5.0)
-    world = config.world.with_resistance(config.resistance_n)
+    target = plan.target()
+    world = plan.world_params()
     x0 = target.position(0.0)
     robots = [
-        SimulatedRobot(seeds[4 * i], config.robot, hand_mass_kg=people[i].hand_mass_kg, x0_m=x0)
+        SimulatedRobot(seeds.robot[i], config.robot, hand_mass_kg=people[i].hand_mass_kg, x0_m=x0)
         for i in range(n)
     ]
-    humans = [SimulatedHuman(people[i], seeds[4 * i + 1], target, dt_s=dt) for i in range(n)]
-    model = load_bundle(config.model_path) if config.predictor == "ilmp" else None
+    humans = [SimulatedHuman(people[i], seeds.human[i], target, dt_s=dt) for i in range(n)]
+    model = load_bundle(config.model_path) if plan.predictor == "ilmp" else None
     terminals = [
         Terminal(
             i,
             n,
             robots[i],
             world,
-            config.condition,
-            config.predictor,
+            plan.condition,
+            plan.predictor,
             x0_m=x0,
             target=target,
             model=model,
         )
         for i in range(n)
     ]
-    profiles = {(i, j): config.link for i in range(n) for j in range(n) if i != j}
-    for i, j, profile in config.pair_links:
-        profiles[(i, j)] = profiles[(j, i)] = profile
     links: dict[tuple[int, int], Link[TerminalState]] = {
-        (i, j): Link(p, seeds[4 * i + 2] ^ (j * 7919)) for (i, j), p in profiles.items()
+        (i, j): Link(p, seeds.link(i, j)) for (i, j), p in plan.link_profiles().items()
     }
-    field_ = CatchField(CatchSpec(box_half_width_m=world.box_half_width_m), target, seeds[3 + 0])
+    plants: list[Plant] = [PersonOnRobot(r, h) for r, h in zip(robots, humans, strict=True)]
+    return HeadlessRig(
+        terminals=terminals,
+        plants=plants,
+        links=links,
+        robots=robots,
+        target=target,
+        field=CatchField(
+            CatchSpec(box_half_width_m=world.box_half_width_m), target, seeds.catch_field
+        ),
+    )
+
+
+def _population_seed(seeds: SeedLayout) -> int:
+    if seeds.population is None:
+        raise ValueError(f"the {seeds.layout} layout has no population seed")
+    return seeds.population
+
+
+def run_trial(
+    config: TrialConfig, *, keep_log: bool = False, progress: ProgressFn | None = None
+) -> TrialResult:
+    """Run one trial in virtual time and return its metrics (and, if asked, its 1 kHz log)."""
+    dt = T_LOC_S
+    n = config.users
+    session = TrialSession(lambda seed: build_rig(config, seed))
+    rig = session.reset()
+    terminals, robots, target, field_ = rig.terminals, rig.robots, rig.target, rig.field
 
     steps = round(config.seconds / dt)
     t_log: list[float] = []
@@ -182,11 +231,10 @@ def run_trial(
     force_log: list[list[float]] = [[] for _ in range(n)]
     cmd_log: list[list[float]] = [[] for _ in range(n)]
     replica_log: list[list[float]] = [[] for _ in range(n)]
-    copy_log: dict[tuple[int, int], list[float]] = {k: [] for k in links}
+    copy_log: dict[tuple[int, int], list[float]] = {k: [] for k in rig.links}
     energy_log: list[float] = []
     packet_log: list[list[TerminalState]] = [[] for _ in range(n)]
     pairs = [(i, s, j) for i in range(n) for s, j in enumerate(terminals[i].remotes)]
-    link_items = list(links.items())
     inv_n = 1.0 / n
     nan = math.nan
     report_every = max(1, steps // 40)
@@ -194,25 +242,17 @@ def run_trial(
 
     for k in range(steps):
         t = k * dt
-        for (_src, dst), link in link_items:
-            for arrived in link.deliver(t):
-                terminals[dst].receive(arrived, t)
-        for i in range(n):
-            pkt = terminals[i].step(t)
-            if pkt is not None:
-                packet_log[i].append(pkt)
-                for j in range(n):
-                    if j != i:
-                        links[(i, j)].send(t, pkt)
+        published = session.step(t)
         box_sum = 0.0
         boxv_sum = 0.0
         energy = 0.0
         for i in range(n):
+            pkt = published[i]
+            if pkt is not None:
+                packet_log[i].append(pkt)
             term = terminals[i]
             robot = robots[i]
             w = term.world
-            f_arm = humans[i].step(t, robot.x_m, robot.v_m_s, w.x_m)
-            robot.physics_step(f_arm)
             r = term.last_reading
             hand_log[i].append(r.position_m)
             force_log[i].append(r.handle_force_n)
@@ -268,13 +308,19 @@ def analyse(
     max_command_n: float,
 ) -> dict[str, Any]:
     """The metrics of one trial, as the ``--json`` output documents them."""
-    a = log.t_s >= config.warmup_s
+    m = trial_metrics(
+        log.t_s,
+        log.box_x,
+        log.box_v,
+        log.target_x,
+        log.handle_force,
+        log.dt_s,
+        config.resistance_n,
+    )
+    if m is None:  # TrialConfig refuses trials that end within the warm-up
+        raise ValueError(f"a {config.seconds:g}-s trial has no samples after the warm-up")
+    a = analysed(log.t_s)
     n = config.users
-    forces = log.handle_force[a]
-    applied = metrics.applied_force_n(forces)
-    steady = metrics.steady_mask(log.box_v, log.dt_s)[a]
-    R = config.resistance_n
-    steady_force = metrics.resultant_force_n(forces[steady]) if steady.any() else float("nan")
     pos_err: list[float] = []
     overshoot: list[float] = []
     for (_i, j), cx in log.copy_x.items():
@@ -291,15 +337,13 @@ def analyse(
         "score": round(field_.score, 6),
         "caught": field_.caught,
         "dropped": field_.dropped,
-        "tracking_mae_cm": metrics.tracking_mae_cm(log.box_x[a], log.target_x[a]),
-        "applied_force_n": applied,
-        "resultant_force_n": metrics.resultant_force_n(forces),
-        "steady_resultant_force_n": steady_force,
-        "steady_fraction": float(np.mean(steady)),
-        "force_error_vs_target_pct": (
-            metrics.force_error_pct(steady_force, R) if R > 0 and steady.any() else None
-        ),
-        "normalised_effort": metrics.normalised_effort(applied, R) if R > 0 else None,
+        "tracking_mae_cm": m.tracking_mae_cm,
+        "applied_force_n": m.applied_force_n,
+        "resultant_force_n": m.resultant_force_n,
+        "steady_resultant_force_n": m.steady_resultant_force_n,
+        "steady_fraction": m.steady_fraction,
+        "force_error_vs_target_pct": m.force_error_vs_target_pct,
+        "normalised_effort": m.normalised_effort,
         "position_error_mm": float(np.mean(pos_err)) if pos_err else None,
         "reversal_overshoot_mm": float(np.mean(overshoot)) if overshoot else None,
         "replica_spread_mm": replica_spread,

@@ -256,6 +256,17 @@ def build_parser() -> argparse.ArgumentParser:
     configure_doctor(p_doctor)
     p_doctor.set_defaults(func=doctor_main)
 
+    p_device = sub.add_parser(
+        "device",
+        help="robot boards over USB serial: the board emulator (see docs/device-protocol.md)",
+        description="Tools for the robot terminal's board (docs/device-protocol.md). "
+        "'emulate' opens a pseudo-terminal and behaves like a real board on it: its path is "
+        "the first line printed; 'haptinet device emulate --help' lists the fault knobs.",
+    )
+    device_sub = p_device.add_subparsers(dest="device_command", metavar="DEVICE_COMMAND")
+    # Listed for --help; main() hands 'device emulate ...' to the emulator before parsing.
+    device_sub.add_parser("emulate", help="a board emulator on a pseudo-terminal")
+
     p_demo = sub.add_parser(
         "demo",
         help="the main job: a server and simulated terminals in a haptic co-op room",
@@ -307,6 +318,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    if args_list[:2] == ["device", "emulate"]:
+        # The emulator owns its whole command line (--help included): argparse would take
+        # options meant for it as the top level's.
+        from devices.serial.emulator import main as emulate
+
+        return emulate(args_list[2:], prog="haptinet device emulate")
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

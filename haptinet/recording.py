@@ -20,8 +20,7 @@ from devices.people.population import sample_group
 from game.conditions import Condition
 from game.latency import LinkProfile
 from game.params import RESISTANCE_LEVELS_N, T_NET_S
-from game.trajectory import make_trajectory
-from haptinet.parallel import run_parallel
+from harness.parallel import run_parallel
 from predictors.dataset import TARGET_LOOKAHEAD, TrialRecord, write_manifest, write_trial
 from predictors.features import SERIES
 
@@ -115,9 +114,7 @@ def record(job: RecordJob) -> TrialRecord:
         for name in SERIES
     }
     t = np.array([packets[0][k].t_sent_s for k in range(n)])
-    _, traj_seed, _ = config._seeds()
-    target = make_trajectory(config.trajectory, traj_seed, config.seconds + 5.0)
-    target_x = target.sequence(0.0, T_NET_S, n + TARGET_LOOKAHEAD)
+    target_x = config.plan.target().sequence(0.0, T_NET_S, n + TARGET_LOOKAHEAD)
     meta: dict[str, Any] = config.describe()
     meta["people"] = [asdict(p) for p in config.people or ()]
     return TrialRecord(t_s=t, target_x_m=np.asarray(target_x), series=series, meta=meta)

@@ -3,8 +3,8 @@
 Sans-IO: terminals' states come in through :meth:`Referee.observe` with the game time they were
 received at, and :meth:`Referee.advance` steps the pymunk catch field at a fixed 10 ms up to a
 game time. The referee's box is the mean of the latest replica from each terminal — what the
-shared score is defined on — and its metrics use the same definitions (``game.metrics``) as the
-headless runner's, sampled at the referee's 100 Hz instead of 1 kHz.
+shared score is defined on — and its metrics are the headless runner's
+(:func:`game.trial_metrics.trial_metrics`), sampled at the referee's 100 Hz instead of 1 kHz.
 """
 
 from __future__ import annotations
@@ -13,13 +13,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from game import metrics
 from game.catching import CatchField, CatchSpec
 from game.params import T_NET_S, WorldParams
 from game.trajectory import Trajectory
-
-#: Samples before this are not analysed (as in the headless runner): people start from rest.
-WARMUP_S = 1.0
+from game.trial_metrics import trial_metrics
 
 
 class RefereeEvent(NamedTuple):
@@ -139,31 +136,36 @@ class Referee:
             "dropped": f.dropped,
             "analysed_s": 0.0,
         }
-        frames = [fr for fr in self.frames if fr.game_t_s >= WARMUP_S]
+        frames = self.frames
         users: list[dict[str, Any]] = [{} for _ in range(self.users)]
-        if not frames:
-            return room, users
-        box = np.array([fr.box_x_m for fr in frames])
-        box_v = np.array([fr.box_v_m_s for fr in frames])
-        target = np.array([fr.target_x_m for fr in frames])
-        forces = np.array([fr.forces_n for fr in frames])
-        applied = metrics.applied_force_n(forces)
-        steady = metrics.steady_mask(box_v, self.tick_s)
-        R = self.resistance_n
-        steady_force = metrics.resultant_force_n(forces[steady]) if steady.any() else None
-        room.update(
-            analysed_s=len(frames) * self.tick_s,
-            tracking_mae_cm=metrics.tracking_mae_cm(box, target),
-            resultant_force_n=metrics.resultant_force_n(forces),
-            steady_resultant_force_n=steady_force,
-            steady_fraction=float(np.mean(steady)),
-            force_error_vs_target_pct=(
-                metrics.force_error_pct(steady_force, R)
-                if R > 0 and steady_force is not None
-                else None
-            ),
+        m = (
+            trial_metrics(
+                np.array([fr.game_t_s for fr in frames]),
+                np.array([fr.box_x_m for fr in frames]),
+                np.array([fr.box_v_m_s for fr in frames]),
+                np.array([fr.target_x_m for fr in frames]),
+                np.array([fr.forces_n for fr in frames]),
+                self.tick_s,
+                self.resistance_n,
+                steady_sees_warmup=False,
+            )
+            if frames
+            else None
         )
-        effort = metrics.normalised_effort(applied, R) if R > 0 else [None] * self.users
+        if m is None:
+            return room, users
+        room.update(
+            analysed_s=m.analysed_s,
+            tracking_mae_cm=m.tracking_mae_cm,
+            resultant_force_n=m.resultant_force_n,
+            steady_resultant_force_n=m.steady_resultant_force_n,
+            steady_fraction=m.steady_fraction,
+            force_error_vs_target_pct=m.force_error_vs_target_pct,
+        )
+        effort = m.normalised_effort
         for i in range(self.users):
-            users[i] = {"applied_force_n": applied[i], "normalised_effort": effort[i]}
+            users[i] = {
+                "applied_force_n": m.applied_force_n[i],
+                "normalised_effort": effort[i] if effort is not None else None,
+            }
         return room, users

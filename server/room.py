@@ -1,4 +1,4 @@
-"""A room: its lifecycle, its terminals, the relay between them and the referee. Sans-IO.
+"""A room: its lifecycle and its terminals. Sans-IO.
 
 Theory of operation. The aiohttp shell (``server.hub``) owns the sockets and the clock; it calls the
 room's hooks with the server time and drains three outputs after each call:
@@ -10,10 +10,12 @@ room's hooks with the server time and drains three outputs after each call:
 
 Hooks follow Colyseus's vocabulary: :meth:`on_join` (a terminal's hello was accepted),
 :meth:`on_drop` (its socket went away unplanned; the slot is held for the reconnect window),
-:meth:`on_reconnect` (it came back in time), :meth:`on_leave` (gone for good). The relay delays each
-directed link i→j by the room's emulated profile (``game.latency.Link``); :meth:`poll` hands out
-what is due and :meth:`next_due` says when to call it next. :meth:`tick` (100 Hz) advances the
-referee, ends trials, runs the autostart loop and expires reconnect windows.
+:meth:`on_reconnect` (it came back in time), :meth:`on_leave` (gone for good). The relay
+(``server.relay``) delays each directed link i→j by the room's emulated profile; :meth:`poll`
+hands out what is due and :meth:`next_due` says when to call it next. :meth:`tick` (100 Hz)
+advances the trial (``server.trial_run``: referees, records, metrics, the session plan's phases),
+ends trials, runs the autostart loop and expires reconnect windows. What the room looks like from
+outside (the viewers' frame, the status JSON) is ``server.room_views``.
 
 The lifecycle is the table :data:`TRANSITIONS`, keyed by state and :class:`RoomEvent`;
 :func:`next_state` refuses anything not in it.
@@ -22,7 +24,6 @@ The lifecycle is the table :data:`TRANSITIONS`, keyed by state and :class:`RoomE
 from __future__ import annotations
 
 import math
-import statistics
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
 from typing import Any
@@ -30,21 +31,20 @@ from typing import Any
 import orjson
 
 from game import protocol as p
-from game.conditions import Condition
-from game.latency import Link
-from game.trajectory import make_trajectory
+from server import room_views
 from server.config import Phase, RoomConfig
-from server.record_ops import (
-    EndStatus,
-    FramesAppended,
-    LogAppended,
-    Metrics,
-    RecordOp,
-    TrialEnded,
-    TrialStarted,
+from server.record_ops import EndStatus, RecordOp, TrialEnded
+from server.relay import Relay
+from server.trial_run import (
+    FLUSH_PERIOD_S,
+    SessionPlan,
+    Trial,
+    begin_trial,
+    event_frame,
+    finish_metrics,
+    flush_ops,
+    phase_end_frame,
 )
-from server.records import FrameRow, LogRow
-from server.referee import Referee
 
 
 class RoomError(Exception):
@@ -104,13 +104,8 @@ def next_state(state: RoomState, event: RoomEvent) -> RoomState:
     return nxt
 
 
-#: Partner packets due within this of now go out in the same batch: the event loop's timers
-#: resolve to ~1 ms anyway, and batching keeps one timer per room instead of one per packet.
-RELAY_BATCH_S = 0.0005
 #: Viewers get the referee's state at this rate (docs/design.md §6: 30–60 Hz).
 VIEW_PERIOD_S = 1.0 / 30.0
-#: Trial records are handed to the DB thread this often: a crash loses at most this much.
-FLUSH_PERIOD_S = 1.0
 
 
 @dataclass
@@ -133,36 +128,6 @@ class Slot:
         return self.key is not None
 
 
-@dataclass
-class Trial:
-    number: int
-    phase: Phase
-    start: list[p.Start]  # one per slot
-    t0_s: float
-    #: One referee per game: a shared one in co-op phases, one per slot in solo phases.
-    referees: list[Referee]
-    #: The slots of each game (parallel to ``referees``).
-    games: list[list[int]]
-    hands: list[float]
-    log: list[LogRow] = field(default_factory=list)
-    last_flush_s: float = 0.0
-    stop_sent_s: float | None = None
-
-    @property
-    def solo(self) -> bool:
-        return len(self.games) > 1 or self.phase.condition is Condition.SOLO
-
-    def game_of(self, slot: int) -> tuple[Referee, int]:
-        """The referee that judges ``slot`` and the slot's index inside that game."""
-        if len(self.referees) == 1:
-            return self.referees[0], slot
-        return self.referees[slot], 0
-
-    @property
-    def done(self) -> bool:
-        return all(r.done for r in self.referees)
-
-
 class Room:
     def __init__(self, room_id: str, config: RoomConfig, now_s: float, link_seed: int = 0) -> None:
         self.id = room_id
@@ -177,28 +142,13 @@ class Room:
         self.trial: Trial | None = None
         #: Trials started so far (the next trial's number is this + 1).
         self.trials_done = 0
-        self.phases = config.phases()
-        self.phase_index = 0
-        #: Complete trials in the current phase (stopped or paused ones are repeated).
-        self.phase_complete = 0
+        self.plan = SessionPlan(config.phases())
         self.last_trial_end_s: float | None = None
         self.last_result: dict[str, Any] | None = None
         #: The autostart loop runs until a STOP (a therapist's STOP must not be undone by a timer).
         self.autostart = config.autostart
         self.closed_reason = ""
-        n = config.users
-        self._links: dict[tuple[int, int], Link[bytes]] = {
-            (i, j): Link(config.link_profile(i, j), link_seed * 1000 + i * 10 + j)
-            for i in range(n)
-            for j in range(n)
-            if i != j
-        }
-        self._zero_delay = {
-            k: lk.profile.delay_ms == 0 and lk.profile.jitter_ms == 0 and lk.profile.loss == 0
-            for k, lk in self._links.items()
-        }
-        #: Every link 0 ms: nothing ever waits in a link, so there is never a relay timer to set.
-        self._all_zero = all(self._zero_delay.values())
+        self.relay = Relay(config, link_seed)
         self._last_view_s = -math.inf
         self._go(E.OPENED)
 
@@ -244,7 +194,7 @@ class Room:
         s = self.slots[slot]
         s.dropped_at_s = None
         s.reconnects += 1
-        self._event_to_all("partner_back", slot)
+        self._broadcast_event("partner_back", slot)
         if self.trial is not None and s.key is not None:
             # Rejoin the running trial: same number, same t0; the agent resumes at game time now.
             self.outbox.append((s.key, p.encode(self.trial.start[slot])))
@@ -257,7 +207,7 @@ class Room:
             return  # an old, replaced connection closing: nothing to do
         s.key = None
         s.dropped_at_s = now_s
-        self._event_to_all("partner_dropped", slot)
+        self._broadcast_event("partner_dropped", slot)
         if self.trial is not None and self.config.on_drop == "pause":
             self._finish(now_s, "paused")
             self._go(E.TERMINAL_DROPPED)
@@ -278,39 +228,13 @@ class Room:
         trial = self.trial
         if trial is None:
             return  # between trials a terminal may idle-publish; nothing to relay or record
-        game_t = msg.t - trial.t0_s
-        referee, index = trial.game_of(slot)
-        referee.observe(index, msg.bx, msg.bv, msg.f)
-        trial.hands[slot] = msg.x
-        trial.log.append(
-            LogRow(
-                slot, msg.seq, msg.t, game_t, now_s, msg.x, msg.v, msg.bx, msg.bv, msg.f, msg.flags
-            )
-        )
+        trial.observe(slot, msg, now_s)
         if self.config.users == 1 or trial.solo:
             return  # a solo game: nobody to relay to
-        frame = p.encode_partner(slot, msg, now_s)
-        for j, other in enumerate(self.slots):
-            if j == slot:
-                continue
-            if self._zero_delay[(slot, j)]:
-                if other.key is not None:
-                    self.outbox.append((other.key, frame))
-            else:
-                self._links[(slot, j)].send(now_s, frame)
+        self.relay.forward(slot, p.encode_partner(slot, msg, now_s), now_s, self.slots, self.outbox)
 
     def on_report(self, slot: int, msg: p.Report, now_s: float) -> None:
-        d = {
-            "loop_p50_ms": msg.loop_p50_ms,
-            "loop_p99_ms": msg.loop_p99_ms,
-            "loop_max_ms": msg.loop_max_ms,
-            "late_ticks": msg.late_ticks,
-            "link_delay_ms": msg.link_delay_ms if msg.link_delay_ms >= 0 else None,
-            "rtt_ms": msg.rtt_ms if msg.rtt_ms >= 0 else None,
-            "flags": msg.flags,
-            "enabled": msg.enabled,
-            "t_s": now_s,
-        }
+        d = room_views.report(msg, now_s)
         s = self.slots[slot]
         s.report = d
         if self.trial is not None:
@@ -332,7 +256,7 @@ class Room:
     @property
     def phase(self) -> Phase | None:
         """The current phase of the session plan (None once the plan is complete)."""
-        return self.phases[self.phase_index] if self.phase_index < len(self.phases) else None
+        return self.plan.current
 
     def start_trial(self, now_s: float) -> int:
         """Begin the next trial of the current phase (countdown first). Returns its number."""
@@ -347,60 +271,15 @@ class Room:
         phase = self.phase
         if phase is None:
             raise RoomError("the session plan is complete: every phase has run")
-        cfg = self.config
         self._go(E.TRIAL_STARTED)
         number = self.trials_done + 1
-        traj_seed = cfg.seed + number - 1
-        target = make_trajectory(cfg.trajectory, traj_seed, cfg.seconds + 5.0)
-        t0 = now_s + cfg.countdown_s
-        x0 = target.position(0.0)
-        n = cfg.users
-        solo = phase.condition is Condition.SOLO
-        # In a solo phase each terminal plays alone: a one-user world (slot 0 of 1), no partners,
-        # its own referee; otherwise one shared game of all n.
-        starts = [
-            p.Start(
-                number,
-                t0,
-                cfg.seconds,
-                phase.condition.value,
-                1 if solo else n,
-                0 if solo else i,
-                cfg.resistance_n,
-                cfg.predictor,
-                cfg.trajectory,
-                traj_seed,
-                x0,
-            )
-            for i in range(n)
-        ]
-        games = [[i] for i in range(n)] if solo else [list(range(n))]
-        referees = [
-            Referee(len(g), target, cfg.seconds, cfg.resistance_n, traj_seed) for g in games
-        ]
-        self.trial = Trial(number, phase, starts, t0, referees, games, [x0] * n, last_flush_s=now_s)
+        self.trial, started = begin_trial(self.id, number, phase, self.config, now_s)
         for s in self.slots:
             s.stopped_ack_s = None
             s.reports = []
             if s.key is not None:
-                self.outbox.append((s.key, p.encode(starts[s.index])))
-        self.records.append(
-            TrialStarted(
-                room_id=self.id,
-                number=number,
-                condition=phase.condition.value,
-                resistance_n=cfg.resistance_n,
-                predictor=cfg.predictor,
-                latency_profile=cfg.latency_label(),
-                users=n,
-                seconds=cfg.seconds,
-                trajectory=cfg.trajectory,
-                trajectory_seed=traj_seed,
-                started_s=now_s,
-                patients=tuple(cfg.patient(i) for i in range(n)),
-                phase=phase.name,
-            )
-        )
+                self.outbox.append((s.key, p.encode(self.trial.start[s.index])))
+        self.records.append(started)
         self.trials_done = number
         return number
 
@@ -449,20 +328,11 @@ class Room:
     # -- time ------------------------------------------------------------------------------------
 
     def next_due(self) -> float | None:
-        if self._all_zero:
-            return None
-        due = [t for lk in self._links.values() if (t := lk.next_arrival()) is not None]
-        return min(due) if due else None
+        return self.relay.next_due()
 
     def poll(self, now_s: float) -> None:
         """Move relayed packets that are due to the outbox."""
-        limit = now_s + RELAY_BATCH_S
-        for (_i, j), link in self._links.items():
-            if link.in_flight:
-                key = self.slots[j].key
-                for frame in link.deliver(limit):
-                    if key is not None:
-                        self.outbox.append((key, frame))
+        self.relay.poll(now_s, self.slots, self.outbox)
 
     def tick(self, now_s: float) -> None:
         cfg = self.config
@@ -471,21 +341,8 @@ class Room:
                 self.on_leave(s.index, now_s)
         trial = self.trial
         if trial is not None:
-            game_t = now_s - trial.t0_s
-            for referee, slots in zip(trial.referees, trial.games, strict=True):
-                for ev in referee.advance(game_t):
-                    self._broadcast(
-                        p.encode(
-                            p.Event(
-                                ev.kind,
-                                trial.number,
-                                ev.score,
-                                ev.caught,
-                                ev.dropped,
-                                slots[0] if len(slots) == 1 else -1,
-                            )
-                        )
-                    )
+            for frame in trial.advance(now_s):
+                self._broadcast(frame)
             if now_s - trial.last_flush_s >= FLUSH_PERIOD_S:
                 self._flush(now_s)
             if trial.done:
@@ -508,95 +365,27 @@ class Room:
     # -- internals -------------------------------------------------------------------------------
 
     def _flush(self, now_s: float) -> None:
-        trial = self.trial
-        if trial is None:
-            return
-        trial.last_flush_s = now_s
-        if trial.log:
-            self.records.append(LogAppended(self.id, trial.number, tuple(trial.log)))
-            trial.log = []
-        # Solo phases have one referee per slot; their frames are recorded one game after the
-        # other (a frame row has no slot: the per-slot log rows carry each terminal's motion).
-        frames = [f for r in trial.referees for f in r.take_frames()]
-        if frames:
-            rows = tuple(
-                FrameRow(f.game_t_s, f.target_x_m, f.box_x_m, f.caught, f.dropped) for f in frames
-            )
-            self.records.append(FramesAppended(self.id, trial.number, rows))
+        if self.trial is not None:
+            self.records.extend(flush_ops(self.id, self.trial, now_s))
 
     def _finish(self, now_s: float, status: EndStatus) -> None:
         trial = self.trial
         assert trial is not None
         self._flush(now_s)
-        room_m, user_m = self._metrics(trial)
-        for s in self.slots:
-            lat = [r["loop_p99_ms"] for r in s.reports]
-            delay = [r["link_delay_ms"] for r in s.reports if r["link_delay_ms"] is not None]
-            user_m[s.index]["loop_p99_ms"] = max(lat) if lat else None
-            user_m[s.index]["link_delay_ms"] = statistics.fmean(delay) if delay else None
-            user_m[s.index]["packets"] = s.packets
+        room_m, user_m = finish_metrics(trial, self.slots)
         self.records.append(TrialEnded(self.id, trial.number, now_s, status, room_m, user_m))
         end = p.encode(p.End(trial.number, status))
         for s in self.slots:
             if s.key is not None:
                 self.outbox.append((s.key, end))
-        self.last_result = {
-            "trial": trial.number,
-            "phase": trial.phase.name,
-            "status": status,
-            "room": room_m,
-            "users": user_m,
-        }
+        self.last_result = room_views.result(trial, status, room_m, user_m)
         self.trial = None
         self.last_trial_end_s = now_s
-        if status == "complete":
-            self.phase_complete += 1
-            phase = trial.phase
-            if phase.trials and self.phase_complete >= phase.trials:
-                score = room_m.get("score") or 0.0
-                caught, dropped = int(room_m.get("caught") or 0), int(room_m.get("dropped") or 0)
-                self._broadcast(
-                    p.encode(p.Event("phase_end", trial.number, score, caught, dropped))
-                )
-                self.phase_index += 1
-                self.phase_complete = 0
+        if status == "complete" and self.plan.trial_completed(trial.phase):
+            self._broadcast(phase_end_frame(trial, room_m))
 
-    @staticmethod
-    def _metrics(trial: Trial) -> tuple[Metrics, list[Metrics]]:
-        """Room and per-user metrics. A shared game's score is every user's score; in a solo
-        phase each user has their own game, and the room's metrics are means over the games."""
-        results = [r.metrics() for r in trial.referees]
-        n = sum(len(g) for g in trial.games)
-        users: list[Metrics] = [{} for _ in range(n)]
-        for (room_m, user_m), slots in zip(results, trial.games, strict=True):
-            for k, slot in enumerate(slots):
-                users[slot] = {**user_m[k], "score": room_m["score"]}
-                if len(slots) == 1:
-                    users[slot]["tracking_mae_cm"] = room_m.get("tracking_mae_cm")
-        if len(results) == 1:
-            return results[0][0], users
-        room: Metrics = {}
-        for key in results[0][0]:
-            vals = [r[0].get(key) for r in results]
-            nums = [v for v in vals if isinstance(v, int | float)]
-            if key in ("caught", "dropped"):
-                room[key] = sum(nums)
-            else:
-                room[key] = statistics.fmean(nums) if nums and len(nums) == len(vals) else None
-        return room, users
-
-    def _event_to_all(self, kind: str, slot: int) -> None:
-        trial = self.trial
-        f = trial.referees[0].field if trial and len(trial.referees) == 1 else None
-        msg = p.Event(
-            kind,
-            trial.number if trial else 0,
-            f.score if f else 0.0,
-            f.caught if f else 0,
-            f.dropped if f else 0,
-            slot,
-        )
-        self._broadcast(p.encode(msg))
+    def _broadcast_event(self, kind: str, slot: int) -> None:
+        self._broadcast(event_frame(kind, self.trial, slot))
 
     def _broadcast(self, frame: bytes) -> None:
         for s in self.slots:
@@ -605,107 +394,12 @@ class Room:
         for v in self.viewers:
             self.outbox.append((v, frame))
 
+    # -- views ---------------------------------------------------------------------------------
+
     def view_frame(self, now_s: float) -> dict[str, Any]:
-        """What a viewer draws: the referee's state (the ``frame`` message of docs/web.md)."""
-        trial = self.trial
-        phase = trial.phase if trial else self.phase
-        d: dict[str, Any] = {
-            "type": "frame",
-            "t": now_s,
-            "state": self.state.value,
-            "phase": phase.name if phase else None,
-            "phase_index": self.phase_index,
-            "phases": len(self.phases),
-            "terminals": [
-                {"slot": s.index, "connected": s.present, "flags": s.report.get("flags", 0)}
-                for s in self.slots
-            ],
-        }
-        if trial is None:
-            last = self.last_result
-            d["last"] = (
-                {
-                    "trial": last["trial"],
-                    "status": last["status"],
-                    "score": last["room"].get("score"),
-                }
-                if last
-                else None
-            )
-            return d
-        game_t = now_s - trial.t0_s
-        first = trial.referees[0]
-        games = []
-        for ref, slots in zip(trial.referees, trial.games, strict=True):
-            box_x, _ = ref.box()
-            f = ref.field
-            games.append(
-                {
-                    "slots": slots,
-                    "box_x": box_x,
-                    "items": [list(it) for it in f.items],
-                    "score": f.score,
-                    "caught": f.caught,
-                    "dropped": f.dropped,
-                }
-            )
-        replicas = (
-            first.replicas if len(trial.referees) == 1 else [r.replicas[0] for r in trial.referees]
-        )
-        d.update(
-            condition=trial.phase.condition.value,
-            trial=trial.number,
-            game_t=game_t,
-            seconds=first.seconds,
-            countdown_s=max(0.0, -game_t),
-            target_x=first.target.position(max(0.0, first.game_t_s)),
-            replicas=replicas,
-            hands=list(trial.hands),
-            games=games,
-            box_x=games[0]["box_x"],
-            score=games[0]["score"],
-        )
-        return d
+        """What a viewer draws (``server.room_views.view_frame``)."""
+        return room_views.view_frame(self, now_s)
 
     def status(self, now_s: float) -> dict[str, Any]:
-        """The room as the API and the lobby show it."""
-        trial = self.trial
-        return {
-            "id": self.id,
-            "name": self.config.name,
-            "state": self.state.value,
-            "config": self.config.to_json(),
-            "trials_done": self.trials_done,
-            "autostart": self.autostart,
-            "plan": [ph.to_json() for ph in self.phases],
-            "phase_index": self.phase_index,
-            "phase": self.phase.name if self.phase else None,
-            "phase_complete": self.phase_complete,
-            "trial": (
-                {
-                    "number": trial.number,
-                    "phase": trial.phase.name,
-                    "game_t_s": now_s - trial.t0_s,
-                    "countdown_s": max(0.0, trial.t0_s - now_s),
-                    "score": statistics.fmean(r.field.score for r in trial.referees),
-                }
-                if trial
-                else None
-            ),
-            "last_result": self.last_result,
-            "terminals": [
-                {
-                    "slot": s.index,
-                    "connected": s.present,
-                    "dropped_s_ago": (now_s - s.dropped_at_s) if s.dropped_at_s else None,
-                    "client": s.client,
-                    "device": s.device,
-                    "packets": s.packets,
-                    "reconnects": s.reconnects,
-                    "report": s.report,
-                    "stopped_ack_s": s.stopped_ack_s,
-                }
-                for s in self.slots
-            ],
-            "viewers": len(self.viewers),
-        }
+        """The room as the API and the lobby show it (``server.room_views.status``)."""
+        return room_views.status(self, now_s)

@@ -11,7 +11,6 @@ import time
 from aiohttp import WSMsgType, web
 
 from game import protocol as p
-from server import auth
 from server.hub import Conn, Hub
 from server.keys import HUB
 from server.room import Room, RoomError, RoomState
@@ -105,8 +104,8 @@ async def accept_hello(
             f"this server speaks protocol {p.PROTOCOL_VERSION}, the client {msg.protocol}",
         )
     rec = hub.lookup_token(msg.token)
-    if rec is None and hub.cluster is not None:
-        loc = await hub.cluster.locate(auth.token_hash(msg.token))
+    if rec is None:
+        loc = await hub.locate_elsewhere(msg.token)
         if loc is not None:
             ws_base = "ws" + loc.base_url[4:] if loc.base_url.startswith("http") else loc.base_url
             raise Reject(
@@ -117,7 +116,7 @@ async def accept_hello(
     allowed = ("terminal",) if endpoint == "terminal" else ("patient", "viewer")
     if rec.role not in allowed:
         raise Reject("auth", f"a {rec.role} token cannot open /ws/{endpoint}")
-    room = hub.rooms.get(rec.room_id)
+    room = hub.live_room(rec.room_id)
     if room is None or room.state is RoomState.CLOSED:
         raise Reject("auth", "the room of this token is closed")
     return msg, room, rec.slot, rec.role
@@ -136,7 +135,7 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
     try:
         hello, room, slot, role = await accept_hello(hub, c.ws, flood, "terminal")
         c.role, c.room_id, c.slot = role, room.id, slot
-        now = hub.clock.now()
+        now = hub.now()
         hub.send(
             c, p.encode(p.Welcome(p.PROTOCOL_VERSION, room.id, role, slot, room.config.users, now))
         )
@@ -145,13 +144,13 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
             msg = await next_message(ws, flood, None)
             if msg is None:
                 break
-            now = hub.clock.now()
-            if room.id not in hub.rooms:
+            now = hub.now()
+            if not hub.is_live(room):
                 break
             if isinstance(msg, p.State):
                 hub.guard(room, room.on_state, slot, msg, now)
             elif isinstance(msg, p.Ping):
-                hub.send(c, p.encode(p.Pong(msg.id, msg.t0, now, hub.clock.now())))
+                hub.send(c, p.encode(p.Pong(msg.id, msg.t0, now, hub.now())))
             elif isinstance(msg, p.Report):
                 hub.guard(room, room.on_report, slot, msg, now)
             elif isinstance(msg, p.Stopped):
@@ -164,8 +163,8 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
     except RoomError as exc:
         await _reject(hub, c, "unexpected", str(exc))
     finally:
-        if room is not None and slot >= 0 and room.id in hub.rooms:
-            hub.guard(room, room.on_drop, slot, c.key, hub.clock.now())
+        if room is not None and slot >= 0 and hub.is_live(room):
+            hub.guard(room, room.on_drop, slot, c.key, hub.now())
         await hub.remove_conn(c)
     return ws
 
@@ -185,9 +184,7 @@ async def view_socket(request: web.Request) -> web.WebSocketResponse:
         hub.send(
             c,
             p.encode(
-                p.Welcome(
-                    p.PROTOCOL_VERSION, room.id, role, slot, room.config.users, hub.clock.now()
-                )
+                p.Welcome(p.PROTOCOL_VERSION, room.id, role, slot, room.config.users, hub.now())
             ),
         )
         hub.guard(room, room.add_viewer, c.key)
@@ -196,7 +193,7 @@ async def view_socket(request: web.Request) -> web.WebSocketResponse:
             if msg is None:
                 break
             if isinstance(msg, p.Ping):
-                hub.send(c, p.encode(p.Pong(msg.id, msg.t0, hub.clock.now(), hub.clock.now())))
+                hub.send(c, p.encode(p.Pong(msg.id, msg.t0, hub.now(), hub.now())))
             else:
                 raise Reject("unexpected", f"a {role} is read-only and cannot send {msg.TYPE}")
     except Reject as rej:

@@ -5,29 +5,20 @@ The :class:`~devices.terminal.Terminal` talks to a :class:`~devices.interface.Ha
 armed for each trial, the world outside the loop moved on by one tick (for the simulation: the
 simulated person's arm and the robot's plant; a real robot's physics happens by itself), zero force
 between trials, and motors off for good at exit. A real-robot driver implements the same four
-methods and slots in through :func:`make_driver`.
+methods, passes :func:`devices.driver_check.check_driver`, and slots in through
+:func:`make_driver`. Drivers import :class:`TrialSetup` from its own leaf module
+(:mod:`devices.agent.trial_setup`), so that no driver imports this module back.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Protocol
 
 from devices.agent.device_spec import DeviceSpec
+from devices.agent.trial_setup import TrialSetup
 from devices.interface import HapticDevice
-from game.trajectory import Trajectory
 
-
-@dataclass(frozen=True)
-class TrialSetup:
-    trial: int
-    #: The slot the server assigned this terminal, and the room's size.
-    slot: int
-    users: int
-    #: Where the handle starts: the target at game time 0, or at the join time of a late join.
-    x0_m: float
-    #: The game's target, known ahead of time (the simulated person tracks it).
-    target: Trajectory
+__all__ = ["DeviceDriver", "TrialSetup", "make_driver"]
 
 
 class DeviceDriver(Protocol):

@@ -3,7 +3,7 @@
 :class:`HapticLoop` owns one terminal's trials. The process around it (``loop_process``) feeds it
 the network process's messages (:meth:`HapticLoop.handle`) and the deadline ticks
 (:meth:`HapticLoop.tick`) with their *local* monotonic times; everything it says goes out through
-``emit`` as a pipe tuple (:mod:`devices.agent.messages`). Tests drive it in virtual time.
+``emit`` as a message of :mod:`devices.agent.messages`. Tests drive it in virtual time.
 
 Time: server time = local + clock offset; game time = server time − ``start.t0``. Before game
 time 0 (the countdown) the motor holds zero force; from 0 to ``seconds`` every tick mirrors the
@@ -21,6 +21,9 @@ Safety (``docs/protocol.md``, normative):
   running trial's ``start``: the safety layer fades the motor to zero in 80 ms. If no ``start``
   comes within ``resume_timeout_s`` of the new welcome the trial is over on the server (say it
   restarted), and it ends here too, rather than resuming against a server that no longer runs it.
+
+Which of these holds is one value, :class:`~devices.agent.loop_state.LoopState`, changed only
+through its transition table (``_fire``); the report's "motors enabled" is read from it.
 """
 
 from __future__ import annotations
@@ -35,18 +38,21 @@ from typing import Final
 from devices.agent import messages as m
 from devices.agent.driver import DeviceDriver, TrialSetup
 from devices.agent.lateness import LatenessStats
+from devices.agent.loop_state import INITIAL, LoopEvent, LoopState, next_state
 from devices.agent.trial_log import LogWriter, TrialRecorder
 from devices.safety import Flag, WallClockSlew
 from devices.terminal import Terminal
+from devices.trial_session import Rig, TrialSession
 from game.conditions import Condition
 from game.params import T_LOC_S, WorldParams
 from game.protocol import Start
 from game.state import TerminalState
 from game.trajectory import make_trajectory
+from game.trial_plan import TrialPlan
 from predictors.model_file import ModelBundle
 from predictors.registry import check_predictor, load_bundle
 
-Emit = Callable[[m.Msg], None]
+Emit = Callable[[m.FromLoop], None]
 Status = Callable[[str], None]
 
 #: A start received this long after game time 0 is a late join (the handle is placed where the
@@ -61,6 +67,8 @@ PENDING_MAX: Final = 512
 class _Trial:
     start: Start
     terminal: Terminal
+    #: The one-terminal trial session: deliver → terminal step → the driver's world moves.
+    session: TrialSession[Rig]
     recorder: TrialRecorder | None
     #: The terminal's device, its commands slew-limited in wall-clock time (catch-up ticks).
     guard: WallClockSlew
@@ -78,13 +86,15 @@ def _same_trial(a: Start, b: Start) -> bool:
     return a.trial == b.trial and abs(a.t0 - b.t0) < 1e-6
 
 
-def _partner_state(msg: m.Msg, t0_s: float) -> TerminalState:
-    """A ``partner`` tuple as the terminal takes it: its send time moved onto game time."""
-    _tag, slot, seq, t, x, v, bx, bv, f, flags = msg
-    return TerminalState(
-        int(slot), int(seq), float(t) - t0_s, float(x), float(v), float(bx), float(bv),
-        float(f), int(flags),
-    )  # fmt: skip
+def _partner_state(msg: m.PartnerWire, t0_s: float) -> TerminalState:
+    """A ``partner`` message as the terminal takes it: its send time moved onto game time.
+
+    Its fields are used as they come: the server's frame was validated and its numbers typed
+    (an integer where a float is meant made a float) by ``game.protocol.decode`` in the network
+    process, and the message's shape holds them (no per-field conversion in the 1 kHz loop).
+    """
+    _tag, slot, seq, t, x, v, bx, bv, f, flags = msg  # by position: off the pipe, a plain tuple
+    return TerminalState(slot, seq, t - t0_s, x, v, bx, bv, f, flags)
 
 
 class HapticLoop:
@@ -125,22 +135,27 @@ class HapticLoop:
         self.offset_s = 0.0
         self._offset_target_s = 0.0
         self._offset_known = False
-        self._net_ok = False
-        self._hb_ok = True
-        self._resume_deadline_s: float | None = None
+        #: Trial, STOP latch and link in one value (:mod:`devices.agent.loop_state`).
+        self._state: LoopState = INITIAL
+        #: When a reconnect during a trial stops waiting for the re-sent start; ∞ unless resuming
+        #: (so the tick's check is one comparison).
+        self._resume_deadline_s = math.inf
         self._last_msg_s: float | None = None
         self._next_report_s: float | None = None
         self._trial: _Trial | None = None
         #: The start of the trial a STOP hit: a terminal rebuilt for it stays stopped.
         self._stopped_start: Start | None = None
-        self._stopped_idle = False
         self._model: ModelBundle | None = None
         self.trials_ended = 0
 
     # -- state ----------------------------------------------------------------------------------
     @property
+    def state(self) -> LoopState:
+        return self._state
+
+    @property
     def link_ok(self) -> bool:
-        return self._net_ok and self._hb_ok and self._resume_deadline_s is None
+        return self._state.link_ok
 
     @property
     def terminal(self) -> Terminal | None:
@@ -154,58 +169,76 @@ class HapticLoop:
         return t_local_s + self.offset_s
 
     # -- messages from the network process ------------------------------------------------------
-    def handle(self, msg: m.Msg, now_s: float) -> None:
-        """One message from the network process, read at local time ``now_s``."""
+    def handle(self, msg: m.ToLoopWire, now_s: float) -> None:
+        """One message from the network process, read at local time ``now_s``.
+
+        Off the pipe the message is a plain tuple: its fields are read by position under its
+        tag (mypy types each one from its shape in :mod:`devices.agent.messages`).
+        """
         self._last_msg_s = now_s
-        if not self._hb_ok:
-            self._hb_ok = True
+        if self._state.silent:
             self._status("network process heard from again")
-            self._apply_link()
-        tag = msg[0]
-        if tag == m.HB:
-            return
-        if tag == m.PARTNER:
-            tr = self._trial
-            if tr is not None:
-                tr.pending.append((now_s, _partner_state(msg, tr.start.t0)))
-        elif tag == m.STOP:
-            self._on_stop(str(msg[1]), now_s)
-        elif tag == m.START:
-            self._on_start(Start(*msg[1:]), now_s)
-        elif tag == m.END:
-            tr = self._trial
-            if tr is not None and tr.start.trial == int(msg[1]):
-                self._finish(str(msg[2]))
-        elif tag == m.LINK:
-            self._on_link(bool(msg[1]), now_s)
-        elif tag == m.OFFSET:
-            self._on_offset(float(msg[1]))
-        elif tag == m.WELCOME:
-            self.room = str(msg[1])
+            self._fire(LoopEvent.HEARD)
+        match msg[0]:
+            case m.HB:
+                return
+            case m.PARTNER:
+                tr = self._trial
+                if tr is not None:
+                    tr.pending.append((now_s, _partner_state(msg, tr.start.t0)))
+            case m.STOP:
+                self._on_stop(str(msg[1]), now_s)
+            case m.START:
+                _tag, trial, t0, seconds, condition, users, slot, r_n, pred, traj, seed, x0 = msg
+                start = Start(
+                    trial=trial, t0=t0, seconds=seconds, condition=condition, users=users,
+                    slot=slot, resistance_n=r_n, predictor=pred, trajectory=traj,
+                    trajectory_seed=seed, x0=x0,
+                )  # fmt: skip
+                self._on_start(start, now_s)
+            case m.END:
+                tr = self._trial
+                if tr is not None and tr.start.trial == int(msg[1]):
+                    self._finish(str(msg[2]))
+            case m.LINK:
+                self._on_link(bool(msg[1]), now_s)
+            case m.OFFSET:
+                self._on_offset(float(msg[1]))
+            case m.WELCOME:
+                self.room = str(msg[1])
+            case m.QUIT:
+                pass  # the loop process's own business (it exits): nothing for the trial
+            case _:
+                m.unhandled(msg)
+
+    def _fire(self, event: LoopEvent) -> None:
+        """Take ``event`` (an event the state cannot take raises); the terminal follows the link."""
+        state = self._state = next_state(self._state, event)
+        if not state.resuming:
+            self._resume_deadline_s = math.inf
+        self._apply_link()
 
     def _on_stop(self, reason: str, now_s: float) -> None:
         tr = self._trial
         if tr is not None:
             tr.terminal.stop()
             self._stopped_start = tr.start
-        else:
-            self._stopped_idle = True
+        self._fire(LoopEvent.STOP)
         self.driver.hold()
-        self._emit((m.STOPPED, self.server_time(now_s)))
+        self._emit(m.Stopped(m.STOPPED, self.server_time(now_s)))
         self._warn(f"STOP from the server ({reason}): motors off")
 
     def _on_link(self, ok: bool, now_s: float) -> None:
+        state = self._state
         if not ok:
-            if self._net_ok and self._trial is not None:
+            if state.in_trial and (state.link_ok or state.resuming):
                 self._status("link lost: motor fading to zero")
-            self._net_ok = False
-            self._resume_deadline_s = None
+            self._fire(LoopEvent.LINK_DOWN)
         else:
-            self._net_ok = True
-            if self._trial is not None:
+            if state.in_trial:
                 # Back online mid-trial: the server re-sends the trial's start if it still runs it.
                 self._resume_deadline_s = now_s + self.resume_timeout_s
-        self._apply_link()
+            self._fire(LoopEvent.LINK_UP)
 
     def _on_offset(self, offset_s: float) -> None:
         # A running trial's game time must not jump with every better ping: small corrections
@@ -227,16 +260,17 @@ class HapticLoop:
         tr = self._trial
         if tr is not None and _same_trial(tr.start, s):
             # The server re-sent the running trial after a reconnect: carry on with this terminal.
-            if self._resume_deadline_s is not None:
-                self._resume_deadline_s = None
+            if self._state.resuming:
                 self._status(f"trial {s.trial}: resumed")
-            self._apply_link()
+            self._fire(LoopEvent.RESUMED)
             return
         if tr is not None:
             self._finish("superseded")
-        self._stopped_idle = False
-        if self._stopped_start is not None and not _same_trial(s, self._stopped_start):
+        # A STOP latches for the trial it hit (even one that ended here); any other start drops it.
+        latched = self._stopped_start is not None and _same_trial(s, self._stopped_start)
+        if not latched:
             self._stopped_start = None
+        self._fire(LoopEvent.START_LATCHED if latched else LoopEvent.START_NEW)
         g_now = self.server_time(now_s) - s.t0
         if g_now >= s.seconds:
             self._status(f"trial {s.trial}: already over on the local clock; not joining")
@@ -247,8 +281,7 @@ class HapticLoop:
             self.driver.hold()
             self._warn(f"trial {s.trial}: cannot run it: {exc}")
             return
-        self._resume_deadline_s = None
-        self._apply_link()
+        self._fire(LoopEvent.TRIAL_BUILT)
         what = (
             f"joined at game time {g_now:.2f} s"
             if g_now > JOIN_AFTER_S
@@ -260,12 +293,13 @@ class HapticLoop:
         )
 
     def _build(self, s: Start, g_now: float, now_s: float) -> _Trial:
-        condition = Condition.parse(s.condition)
+        plan = TrialPlan.from_start(s)
+        condition = plan.condition
         predictor = check_predictor(s.predictor)
         joining = g_now > JOIN_AFTER_S
-        target = make_trajectory(s.trajectory, s.trajectory_seed, s.seconds + 5.0)
+        target = plan.target()
         x_place = target.position(g_now) if joining else s.x0
-        device = self.driver.prepare(TrialSetup(s.trial, s.slot, s.users, x_place, target))
+        device = self.driver.prepare(TrialSetup(s.trial, s.slot, x_place, plan, target))
         device.command_force(0.0)
         guard = WallClockSlew(device, now_s)
         # A late joiner's box replica starts under its own handle; the sync terms (eq. 3) pull
@@ -280,7 +314,7 @@ class HapticLoop:
             s.slot,
             s.users,
             guard,
-            WorldParams().with_resistance(s.resistance_n),
+            plan.world_params(),
             condition,
             predictor,
             x0_m=x0_box,
@@ -311,7 +345,9 @@ class HapticLoop:
                     "partner_slots": list(terminal.remotes),
                 },
             )
-        return _Trial(s, terminal, recorder, guard)
+        # The server's start is this trial's reset: the session steps the rig just built.
+        session = TrialSession.of(Rig([terminal], [self.driver]))
+        return _Trial(s, terminal, session, recorder, guard)
 
     def _finish(self, reason: str) -> None:
         """The current trial is over: motors to zero, save its log, tell the network process."""
@@ -319,7 +355,7 @@ class HapticLoop:
         if tr is None:
             return
         self._trial = None
-        self._resume_deadline_s = None
+        self._fire(LoopEvent.TRIAL_ENDED)
         self.driver.hold()
         n = tr.start.trial
         where = ""
@@ -330,14 +366,14 @@ class HapticLoop:
             self.writer.save(rec, path)
             where = f"; log {path}"
         self.trials_ended += 1
-        self._emit((m.ENDED, n, reason))
+        self._emit(m.Ended(m.ENDED, n, reason))
         self._status(f"trial {n}: end ({reason}){where}")
 
     def _apply_link(self) -> None:
         tr = self._trial
         if tr is None:
             return
-        ok = self.link_ok
+        ok = self._state.link_ok
         if ok and not tr.link_ok:
             tr.terminal.safety.link_restored()
         elif not ok and tr.link_ok:
@@ -355,14 +391,13 @@ class HapticLoop:
         last = self._last_msg_s
         if last is None:
             self._last_msg_s = t_local_s
-        elif self._hb_ok and t_local_s - last > self.heartbeat_timeout_s:
-            self._hb_ok = False
+        elif t_local_s - last > self.heartbeat_timeout_s and not self._state.silent:
             self._warn(
                 f"no word from the network process for {self.heartbeat_timeout_s * 1e3:.0f} ms: "
                 "link lost"
             )
-            self._apply_link()
-        if self._resume_deadline_s is not None and t_local_s >= self._resume_deadline_s:
+            self._fire(LoopEvent.SILENCE)
+        if t_local_s >= self._resume_deadline_s:
             self._warn("the server did not resume the trial after the reconnect")
             self._finish("link_lost")
         nxt = self._next_report_s
@@ -384,6 +419,7 @@ class HapticLoop:
             self._finish("complete")
             return
         term = tr.terminal
+        session = tr.session
         pending = tr.pending
         # A packet read after a stall arrived some time during it; it is handed over at the
         # first catch-up substep it could have reached (not before it was sent), at the latest
@@ -393,7 +429,7 @@ class HapticLoop:
             t_rx, pkt = pending[0]
             if pkt.t_sent_s <= g or t_rx <= horizon:
                 pending.popleft()
-                term.receive(pkt, g)
+                session.deliver(0, pkt, g)
             else:
                 break
         if g < 0.0:
@@ -403,11 +439,11 @@ class HapticLoop:
         tr.stepping = True
         guard = tr.guard
         guard.now_s = t_local_s + lateness_s  # when this tick's command really goes out
-        st = term.step(g)
+        st = session.step(g)[0]  # the terminal's step, then the driver's world moves one tick
         t0 = s.t0
         if st is not None:
             self._emit(
-                (
+                m.State(
                     m.STATE,
                     st.seq,
                     st.t_sent_s + t0,
@@ -420,7 +456,6 @@ class HapticLoop:
                 )
             )
         world = term.world
-        self.driver.advance(g, world.x_m)
         rec = tr.recorder
         if rec is not None:
             r = term.last_reading
@@ -457,17 +492,16 @@ class HapticLoop:
             if delays:
                 delay_ms = 1e3 * sum(delays) / len(delays)
             flags = int(term.safety.flags)
-            enabled = (
-                tr.stepping and self.link_ok and not term.safety.stopped and term.device.enabled
-            )
+            # Armed with the link up (the state), rendering (game time ≥ 0), the device enabled.
+            enabled = tr.stepping and self._state.motors_may_run and term.device.enabled
         else:
-            stopped = self._stopped_idle or self._stopped_start is not None
+            state = self._state
             flags = int(
-                (Flag.STOPPED if stopped else Flag.NONE)
-                | (Flag.NONE if self.link_ok else Flag.LINK_LOST)
+                (Flag.STOPPED if state.stopped else Flag.NONE)
+                | (Flag.NONE if state.link_ok else Flag.LINK_LOST)
             )
         self._emit(
-            (
+            m.Report(
                 m.REPORT,
                 w.p50_s * 1e3,
                 w.p99_s * 1e3,
@@ -507,6 +541,7 @@ class HapticLoop:
         tr = self._trial
         if tr is not None:
             tr.terminal.stop()
+            self._fire(LoopEvent.STOP)
             self._finish(reason)
         self.driver.shutdown()
         if self.writer is not None:

@@ -84,12 +84,13 @@ class _PipeOut:
         self.dropped = 0
         self.broken = False
 
-    def __call__(self, msg: m.Msg) -> None:
+    def __call__(self, msg: m.FromLoop) -> None:
         if self.broken:
             return
         try:
             if self._poll.poll(0):
-                self.conn.send(msg)
+                # As a plain tuple: the same bytes, at a plain tuple's pickling cost (messages).
+                self.conn.send(tuple(msg))
             else:
                 self.dropped += 1
         except (OSError, ValueError):
@@ -112,8 +113,8 @@ def loop_main(conn: Connection, config: LoopConfig) -> None:
     core = HapticLoop(
         driver,
         out,
-        lambda text: out((m.STATUS, text, False)),
-        lambda text: out((m.STATUS, text, True)),
+        lambda text: out(m.Status(m.STATUS, text, False)),
+        lambda text: out(m.Status(m.STATUS, text, True)),
         log_dir=Path(config.log_dir) if config.log_dir else None,
         device_text=config.device.describe(),
         period_s=config.period_s,
@@ -125,7 +126,7 @@ def loop_main(conn: Connection, config: LoopConfig) -> None:
         # Everything alive now (modules, numpy, pymunk) lives for the whole run: frozen out of
         # the collector's generations, a full collection walks only what the trials allocate.
         gc_policy = start_gc_policy()
-        out((m.READY, os.getpid()))
+        out(m.Ready(m.READY, os.getpid()))
         reason = _run(conn, core, config, stop_signal, gc_policy)
         code = 1 if reason == "parent_gone" else 0
     except BaseException:
@@ -136,7 +137,7 @@ def loop_main(conn: Connection, config: LoopConfig) -> None:
         core.shutdown(reason)
         run = core.stats.run()
         out(
-            (
+            m.Summary(
                 m.SUMMARY,
                 run.p50_s * 1e3,
                 run.p99_s * 1e3,
@@ -158,11 +159,11 @@ def _realtime(config: LoopConfig, out: _PipeOut) -> RealtimeGrant:
     real_device = config.device.kind != "sim"
     grant = request_realtime(RealtimeRequest(config.realtime, real_device, config.cpu), LinuxOs())
     for refusal in grant.refusals:
-        out((m.STATUS, refusal.message, True))
-    out((m.STATUS, grant.describe(), False))
+        out(m.Status(m.STATUS, refusal.message, True))
+    out(m.Status(m.STATUS, grant.describe(), False))
     why = device_refusal(grant, real_device, config.device.describe(), config.allow_no_realtime)
     if why is not None:
-        out((m.STATUS, why, True))
+        out(m.Status(m.STATUS, why, True))
         with contextlib.suppress(OSError):
             out.conn.close()
         sys.exit(EXIT_NO_REALTIME)
@@ -204,7 +205,7 @@ def _run(
             for _ in range(MAX_MESSAGES_PER_WAKE):
                 if not poll(0):
                     break
-                msg = recv()
+                msg: m.ToLoopWire = recv()  # a plain tuple laid out as its class (messages)
                 if msg[0] == m.QUIT:
                     return "exit"
                 handle(msg, clock())

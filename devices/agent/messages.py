@@ -1,49 +1,29 @@
-"""The vocabulary between the agent's two processes: small tuples over a multiprocessing Pipe.
+"""The vocabulary between the agent's two processes: one NamedTuple per message, over a Pipe.
 
-A tuple's first item is its tag; the rest are positional, in the order below. Tuples of str,
-int, float and bool pickle in ~1 µs and a send + receive costs ~5 µs, so even 200 partner
-packets a second are noise next to the 1 kHz loop. Times are seconds; ``local`` means this
-machine's ``time.monotonic()`` (one clock for both processes), ``server`` the server clock.
+Each message is a NamedTuple whose first field is its tag (``Link(LINK, ok=True)``), so the
+sender's fields are checked by mypy and the layout of every message is written down once, here.
+On the pipe a message travels as the plain tuple it is (``tuple(msg)``): a NamedTuple would pickle
+with a reference to its class, 4.5× as slow to pickle and 3× to unpickle as the same plain tuple
+(measured: 6.4 µs against 1.4 µs for a ``State``), and the bytes on the pipe stay what they were
+before these classes existed. A receiver therefore gets a plain tuple, typed by its shape
+(:data:`ToLoopWire`, :data:`FromLoopWire`): it matches on the tag (``match msg[0]: case LINK:``,
+which mypy narrows to the one shape) and unpacks the fields by position. Tests build each
+message by keyword and check what the receiver did with every field, so a reordered field
+cannot go unnoticed.
 
-Network process → loop process:
+A send + receive costs ~5 µs, so even 200 partner packets a second are noise next to the 1 kHz
+loop. Times are seconds; ``local`` means this machine's ``time.monotonic()`` (one clock for both
+processes), ``server`` the server clock.
 
-=========  =========================================================================================
-tag        fields
-=========  =========================================================================================
-hb         (none) — heartbeat, at least every 50 ms; any message counts as one
-welcome    room str, slot int, users int
-offset     offset_s float — server clock − local clock (coarse from the welcome, then ping/pong)
-link       ok bool — the server connection went down (False) or a new one was welcomed (True)
-start      the fields of ``game.protocol.Start`` in order: trial, t0, seconds, condition, users,
-           slot, resistance_n, predictor, trajectory, trajectory_seed, x0
-partner    slot, seq, t (server), x, v, bx, bv, f, flags — a ``game.protocol.Partner`` without ts
-end        trial int, reason str
-stop       reason str — motors off now
-quit       (none) — motors off, save the logs, send ``summary``, exit 0
-=========  =========================================================================================
-
-Loop process → network process:
-
-=========  =========================================================================================
-ready      pid int — the loop is ticking
-state      seq, t (server), x, v, bx, bv, f, flags — the network process renumbers seq per link
-stopped    t float — server time the motors went off
-report     loop_p50_ms, loop_p99_ms, loop_max_ms, late_ticks, link_delay_ms, flags, enabled — the
-           network process adds rtt_ms
-ended      trial int, reason str — a trial ended locally (its log is being written)
-summary    p50_ms, p99_ms, max_ms, ticks, late_ticks, overruns, skipped_ticks, realtime str — the
-           whole run; realtime: the grant, e.g. "real-time: SCHED_FIFO 80, memory locked, cpu 1"
-status     text str, warning bool — a line for the operator (the loop never writes to stderr
-           itself: a stalled terminal would block the 1 kHz loop on a print)
-=========  =========================================================================================
+Network process → loop process (:data:`ToLoop`): :class:`Hb`, :class:`Welcome`, :class:`Offset`,
+:class:`Link`, :class:`Start`, :class:`Partner`, :class:`End`, :class:`Stop`, :class:`Quit`.
+Loop process → network process (:data:`FromLoop`): :class:`Ready`, :class:`State`,
+:class:`Stopped`, :class:`Report`, :class:`Ended`, :class:`Summary`, :class:`Status`.
 """
 
 from __future__ import annotations
 
-from typing import Any, Final
-
-#: A message on the pipe (see the tables above).
-Msg = tuple[Any, ...]
+from typing import Final, Literal, NamedTuple, Never
 
 HB: Final = "hb"
 WELCOME: Final = "welcome"
@@ -62,3 +42,209 @@ REPORT: Final = "report"
 ENDED: Final = "ended"
 SUMMARY: Final = "summary"
 STATUS: Final = "status"
+
+
+# -- network process → loop process -------------------------------------------------------------
+class Hb(NamedTuple):
+    """A heartbeat, at least every 50 ms; any message counts as one."""
+
+    tag: Literal["hb"]
+
+
+class Welcome(NamedTuple):
+    """The server welcomed this terminal."""
+
+    tag: Literal["welcome"]
+    room: str
+    slot: int
+    users: int
+
+
+class Offset(NamedTuple):
+    """Server clock − local clock: coarse from the welcome, then from the pings' pongs."""
+
+    tag: Literal["offset"]
+    offset_s: float
+
+
+class Link(NamedTuple):
+    """The server connection went down (False) or a new one was welcomed (True)."""
+
+    tag: Literal["link"]
+    ok: bool
+
+
+class Start(NamedTuple):
+    """A trial: the fields of ``game.protocol.Start``, in its order (a test holds them equal)."""
+
+    tag: Literal["start"]
+    trial: int
+    t0: float
+    seconds: float
+    condition: str
+    users: int
+    slot: int
+    resistance_n: float
+    predictor: str
+    trajectory: str
+    trajectory_seed: int
+    x0: float
+
+
+class Partner(NamedTuple):
+    """A partner's state: ``game.protocol.Partner`` without the server's receive time."""
+
+    tag: Literal["partner"]
+    slot: int
+    seq: int
+    #: When the partner sent it, on the server clock.
+    t: float
+    x: float
+    v: float
+    bx: float
+    bv: float
+    f: float
+    flags: int
+
+
+class End(NamedTuple):
+    """The server ended a trial."""
+
+    tag: Literal["end"]
+    trial: int
+    reason: str
+
+
+class Stop(NamedTuple):
+    """STOP: motors off now."""
+
+    tag: Literal["stop"]
+    reason: str
+
+
+class Quit(NamedTuple):
+    """Motors off, save the logs, send :class:`Summary`, exit 0."""
+
+    tag: Literal["quit"]
+
+
+# -- loop process → network process -------------------------------------------------------------
+class Ready(NamedTuple):
+    """The loop is warmed up and ticking."""
+
+    tag: Literal["ready"]
+    pid: int
+
+
+class State(NamedTuple):
+    """This terminal's state on the server clock; the network process renumbers ``seq`` per link."""
+
+    tag: Literal["state"]
+    seq: int
+    t: float
+    x: float
+    v: float
+    bx: float
+    bv: float
+    f: float
+    flags: int
+
+
+class Stopped(NamedTuple):
+    """The ack of a STOP: the server time the motors went off."""
+
+    tag: Literal["stopped"]
+    t: float
+
+
+class Report(NamedTuple):
+    """About once a second: how the loop and the link are doing (the network adds ``rtt_ms``)."""
+
+    tag: Literal["report"]
+    loop_p50_ms: float
+    loop_p99_ms: float
+    loop_max_ms: float
+    late_ticks: int
+    #: Mean age of the partners' packets on arrival; −1 if none.
+    link_delay_ms: float
+    flags: int
+    #: Motors enabled right now.
+    enabled: bool
+
+
+class Ended(NamedTuple):
+    """A trial ended locally (its log is being written)."""
+
+    tag: Literal["ended"]
+    trial: int
+    reason: str
+
+
+class Summary(NamedTuple):
+    """The whole run's lateness, sent on the way out."""
+
+    tag: Literal["summary"]
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+    ticks: int
+    late_ticks: int
+    overruns: int
+    skipped_ticks: int
+    #: The real-time grant, e.g. "real-time: SCHED_FIFO 80, memory locked, cpu 1".
+    realtime: str
+
+
+class Status(NamedTuple):
+    """A line for the operator: the loop never writes to stderr itself (a stalled terminal
+    would block the 1 kHz loop on a print)."""
+
+    tag: Literal["status"]
+    text: str
+    warning: bool
+
+
+#: What the network process sends (built as these classes).
+ToLoop = Hb | Welcome | Offset | Link | Start | Partner | End | Stop | Quit
+#: What the loop process sends.
+FromLoop = Ready | State | Stopped | Report | Ended | Summary | Status
+
+# -- what a receiver gets off the pipe: each message's plain-tuple shape ------------------------
+# Each class above is a subtype of its shape, so a receiver typed with these takes both, and
+# mypy rejects reading a field by attribute from what is, at run time, a plain tuple. A test
+# holds every shape equal to its class's fields.
+HbWire = tuple[Literal["hb"]]
+WelcomeWire = tuple[Literal["welcome"], str, int, int]
+OffsetWire = tuple[Literal["offset"], float]
+LinkWire = tuple[Literal["link"], bool]
+StartWire = tuple[
+    Literal["start"], int, float, float, str, int, int, float, str, str, int, float
+]  # fmt: skip
+PartnerWire = tuple[Literal["partner"], int, int, float, float, float, float, float, float, int]
+EndWire = tuple[Literal["end"], int, str]
+StopWire = tuple[Literal["stop"], str]
+QuitWire = tuple[Literal["quit"]]
+ReadyWire = tuple[Literal["ready"], int]
+StateWire = tuple[Literal["state"], int, float, float, float, float, float, float, int]
+StoppedWire = tuple[Literal["stopped"], float]
+ReportWire = tuple[Literal["report"], float, float, float, int, float, int, bool]
+EndedWire = tuple[Literal["ended"], int, str]
+SummaryWire = tuple[Literal["summary"], float, float, float, int, int, int, int, str]
+StatusWire = tuple[Literal["status"], str, bool]
+
+#: What the loop process receives.
+ToLoopWire = (
+    HbWire | WelcomeWire | OffsetWire | LinkWire | StartWire | PartnerWire | EndWire | StopWire
+    | QuitWire
+)  # fmt: skip
+#: What the network process receives.
+FromLoopWire = (
+    ReadyWire | StateWire | StoppedWire | ReportWire | EndedWire | SummaryWire | StatusWire
+)  # fmt: skip
+#: Any message on the pipe, either way, as it arrives.
+Msg = ToLoopWire | FromLoopWire
+
+
+def unhandled(msg: Never) -> None:
+    """The ``case _`` of a receiver's ``match``: mypy proves it unreachable (every tag handled);
+    at run time a message of another tag is ignored, as it always was, not raised over."""

@@ -27,7 +27,6 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Coroutine
-from dataclasses import fields
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 from typing import Any, Final
@@ -130,7 +129,7 @@ class NetworkAgent:
         self._last_ping = 0.0
         self._trial_running = False
         self.trials_ended = 0
-        self.summary: tuple[Any, ...] | None = None
+        self.summary: m.SummaryWire | None = None
         self.loop_pid: int | None = None
         self.dropped_frames = 0
         self.bad_frames = 0
@@ -182,7 +181,7 @@ class NetworkAgent:
 
     async def _stop_loop(self) -> None:
         self._shutting_down = True
-        self._to_loop((m.QUIT,))
+        self._to_loop(m.Quit(m.QUIT))
         proc = self._proc
         if proc is None:
             return
@@ -203,25 +202,25 @@ class NetworkAgent:
         if s is None:
             self._error("loop lateness: no summary from the loop process")
             return
-        p50, p99, mx, ticks, late, overruns, skipped = s[:7]
-        realtime = f"; {s[7]}" if len(s) > 7 else ""
+        _tag, p50, p99, mx, ticks, late, overruns, skipped, realtime = s
         _print(
             f"loop lateness over the run: p50 {p50:.3f} ms, p99 {p99:.3f} ms, max {mx:.2f} ms; "
             f"{late} late tick(s) of {ticks}, {overruns} overrun(s) ({skipped} ticks skipped)"
-            f"{realtime}",
+            f"; {realtime}",
             False,
         )
 
     # -- the pipe -------------------------------------------------------------------------------
-    def _to_loop(self, msg: m.Msg) -> None:
+    def _to_loop(self, msg: m.ToLoop) -> None:
         if not self._pipe_open:
             return
         with contextlib.suppress(OSError):  # the reader sees the end of file and handles it
-            self._conn.send(msg)
+            # As a plain tuple: the same bytes, at a plain tuple's pickling cost (messages).
+            self._conn.send(tuple(msg))
 
     async def _heartbeat(self) -> None:
         while True:
-            self._to_loop((m.HB,))
+            self._to_loop(m.Hb(m.HB))
             await asyncio.sleep(HEARTBEAT_S)
 
     def _on_pipe(self) -> None:
@@ -248,51 +247,57 @@ class NetworkAgent:
                 self._error(f"the loop process died (exit code {code}): stopping")
                 self._request_exit(1)
 
-    def _from_loop(self, msg: m.Msg) -> None:
-        tag = msg[0]
-        if tag == m.STATE:
-            if self._out is None:
-                return  # no link: a state is only worth its freshness
-            t, x, v, bx, bv, f = (float(value) for value in msg[2:8])
-            if not all(math.isfinite(value) for value in (t, x, v, bx, bv, f)):
-                self.bad_frames += 1  # orjson would send NaN as null: never put it on the wire
-                return
-            self._seq += 1
-            state = TerminalState(self._slot, self._seq, t, x, v, bx, bv, f, int(msg[8]))
-            self._put(encode_state(state))
-        elif tag == m.STOPPED:
-            self._put(encode(Stopped(t=float(msg[1]))))
-        elif tag == m.REPORT:
-            rtt_ms = self._sync.rtt_s * 1e3 if self._sync.synced else -1.0
-            try:
-                frame = encode(
-                    Report(
-                        float(msg[1]),
-                        float(msg[2]),
-                        float(msg[3]),
-                        int(msg[4]),
-                        float(msg[5]),
-                        rtt_ms,
-                        int(msg[6]),
-                        bool(msg[7]),
+    def _from_loop(self, msg: m.FromLoopWire) -> None:
+        """One message from the loop process: a plain tuple, read by position under its tag."""
+        match msg[0]:
+            case m.STATE:
+                if self._out is None:
+                    return  # no link: a state is only worth its freshness
+                _, _seq, t_s, x_s, v_s, bx_s, bv_s, f_s, flags = msg
+                t, x, v, bx, bv, f = (float(value) for value in (t_s, x_s, v_s, bx_s, bv_s, f_s))
+                if not all(math.isfinite(value) for value in (t, x, v, bx, bv, f)):
+                    self.bad_frames += 1  # orjson would send NaN as null: never put it on the wire
+                    return
+                self._seq += 1
+                state = TerminalState(self._slot, self._seq, t, x, v, bx, bv, f, int(flags))
+                self._put(encode_state(state))
+            case m.STOPPED:
+                self._put(encode(Stopped(t=float(msg[1]))))
+            case m.REPORT:
+                _, p50_ms, p99_ms, max_ms, late_ticks, delay_ms, flags, enabled = msg
+                rtt_ms = self._sync.rtt_s * 1e3 if self._sync.synced else -1.0
+                try:
+                    frame = encode(
+                        Report(
+                            loop_p50_ms=float(p50_ms),
+                            loop_p99_ms=float(p99_ms),
+                            loop_max_ms=float(max_ms),
+                            late_ticks=int(late_ticks),
+                            link_delay_ms=float(delay_ms),
+                            rtt_ms=rtt_ms,
+                            flags=int(flags),
+                            enabled=bool(enabled),
+                        )
                     )
-                )
-            except ValueError:
-                return
-            self._put(frame)
-        elif tag == m.ENDED:
-            self._trial_running = False
-            self.trials_ended += 1
-            limit = self.config.exit_after_trials
-            if limit is not None and self.trials_ended >= limit:
-                self._request_exit(0)
-        elif tag == m.STATUS:
-            (self._error if msg[2] else self._status)(str(msg[1]))
-        elif tag == m.SUMMARY:
-            self.summary = tuple(msg[1:])
-        elif tag == m.READY:
-            self.loop_pid = int(msg[1])
-            self._loop_ready.set()
+                except ValueError:
+                    return
+                self._put(frame)
+            case m.ENDED:
+                self._trial_running = False
+                self.trials_ended += 1
+                limit = self.config.exit_after_trials
+                if limit is not None and self.trials_ended >= limit:
+                    self._request_exit(0)
+            case m.STATUS:
+                _, text, warning = msg
+                (self._error if warning else self._status)(str(text))
+            case m.SUMMARY:
+                self.summary = msg
+            case m.READY:
+                self.loop_pid = int(msg[1])
+                self._loop_ready.set()
+            case _:
+                m.unhandled(msg)
 
     def _put(self, frame: bytes) -> None:
         q = self._out
@@ -356,7 +361,7 @@ class NetworkAgent:
         self._out = None
         if self._link_up:
             self._link_up = False
-            self._to_loop((m.LINK, False))  # first: the loop fades the motor out now
+            self._to_loop(m.Link(m.LINK, False))  # first: the loop fades the motor out now
             self._status(f"link lost ({reason}); reconnecting")
 
     async def _connect_once(self) -> bool:
@@ -408,15 +413,15 @@ class NetworkAgent:
         self._seq = 0
         self._sync = ClockSync()
         self._last_rx = t3
-        self._to_loop((m.WELCOME, w.room, w.slot, w.users))
+        self._to_loop(m.Welcome(m.WELCOME, w.room, w.slot, w.users))
         # Until the first pong, the welcome's stamp gives the offset to within the one-way delay.
         # Back on the same server clock the last synced offset is better than that (on an
         # intercity link the coarse one is 20 ms off, a step in game time if a trial resumes).
         coarse = w.t - t3
         if not abs(coarse - self._sent_offset) < SAME_CLOCK_S:  # NaN: never synced yet
             self._sent_offset = coarse
-        self._to_loop((m.OFFSET, self._sent_offset))
-        self._to_loop((m.LINK, True))
+        self._to_loop(m.Offset(m.OFFSET, self._sent_offset))
+        self._to_loop(m.Link(m.LINK, True))
         self._link_up = True
 
     def _server_error(self, err: Error) -> None:
@@ -438,31 +443,46 @@ class NetworkAgent:
                 continue
             if isinstance(msg, Partner):
                 self._to_loop(
-                    (
+                    m.Partner(
                         m.PARTNER,
-                        msg.slot,
-                        msg.seq,
-                        msg.t,
-                        msg.x,
-                        msg.v,
-                        msg.bx,
-                        msg.bv,
-                        msg.f,
-                        msg.flags,
+                        slot=msg.slot,
+                        seq=msg.seq,
+                        t=msg.t,
+                        x=msg.x,
+                        v=msg.v,
+                        bx=msg.bx,
+                        bv=msg.bv,
+                        f=msg.f,
+                        flags=msg.flags,
                     )
                 )
             elif isinstance(msg, Pong):
                 self._sync.add(msg.t0, msg.t1, msg.t2, now)
                 if self._sync.synced and self._sync.offset_s != self._sent_offset:
                     self._sent_offset = self._sync.offset_s
-                    self._to_loop((m.OFFSET, self._sent_offset))
+                    self._to_loop(m.Offset(m.OFFSET, self._sent_offset))
             elif isinstance(msg, Stop):
-                self._to_loop((m.STOP, msg.reason))
+                self._to_loop(m.Stop(m.STOP, msg.reason))
             elif isinstance(msg, Start):
-                self._to_loop((m.START, *(getattr(msg, f.name) for f in fields(msg))))
+                self._to_loop(
+                    m.Start(
+                        m.START,
+                        trial=msg.trial,
+                        t0=msg.t0,
+                        seconds=msg.seconds,
+                        condition=msg.condition,
+                        users=msg.users,
+                        slot=msg.slot,
+                        resistance_n=msg.resistance_n,
+                        predictor=msg.predictor,
+                        trajectory=msg.trajectory,
+                        trajectory_seed=msg.trajectory_seed,
+                        x0=msg.x0,
+                    )
+                )
                 self._trial_running = True
             elif isinstance(msg, End):
-                self._to_loop((m.END, msg.trial, msg.reason))
+                self._to_loop(m.End(m.END, msg.trial, msg.reason))
                 self._trial_running = False
             elif isinstance(msg, Error):
                 self._server_error(msg)  # the server closes next; recv() then ends the session

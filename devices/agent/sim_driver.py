@@ -2,26 +2,24 @@
 
 The person is ``sample_group(seed, size=group, kind=population)[member]`` (member: the assigned
 slot unless the spec names one). At each trial the robot is rebuilt at the start position, as a
-therapist places the handle, and the person is drawn anew for the trial; each tick mirrors the
-headless runner: the terminal has stepped, then the arm pushes and the plant moves.
+therapist places the handle, and the person is drawn anew for the trial (seeds: the room layout
+of ``game.seeds``); each tick is the headless runner's
+(:class:`~devices.trial_session.PersonOnRobot`): the terminal has stepped, then the arm pushes
+and the plant moves.
 """
 
 from __future__ import annotations
 
-import numpy as np
-
 from devices.agent.device_spec import DeviceSpec
-from devices.agent.driver import TrialSetup
+from devices.agent.trial_setup import TrialSetup
 from devices.interface import HapticDevice
 from devices.people.human import SimulatedHuman
 from devices.people.params import PersonParams
 from devices.people.population import sample_group
 from devices.simulated_robot import RobotParams, SimulatedRobot
+from devices.trial_session import PersonOnRobot
 from game.params import T_LOC_S
-
-
-def _seed(*words: int) -> int:
-    return int(np.random.SeedSequence([w & 0xFFFFFFFF for w in words]).generate_state(1)[0])
+from game.seeds import device_human_seed, device_robot_seed
 
 
 class SimDriver:
@@ -31,6 +29,7 @@ class SimDriver:
         self._group = sample_group(spec.seed, size=spec.group, kind=spec.population)
         self.robot: SimulatedRobot | None = None
         self.human: SimulatedHuman | None = None
+        self._plant: PersonOnRobot | None = None
 
     def person(self, slot: int) -> PersonParams:
         spec = self.spec
@@ -48,24 +47,26 @@ class SimDriver:
         # The robot is the same hardware every trial (its friction-compensation error is part of
         # it); the person's noise differs from trial to trial.
         robot = SimulatedRobot(
-            _seed(self.spec.seed, member),
+            device_robot_seed(self.spec.seed, member),
             RobotParams(),
             hand_mass_kg=person.hand_mass_kg,
             x0_m=setup.x0_m,
             dt_s=self.dt_s,
         )
-        self.robot = robot
-        self.human = SimulatedHuman(
-            person, _seed(self.spec.seed, member, setup.trial + 1), setup.target, dt_s=self.dt_s
+        human = SimulatedHuman(
+            person,
+            device_human_seed(self.spec.seed, member, setup.trial),
+            setup.target,
+            dt_s=self.dt_s,
         )
+        self.robot, self.human = robot, human
+        self._plant = PersonOnRobot(robot, human)
         return robot
 
     def advance(self, t_game_s: float, box_x_m: float) -> None:
-        robot, human = self.robot, self.human
-        if robot is None or human is None:
-            return
-        f_arm = human.step(t_game_s, robot.x_m, robot.v_m_s, box_x_m)
-        robot.physics_step(f_arm)
+        plant = self._plant
+        if plant is not None:
+            plant.advance(t_game_s, box_x_m)
 
     def hold(self) -> None:
         # The simulated handle rests between trials: no physics, just no force.

@@ -349,7 +349,8 @@ class RoomDirectory:
         await self.add_tokens(node_id, {token_hash: TokenRecord(room_id, role, slot, expires_s)})
 
     async def add_tokens(self, node_id: str, tokens: Mapping[str, TokenRecord]) -> None:
-        """Register several tokens at once: token hash → its record (as Hub.tokens holds them)."""
+        """Register several tokens at once: token hash → its record (as
+        ``server.registry.RoomRegistry.tokens`` holds them)."""
         _check_id(node_id, "node_id")
         items = [(_token_hash(h), rec) for h, rec in tokens.items()]
         if not items:

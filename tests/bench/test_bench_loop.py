@@ -105,8 +105,12 @@ def test_short_run_has_consistent_parts_and_lateness(tmp_path: Path) -> None:
         assert "error" not in a, a
         assert a["exit_code"] == 0
         assert a["p50_ms"] <= a["p99_ms"] <= a["max_ms"]
-        # One logged row per 1-ms tick of the trial, less what the loop skipped.
-        assert abs(a["ticks"] + a["skipped_ticks"] - seconds * 1000) <= 2, a
+        # One logged row per 1-ms tick of the trial, less what the loop skipped: to within a
+        # tick at each end, and the clock offset the loop slews in during the trial (at most
+        # 10 µs of game time per 1-ms tick: a correction after a loaded moment shifts the tick
+        # count that spans the trial by up to 1 %).
+        slew_ticks = 0.01 * seconds * 1000  # HapticLoop's offset_slew_per_tick_s = 10 µs
+        assert abs(a["ticks"] + a["skipped_ticks"] - seconds * 1000) <= 2 + slew_ticks, a
         run_s = a["run_summary"]
         assert run_s is not None
         # The agent's own summary covers the lobby too: never fewer ticks than the trial's.

@@ -13,7 +13,7 @@ from typing import Any
 import aiohttp
 import numpy as np
 
-from haptinet.launch import BENCH_PASSWORD, BENCH_USER, ServerProcess, start_agent
+from harness.launch import BENCH_PASSWORD, BENCH_USER, ServerProcess, start_agent
 
 
 @asynccontextmanager

@@ -215,7 +215,7 @@ async def test_links_qr_plan_results_and_questionnaire(tmp_path: Path) -> None:
             k = 0
             while True:
                 k += 1
-                now = srv.hub.clock.now()
+                now = srv.hub.now()
                 for i, c in enumerate(conns):
                     await c.send(state_frame(k, now, 0.01 * i, 2.0))
                 st = await (await s.get(f"/api/rooms/{rid}")).json()

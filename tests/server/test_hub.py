@@ -1,5 +1,5 @@
 """The hub's records work, driven without sockets: a room's typed record operations reach the
-records in order, and expired sessions and tokens are purged on the hub's timer."""
+records in order, and expired sessions and tokens are purged on the records writer's timer."""
 
 from __future__ import annotations
 
@@ -9,8 +9,9 @@ import pytest
 
 from game import protocol as p
 from server.config import RoomConfig
-from server.hub import PURGE_PERIOD_S, Hub
+from server.hub import Hub
 from server.records import Store
+from server.records_writer import PURGE_PERIOD_S, RecordsWriter
 from tests.server.test_records import _h, _token_row
 
 
@@ -21,7 +22,7 @@ async def test_a_trial_s_record_operations_reach_the_records_in_order(tmp_path: 
     try:
         config = RoomConfig(users=2, countdown_s=0.0, seconds=5.0, predictor="cvmp")
         room, _tokens = hub.create_room(config, None)
-        now = hub.clock.now()
+        now = hub.now()
         room.on_join(0, 1, now)
         room.on_join(1, 2, now)
         room.start_trial(now)
@@ -58,22 +59,22 @@ async def test_expired_sessions_and_tokens_are_purged_once_a_period(tmp_path: Pa
     store.add_session(_h("new"), t.id, expires_s=10_000.0)
     store.add_room("r1", "room", {}, None, 1.0)
     store.add_token(_h("tok-old"), "r1", "viewer", -1, 100.0)
-    hub = Hub(store)
+    writer = RecordsWriter(store, wall=lambda t: t)
     try:
         # A session is still a row when asked about at a time before it expires.
         def held(label: str) -> bool:
             return store.session(_h(label), now_s=0.0) is not None
 
-        assert hub.purge_if_due(50.0)  # the first tick purges at once; nothing has expired
-        await hub.flush_records()
+        assert writer.purge_if_due(50.0)  # the first tick purges at once; nothing has expired
+        await writer.flush()
         assert held("old") and held("new")
-        assert not hub.purge_if_due(50.0 + PURGE_PERIOD_S - 1.0)  # "old" expired, not yet due
-        await hub.flush_records()
+        assert not writer.purge_if_due(50.0 + PURGE_PERIOD_S - 1.0)  # "old" expired, not yet due
+        await writer.flush()
         assert held("old")
-        assert hub.purge_if_due(50.0 + PURGE_PERIOD_S)
-        await hub.flush_records()
+        assert writer.purge_if_due(50.0 + PURGE_PERIOD_S)
+        await writer.flush()
         assert not held("old") and held("new")
         assert _token_row(store, _h("tok-old")) is None
     finally:
-        await hub.shutdown()
+        writer.shutdown()
         store.close()

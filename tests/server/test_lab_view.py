@@ -14,7 +14,7 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 
 from game import protocol as p
-from server.lab_view import (
+from server.lab_scene import (
     TARGET_PATH,
     LabScene,
     encode,
@@ -224,7 +224,7 @@ async def test_lab_replays_scene_and_streams_handle_transforms(tmp_path: Path) -
         got: list[Any] = []
         for k in range(30):  # 0.6 s of scripted motion
             seq = k + 1
-            now = srv.hub.clock.now()
+            now = srv.hub.now()
             for i, c in enumerate(terms):
                 await c.send(state_frame(seq, now, x=0.01 * k * (1 if i == 0 else -1)))
             got.extend(await _collect(lab1, 0.02))

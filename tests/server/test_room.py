@@ -294,7 +294,7 @@ def test_pause_by_the_therapist_repeats_the_trial() -> None:
     _join_all(room)
     room.start_trial(1000.0)
     room.pause(1001.0)
-    assert room.state is RoomState.RESULTS and room.phase_complete == 0
+    assert room.state is RoomState.RESULTS and room.plan.complete == 0
     assert _last_end(room).status == "paused"
     with pytest.raises(RoomError, match="no trial"):
         room.pause(1002.0)

@@ -84,7 +84,7 @@ async def test_bad_frames_close_only_the_offender(
         assert err.get("code") == code and err.get("message")
         assert close_code == close
         # The room goes on: the two others still relay to each other.
-        now = srv.hub.clock.now()
+        now = srv.hub.now()
         await good_a.send(state_frame(1, now, 0.05))
         got = await recv_until(good_b, "partner")
         assert got["slot"] == 1 and got["x"] == 0.05
@@ -138,7 +138,7 @@ async def test_a_flood_is_cut_off_and_the_partner_goes_on(tmp_path: Path) -> Non
             pass
         err, code = await _error_and_close(a)
         assert err.get("code") == "flood" and code == 1008
-        await b.send(state_frame(1, srv.hub.clock.now()))
+        await b.send(state_frame(1, srv.hub.now()))
         status = await (await s.get(f"/api/rooms/{rid}")).json()
         assert status["state"] == "running"
         assert status["terminals"][1]["connected"]
@@ -165,7 +165,8 @@ async def test_an_exception_in_one_room_closes_that_room_only(tmp_path: Path) ->
         for name, r in (("bad", bad), ("good", good)):
             conns[name] = [(await hello(srv.ws_base, t))[0] for t in r["tokens"]["terminals"]]
             await s.post(f"/api/rooms/{r['room']['id']}/start", json={})
-        broken = srv.hub.rooms[bad["room"]["id"]]
+        broken = srv.hub.live_room(bad["room"]["id"])
+        assert broken is not None
 
         def explode(*_: object) -> None:
             raise ZeroDivisionError("a bug in the referee")
@@ -174,9 +175,9 @@ async def test_an_exception_in_one_room_closes_that_room_only(tmp_path: Path) ->
         err, code = await _error_and_close(conns["bad"][0])
         assert err["code"] == "room_closed" and "internal error" in str(err["message"])
         assert code == 4001
-        assert bad["room"]["id"] not in srv.hub.rooms and srv.hub.crashes == 1
+        assert srv.hub.live_room(bad["room"]["id"]) is None and srv.hub.crash_count() == 1
         a, b = conns["good"]
-        await a.send(state_frame(1, srv.hub.clock.now(), 0.07))
+        await a.send(state_frame(1, srv.hub.now(), 0.07))
         assert (await recv_until(b, "partner"))["x"] == 0.07
         await srv.hub.flush_records()
         trials = await (await s.get(f"/api/rooms/{bad['room']['id']}/trials")).json()
@@ -225,8 +226,8 @@ async def test_rooms_are_isolated_and_viewers_get_frames(tmp_path: Path) -> None
             await s.post(f"/api/rooms/{r['room']['id']}/start", json={})
         for c in (*c1, *c2):
             await recv_until(c, "start")
-        await c2[0].send(state_frame(1, srv.hub.clock.now(), 0.2))
-        await c1[0].send(state_frame(1, srv.hub.clock.now(), 0.1))
+        await c2[0].send(state_frame(1, srv.hub.now(), 0.2))
+        await c1[0].send(state_frame(1, srv.hub.now(), 0.1))
         assert (await recv_until(c2[1], "partner"))["x"] == 0.2
         assert (await recv_until(c1[1], "partner"))["x"] == 0.1  # not room two's 0.2
         # Frames from before the trial started may still be queued for the viewer: skip them.
@@ -247,8 +248,9 @@ async def test_an_expired_token_is_refused(tmp_path: Path) -> None:
     async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
         room = await create_room(s, users=1, condition="solo")
         tok = room["tokens"]["terminals"][0]
-        for h, rec in list(srv.hub.tokens.items()):
-            srv.hub.tokens[h] = dataclasses.replace(rec, expires_s=time.time() - 1.0)
+        tokens = srv.hub.registry.tokens
+        for h, rec in list(tokens.items()):
+            tokens[h] = dataclasses.replace(rec, expires_s=time.time() - 1.0)
         _, first = await hello(srv.ws_base, tok)
         assert first == {"type": "error", "code": "auth", "message": "unknown or expired token"}
         r = await s.get(f"/api/rooms/{room['room']['id']}", params={"token": tok})

@@ -1,0 +1,74 @@
+"""What every endpoint of the JSON HTTP API shares: its errors, JSON bodies and credentials.
+
+Every endpoint needs a credential: a therapist's session cookie, or — for the read-only room
+status only — that room's viewer or patient token (``Authorization: Bearer …`` or ``?token=``).
+State-changing requests must be ``application/json`` (a cross-site form cannot send that without a
+CORS preflight, which this server never grants), and the session cookie is ``SameSite=Strict``.
+Errors are ``{"error": "…"}`` with a status that says what kind.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NoReturn
+
+import orjson
+from aiohttp import web
+
+from server.keys import HUB
+from server.records import Therapist, TokenRecord
+from server.room import Room
+
+SESSION_COOKIE = "haptinet_session"
+SESSION_TTL_S = 12 * 3600.0
+MAX_BODY_BYTES = 64 * 1024
+
+
+def fail(status: type[web.HTTPException], message: str) -> NoReturn:
+    raise status(text=orjson.dumps({"error": message}).decode(), content_type="application/json")
+
+
+def json_response(data: Any, status: int = 200) -> web.Response:
+    return web.Response(
+        body=orjson.dumps(data, option=orjson.OPT_SERIALIZE_NUMPY),
+        status=status,
+        content_type="application/json",
+    )
+
+
+async def read_body(request: web.Request) -> dict[str, Any]:
+    if request.content_type != "application/json":
+        fail(web.HTTPUnsupportedMediaType, "send the request body as application/json")
+    raw = await request.read()
+    if len(raw) > MAX_BODY_BYTES:
+        fail(web.HTTPRequestEntityTooLarge, f"body over {MAX_BODY_BYTES} bytes")
+    try:
+        data = orjson.loads(raw or b"{}")
+    except orjson.JSONDecodeError as exc:
+        fail(web.HTTPBadRequest, f"not valid JSON: {exc}")
+    if not isinstance(data, dict):
+        fail(web.HTTPBadRequest, "the body must be a JSON object")
+    return data
+
+
+async def therapist(request: web.Request) -> Therapist:
+    """The logged-in therapist, or 401."""
+    token = request.cookies.get(SESSION_COOKIE)
+    if not token:
+        fail(web.HTTPUnauthorized, "log in first")
+    who = await request.app[HUB].session(token)
+    if who is None:
+        fail(web.HTTPUnauthorized, "your session has expired: log in again")
+    return who
+
+
+def room_token(request: web.Request) -> TokenRecord | None:
+    header = request.headers.get("Authorization", "")
+    token = header[7:] if header.startswith("Bearer ") else request.query.get("token", "")
+    return request.app[HUB].lookup_token(token) if token else None
+
+
+async def live_room(request: web.Request) -> Room:
+    room = request.app[HUB].live_room(request.match_info["room_id"])
+    if room is None:
+        fail(web.HTTPNotFound, "no such live room (it may have been closed)")
+    return room

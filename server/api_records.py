@@ -1,0 +1,241 @@
+"""The JSON HTTP API on the records: trials, their CSV, patients and their history, a room's
+results per phase, and the patients' questionnaires (``server.api`` registers the routes).
+"""
+
+from __future__ import annotations
+
+import statistics
+from typing import Any
+
+from aiohttp import web
+
+from server.api_base import fail, json_response, read_body, room_token, therapist
+from server.keys import HUB
+from server.records import RecordsError
+
+
+async def room_trials(request: web.Request) -> web.Response:
+    await therapist(request)
+    trials = await request.app[HUB].list_trials(request.match_info["room_id"], None)
+    return json_response({"trials": [_trial_json(t) for t in trials]})
+
+
+def _trial_json(t: Any) -> dict[str, Any]:
+    d = dict(t.__dict__)
+    d["patients"] = list(t.patients)
+    return d
+
+
+async def _trial_id(request: web.Request) -> int:
+    try:
+        return int(request.match_info["trial_id"])
+    except ValueError:
+        fail(web.HTTPBadRequest, "a trial id is an integer")
+
+
+async def trial(request: web.Request) -> web.Response:
+    await therapist(request)
+    hub = request.app[HUB]
+    tid = await _trial_id(request)
+    rec = await hub.trial(tid)
+    if rec is None:
+        fail(web.HTTPNotFound, f"no trial {tid}")
+    m = await hub.trial_metrics(tid)
+    return json_response({"trial": _trial_json(rec), "metrics": m})
+
+
+async def trial_csv(request: web.Request) -> web.Response:
+    await therapist(request)
+    hub = request.app[HUB]
+    tid = await _trial_id(request)
+    if await hub.trial(tid) is None:
+        fail(web.HTTPNotFound, f"no trial {tid}")
+    text = await hub.trial_csv(tid)
+    return _csv(text, f"haptinet-trial-{tid}.csv")
+
+
+def _csv(text: str, filename: str) -> web.Response:
+    return web.Response(
+        text=text,
+        content_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
+    )
+
+
+# -- patients ------------------------------------------------------------------------------------
+
+
+async def list_patients(request: web.Request) -> web.Response:
+    await therapist(request)
+    patients = await request.app[HUB].list_patients()
+    return json_response(
+        {
+            "patients": [
+                {"code": p.code, "notes": p.notes, "created_s": p.created_s} for p in patients
+            ]
+        }
+    )
+
+
+async def add_patient(request: web.Request) -> web.Response:
+    who = await therapist(request)
+    data = await read_body(request)
+    code, notes = data.get("code"), data.get("notes", "")
+    if not isinstance(code, str) or not isinstance(notes, str):
+        fail(web.HTTPBadRequest, "code (and optional notes) must be strings")
+    try:
+        p = await request.app[HUB].add_patient(code, who.id, notes)
+    except RecordsError as exc:
+        fail(web.HTTPBadRequest, str(exc))
+    return json_response({"code": p.code, "notes": p.notes}, status=201)
+
+
+async def patient_trials(request: web.Request) -> web.Response:
+    """The patient's history: each trial with its room metrics, the patient's own slot's
+    metrics and their questionnaire answers for that trial."""
+    await therapist(request)
+    hub = request.app[HUB]
+    code = request.match_info["code"]
+    if await hub.patient(code) is None:
+        fail(web.HTTPNotFound, f"no patient {code!r}")
+    trials = await hub.list_trials(None, code)
+    answers = await hub.questionnaires(None, code)
+    out = []
+    for t in trials:
+        m = await hub.trial_metrics(t.id)
+        slot = t.patients.index(code)
+        out.append(
+            {
+                **_trial_json(t),
+                "slot": slot,
+                "metrics": {
+                    "room": m["room"],
+                    "user": next((u for u in m["users"] if u["slot"] == slot), {}),
+                },
+                "questionnaire": next(
+                    (a for a in answers if a["trial_id"] == t.id and a["slot"] == slot), None
+                ),
+            }
+        )
+    return json_response({"trials": out})
+
+
+async def patient_csv(request: web.Request) -> web.Response:
+    await therapist(request)
+    hub = request.app[HUB]
+    code = request.match_info["code"]
+    if await hub.patient(code) is None:
+        fail(web.HTTPNotFound, f"no patient {code!r}")
+    return _csv(await hub.patient_csv(code), f"haptinet-patient-{code}.csv")
+
+
+def _mean(values: list[Any]) -> float | None:
+    nums = [v for v in values if isinstance(v, int | float)]
+    return statistics.fmean(nums) if nums else None
+
+
+def _results(
+    trials: list[Any],
+    metrics: dict[int, dict[str, Any]],
+    answers: list[dict[str, Any]],
+    plan: list[dict[str, Any]],
+) -> dict[str, Any]:
+    """Per phase: its trials with metrics, a summary (complete trials only) and its answers."""
+    names = [ph["phase"] for ph in plan] or sorted({t.phase for t in trials})
+    phases = []
+    for ph in names:
+        own = [t for t in trials if t.phase == ph]
+        done = [t for t in own if t.status == "complete"]
+        users_n = max((t.users for t in done), default=0)
+        per_user = []
+        for slot in range(users_n):
+            rows = [u for t in done for u in metrics[t.id]["users"] if u["slot"] == slot]
+            per_user.append(
+                {
+                    "slot": slot,
+                    "score": _mean([u.get("score") for u in rows]),
+                    "applied_force_n": _mean([u.get("applied_force_n") for u in rows]),
+                    "tracking_mae_cm": _mean([u.get("tracking_mae_cm") for u in rows]),
+                }
+            )
+        room_rows = [metrics[t.id]["room"] for t in done]
+        phases.append(
+            {
+                "phase": ph,
+                "condition": next(
+                    (p["condition"] for p in plan if p["phase"] == ph),
+                    own[0].condition if own else None,
+                ),
+                "trials": [{**_trial_json(t), "metrics": metrics[t.id]} for t in own],
+                "summary": {
+                    "complete_trials": len(done),
+                    "score": _mean([r.get("score") for r in room_rows]),
+                    "tracking_mae_cm": _mean([r.get("tracking_mae_cm") for r in room_rows]),
+                    "resultant_force_n": _mean([r.get("resultant_force_n") for r in room_rows]),
+                    "users": per_user,
+                },
+                "questionnaires": [a for a in answers if a["phase"] == ph],
+            }
+        )
+    by_name = {p["phase"]: p["summary"]["score"] for p in phases}
+
+    def delta(a: str, b: str) -> float | None:
+        x, y = by_name.get(a), by_name.get(b)
+        return y - x if x is not None and y is not None else None
+
+    return {
+        "phases": phases,
+        "improvement": {
+            "baseline_to_training_score": delta("baseline", "training"),
+            "baseline_to_post_score": delta("baseline", "post-test"),
+        },
+    }
+
+
+async def room_results(request: web.Request) -> web.Response:
+    await therapist(request)
+    hub = request.app[HUB]
+    room_id = request.match_info["room_id"]
+    rec = await hub.room_record(room_id)
+    if rec is None:
+        fail(web.HTTPNotFound, f"no room {room_id!r}")
+    trials = await hub.list_trials(room_id, None)
+    metrics = {t.id: await hub.trial_metrics(t.id) for t in trials}
+    answers = await hub.questionnaires(room_id, None)
+    plan = rec.config.get("plan") or [
+        {
+            "phase": "training",
+            "condition": rec.config.get("condition"),
+            "trials": rec.config.get("trials"),
+        }
+    ]
+    return json_response(_results(trials, metrics, answers, plan))
+
+
+async def edit_patient(request: web.Request) -> web.Response:
+    await therapist(request)
+    data = await read_body(request)
+    notes = data.get("notes")
+    if not isinstance(notes, str) or set(data) - {"notes"}:
+        fail(web.HTTPBadRequest, 'send {"notes": "…"}')
+    try:
+        p = await request.app[HUB].update_patient(request.match_info["code"], notes)
+    except RecordsError as exc:
+        fail(web.HTTPNotFound, str(exc))
+    return json_response({"code": p.code, "notes": p.notes})
+
+
+async def questionnaire(request: web.Request) -> web.Response:
+    """A patient's answers after a phase, sent by the patient page with its own token."""
+    rec = room_token(request)
+    if rec is None or rec.role != "patient":
+        fail(web.HTTPUnauthorized, "only a patient link can answer the questionnaire")
+    data = await read_body(request)
+    phase = data.pop("phase", None)
+    if not isinstance(phase, str):
+        fail(web.HTTPBadRequest, "phase (the phase just played) is required")
+    try:
+        stored = await request.app[HUB].add_questionnaire(rec.room_id, phase, rec.slot, data)
+    except RecordsError as exc:
+        fail(web.HTTPBadRequest, str(exc))
+    return json_response(stored, status=201)

@@ -1,0 +1,96 @@
+"""The room registry: the live rooms of this server and their join tokens, in memory.
+
+Tokens are persisted too (as hashes, by the records writer), but a hello is answered from here so
+that a join never waits for the disk; the plain tokens of each live room are kept so that the
+dashboard can show its join links again (the records keep only hashes, and a server restart ends
+the rooms anyway).
+"""
+
+from __future__ import annotations
+
+import secrets
+from dataclasses import dataclass
+from typing import Any
+
+from server import auth, room_views
+from server.config import RoomConfig
+from server.records import TokenRecord
+from server.room import Room
+
+
+@dataclass
+class Tokens:
+    terminals: list[str]
+    patients: list[str]
+    viewer: str
+
+
+class RoomRegistry:
+    def __init__(self) -> None:
+        self.rooms: dict[str, Room] = {}
+        #: token hash → its record, for live rooms.
+        self.tokens: dict[str, TokenRecord] = {}
+        #: The plain tokens of each live room.
+        self.room_tokens: dict[str, Tokens] = {}
+
+    def create(
+        self, config: RoomConfig, now_s: float, wall_s: float
+    ) -> tuple[Room, Tokens, dict[str, TokenRecord]]:
+        """A new live room opened at server time ``now_s``, its tokens (valid for the config's
+        token lifetime from Unix time ``wall_s``) and their records by token hash."""
+        room_id = secrets.token_hex(5)
+        room = Room(room_id, config, now_s, link_seed=len(self.rooms) + 1)
+        self.rooms[room_id] = room
+        expires = wall_s + config.token_ttl_s
+        tokens = Tokens(
+            terminals=[auth.new_token() for _ in range(config.users)],
+            patients=[auth.new_token() for _ in range(config.users)],
+            viewer=auth.new_token(),
+        )
+        records: dict[str, TokenRecord] = {}
+        for role, slot, tok in (
+            *(("terminal", i, t) for i, t in enumerate(tokens.terminals)),
+            *(("patient", i, t) for i, t in enumerate(tokens.patients)),
+            ("viewer", -1, tokens.viewer),
+        ):
+            rec = TokenRecord(room_id, role, slot, expires)
+            h = auth.token_hash(tok)
+            self.tokens[h] = rec
+            records[h] = rec
+        self.room_tokens[room_id] = tokens
+        return room, tokens, records
+
+    def get(self, room_id: str) -> Room | None:
+        return self.rooms.get(room_id)
+
+    def is_live(self, room: Room) -> bool:
+        """False once the room was closed (or crashed) and forgotten."""
+        return room.id in self.rooms
+
+    def live(self) -> list[Room]:
+        """The live rooms, oldest first (a copy: hooks may close rooms while it is walked)."""
+        return list(self.rooms.values())
+
+    def lookup(self, token: str, wall_s: float) -> TokenRecord | None:
+        """The record of a live room's token, unless it expired before ``wall_s``."""
+        rec = self.tokens.get(auth.token_hash(token))
+        if rec is None or rec.expires_s < wall_s:
+            return None
+        return rec
+
+    def join_tokens(self, room_id: str) -> Tokens | None:
+        return self.room_tokens.get(room_id)
+
+    def token_records(self, room_id: str) -> dict[str, TokenRecord]:
+        return {h: rec for h, rec in self.tokens.items() if rec.room_id == room_id}
+
+    def forget(self, room_id: str) -> None:
+        """The room is closed: it and its tokens are gone from memory."""
+        self.rooms.pop(room_id, None)
+        self.room_tokens.pop(room_id, None)
+        for h in [h for h, rec in self.tokens.items() if rec.room_id == room_id]:
+            del self.tokens[h]
+
+    def summaries(self, now_s: float) -> dict[str, dict[str, Any]]:
+        """What the cluster directory lists for each live room (any node's dashboard shows it)."""
+        return {room.id: room_views.summary(room, now_s) for room in self.rooms.values()}

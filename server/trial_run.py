@@ -1,0 +1,248 @@
+"""A room's trial run: the session plan's phases, one trial's referees, its records and its
+metrics. Sans-IO, like the room that drives it (``server.room``).
+
+:func:`begin_trial` builds a trial of the current phase (its target, its ``start`` per slot, one
+referee per game: a shared one in co-op phases, one per slot in solo phases) with the record of
+its start; :meth:`Trial.observe` takes a terminal's state, :meth:`Trial.advance` steps the
+referees to the server time, :func:`flush_ops` hands what was observed to the records and
+:func:`finish_metrics` aggregates the referees' metrics with what the terminals reported.
+:class:`SessionPlan` counts complete trials through the phases (baseline → training → post-test).
+"""
+
+from __future__ import annotations
+
+import statistics
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+from game import protocol as p
+from game.conditions import Condition
+from game.seeds import room_catch_field_seed, room_trajectory_seed
+from game.trial_plan import trial_trajectory
+from server.config import Phase, RoomConfig
+from server.record_ops import FramesAppended, LogAppended, Metrics, RecordOp, TrialStarted
+from server.records import FrameRow, LogRow
+from server.referee import Referee
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from server.room import Slot
+
+#: Trial records are handed to the DB thread this often: a crash loses at most this much.
+FLUSH_PERIOD_S = 1.0
+
+
+class SessionPlan:
+    """Where a room is in its session plan: the phase, and its complete trials so far."""
+
+    def __init__(self, phases: tuple[Phase, ...]) -> None:
+        self.phases = phases
+        self.index = 0
+        #: Complete trials in the current phase (stopped or paused ones are repeated).
+        self.complete = 0
+
+    @property
+    def current(self) -> Phase | None:
+        """The current phase (None once the plan is complete)."""
+        return self.phases[self.index] if self.index < len(self.phases) else None
+
+    def trial_completed(self, phase: Phase) -> bool:
+        """Count a trial of ``phase`` that ran to its end; True if that was the phase's last
+        (the plan has moved on to the next phase)."""
+        self.complete += 1
+        if phase.trials and self.complete >= phase.trials:
+            self.index += 1
+            self.complete = 0
+            return True
+        return False
+
+
+@dataclass
+class Trial:
+    number: int
+    phase: Phase
+    start: list[p.Start]  # one per slot
+    t0_s: float
+    #: One referee per game: a shared one in co-op phases, one per slot in solo phases.
+    referees: list[Referee]
+    #: The slots of each game (parallel to ``referees``).
+    games: list[list[int]]
+    hands: list[float]
+    log: list[LogRow] = field(default_factory=list)
+    last_flush_s: float = 0.0
+    stop_sent_s: float | None = None
+
+    @property
+    def solo(self) -> bool:
+        return len(self.games) > 1 or self.phase.condition is Condition.SOLO
+
+    def game_of(self, slot: int) -> tuple[Referee, int]:
+        """The referee that judges ``slot`` and the slot's index inside that game."""
+        if len(self.referees) == 1:
+            return self.referees[0], slot
+        return self.referees[slot], 0
+
+    @property
+    def done(self) -> bool:
+        return all(r.done for r in self.referees)
+
+    def observe(self, slot: int, msg: p.State, now_s: float) -> None:
+        """A terminal's state, received at ``now_s``: to its game's referee and the trial log."""
+        game_t = msg.t - self.t0_s
+        referee, index = self.game_of(slot)
+        referee.observe(index, msg.bx, msg.bv, msg.f)
+        self.hands[slot] = msg.x
+        self.log.append(
+            LogRow(
+                slot, msg.seq, msg.t, game_t, now_s, msg.x, msg.v, msg.bx, msg.bv, msg.f, msg.flags
+            )
+        )
+
+    def advance(self, now_s: float) -> list[bytes]:
+        """Step every referee to the game time of ``now_s``: the ``event`` frames (catches and
+        misses) for everyone in the room, in order."""
+        out: list[bytes] = []
+        game_t = now_s - self.t0_s
+        for referee, slots in zip(self.referees, self.games, strict=True):
+            for ev in referee.advance(game_t):
+                out.append(
+                    p.encode(
+                        p.Event(
+                            ev.kind,
+                            self.number,
+                            ev.score,
+                            ev.caught,
+                            ev.dropped,
+                            slots[0] if len(slots) == 1 else -1,
+                        )
+                    )
+                )
+        return out
+
+
+def event_frame(kind: str, trial: Trial | None, slot: int) -> bytes:
+    """An ``event`` about ``slot`` (a partner dropped or came back) with the shared game's score
+    so far (zero between trials, and in solo phases of several games: no one shared score)."""
+    f = trial.referees[0].field if trial and len(trial.referees) == 1 else None
+    msg = p.Event(
+        kind,
+        trial.number if trial else 0,
+        f.score if f else 0.0,
+        f.caught if f else 0,
+        f.dropped if f else 0,
+        slot,
+    )
+    return p.encode(msg)
+
+
+def phase_end_frame(trial: Trial, room_m: Metrics) -> bytes:
+    """The ``phase_end`` event after a phase's last trial, with that trial's room metrics."""
+    score = room_m.get("score") or 0.0
+    caught, dropped = int(room_m.get("caught") or 0), int(room_m.get("dropped") or 0)
+    return p.encode(p.Event("phase_end", trial.number, score, caught, dropped))
+
+
+def begin_trial(
+    room_id: str, number: int, phase: Phase, cfg: RoomConfig, now_s: float
+) -> tuple[Trial, TrialStarted]:
+    """Trial ``number`` of ``phase``, its countdown starting at ``now_s``, and its start record."""
+    traj_seed = room_trajectory_seed(cfg.seed, number)
+    target = trial_trajectory(cfg.trajectory, traj_seed, cfg.seconds)
+    t0 = now_s + cfg.countdown_s
+    x0 = target.position(0.0)
+    n = cfg.users
+    solo = phase.condition is Condition.SOLO
+    # In a solo phase each terminal plays alone: a one-user world (slot 0 of 1), no partners,
+    # its own referee; otherwise one shared game of all n.
+    starts = [
+        p.Start(
+            number,
+            t0,
+            cfg.seconds,
+            phase.condition.value,
+            1 if solo else n,
+            0 if solo else i,
+            cfg.resistance_n,
+            cfg.predictor,
+            cfg.trajectory,
+            traj_seed,
+            x0,
+        )
+        for i in range(n)
+    ]
+    games = [[i] for i in range(n)] if solo else [list(range(n))]
+    field_seed = room_catch_field_seed(traj_seed)
+    referees = [Referee(len(g), target, cfg.seconds, cfg.resistance_n, field_seed) for g in games]
+    trial = Trial(number, phase, starts, t0, referees, games, [x0] * n, last_flush_s=now_s)
+    started = TrialStarted(
+        room_id=room_id,
+        number=number,
+        condition=phase.condition.value,
+        resistance_n=cfg.resistance_n,
+        predictor=cfg.predictor,
+        latency_profile=cfg.latency_label(),
+        users=n,
+        seconds=cfg.seconds,
+        trajectory=cfg.trajectory,
+        trajectory_seed=traj_seed,
+        started_s=now_s,
+        patients=tuple(cfg.patient(i) for i in range(n)),
+        phase=phase.name,
+    )
+    return trial, started
+
+
+def flush_ops(room_id: str, trial: Trial, now_s: float) -> list[RecordOp]:
+    """The log rows and referee frames gathered since the last flush, as record operations."""
+    ops: list[RecordOp] = []
+    trial.last_flush_s = now_s
+    if trial.log:
+        ops.append(LogAppended(room_id, trial.number, tuple(trial.log)))
+        trial.log = []
+    # Solo phases have one referee per slot; their frames are recorded one game after the
+    # other (a frame row has no slot: the per-slot log rows carry each terminal's motion).
+    frames = [f for r in trial.referees for f in r.take_frames()]
+    if frames:
+        rows = tuple(
+            FrameRow(f.game_t_s, f.target_x_m, f.box_x_m, f.caught, f.dropped) for f in frames
+        )
+        ops.append(FramesAppended(room_id, trial.number, rows))
+    return ops
+
+
+def finish_metrics(trial: Trial, slots: Sequence[Slot]) -> tuple[Metrics, list[Metrics]]:
+    """The ended trial's room and per-user metrics: the referees' (:func:`aggregate_metrics`)
+    with each terminal's own reports (worst loop p99, mean link delay, packets)."""
+    room_m, user_m = aggregate_metrics(trial)
+    for s in slots:
+        lat = [r["loop_p99_ms"] for r in s.reports]
+        delay = [r["link_delay_ms"] for r in s.reports if r["link_delay_ms"] is not None]
+        user_m[s.index]["loop_p99_ms"] = max(lat) if lat else None
+        user_m[s.index]["link_delay_ms"] = statistics.fmean(delay) if delay else None
+        user_m[s.index]["packets"] = s.packets
+    return room_m, user_m
+
+
+def aggregate_metrics(trial: Trial) -> tuple[Metrics, list[Metrics]]:
+    """Room and per-user metrics. A shared game's score is every user's score; in a solo
+    phase each user has their own game, and the room's metrics are means over the games."""
+    results = [r.metrics() for r in trial.referees]
+    n = sum(len(g) for g in trial.games)
+    users: list[Metrics] = [{} for _ in range(n)]
+    for (room_m, user_m), slots in zip(results, trial.games, strict=True):
+        for k, slot in enumerate(slots):
+            users[slot] = {**user_m[k], "score": room_m["score"]}
+            if len(slots) == 1:
+                users[slot]["tracking_mae_cm"] = room_m.get("tracking_mae_cm")
+    if len(results) == 1:
+        return results[0][0], users
+    room: Metrics = {}
+    for key in results[0][0]:
+        vals = [r[0].get(key) for r in results]
+        nums = [v for v in vals if isinstance(v, int | float)]
+        if key in ("caught", "dropped"):
+            room[key] = sum(nums)
+        else:
+            room[key] = statistics.fmean(nums) if nums and len(nums) == len(vals) else None
+    return room, users
