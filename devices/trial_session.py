@@ -73,7 +73,9 @@ class TrialSession(Generic[R]):
         self._build = build
         self._rig: R | None = None
         self._link_items: list[tuple[int, Link[TerminalState]]] = []
-        self._outgoing: list[list[Link[TerminalState]]] = []
+        #: Per terminal, in order: (its index, the terminal, its outgoing links, its plant) —
+        #: looked up once per trial, not on every tick.
+        self._slots: list[tuple[int, Terminal, tuple[Link[TerminalState], ...], Plant]] = []
         #: The state each terminal published on the last tick (None on ticks it did not).
         self.published: list[TerminalState | None] = []
 
@@ -100,8 +102,14 @@ class TrialSession(Generic[R]):
             raise ValueError(f"{n} terminals need {n} plants, got {len(rig.plants)}")
         self._rig = rig
         self._link_items = [(dst, link) for (_src, dst), link in rig.links.items()]
-        self._outgoing = [
-            [link for (src, _dst), link in rig.links.items() if src == i] for i in range(n)
+        self._slots = [
+            (
+                i,
+                rig.terminals[i],
+                tuple(link for (src, _dst), link in rig.links.items() if src == i),
+                rig.plants[i],
+            )
+            for i in range(n)
         ]
         self.published = [None] * n
         return rig
@@ -112,19 +120,19 @@ class TrialSession(Generic[R]):
 
     def step(self, t_s: float) -> list[TerminalState | None]:
         """One tick at game time ``t_s``; returns each terminal's published state (or None)."""
-        rig = self.rig
-        terminals = rig.terminals
-        for dst, link in self._link_items:
-            for arrived in link.deliver(t_s):
-                terminals[dst].receive(arrived, t_s)
+        if self._rig is None:
+            raise RuntimeError("the session has not been reset yet")
+        if self._link_items:
+            terminals = self.rig.terminals
+            for dst, link in self._link_items:
+                for arrived in link.deliver(t_s):
+                    terminals[dst].receive(arrived, t_s)
         published = self.published
-        plants = rig.plants
-        outgoing = self._outgoing
-        for i, term in enumerate(terminals):
+        for i, term, outgoing, plant in self._slots:
             state = term.step(t_s)
             if state is not None:
-                for link in outgoing[i]:
+                for link in outgoing:
                     link.send(t_s, state)
-            plants[i].advance(t_s, term.world.x_m)
+            plant.advance(t_s, term.world.x_m)
             published[i] = state
         return published
