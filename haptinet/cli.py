@@ -258,14 +258,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_device = sub.add_parser(
         "device",
-        help="robot boards over USB serial: the board emulator (see docs/device-protocol.md)",
-        description="Tools for the robot terminal's board (docs/device-protocol.md). "
-        "'emulate' opens a pseudo-terminal and behaves like a real board on it: its path is "
-        "the first line printed; 'haptinet device emulate --help' lists the fault knobs.",
+        help="robot boards over USB serial: probe, calibrate, check, jog, emulate",
+        description="Commissioning of a robot terminal's board (docs/device-protocol.md), in "
+        "the order a technician runs them: probe (what is it, moves nothing), calibrate "
+        "(travel, force sensor, friction; saved per serial number), check (the conformance "
+        "report), jog (move the handle gently). 'emulate' opens a pseudo-terminal and behaves "
+        "like a real board on it (its path is the first line printed; 'haptinet device "
+        "emulate --help' lists the fault knobs).",
     )
     device_sub = p_device.add_subparsers(dest="device_command", metavar="DEVICE_COMMAND")
     # Listed for --help; main() hands 'device emulate ...' to the emulator before parsing.
     device_sub.add_parser("emulate", help="a board emulator on a pseudo-terminal")
+    from devices.serial.cli import configure_parser as configure_device
+
+    configure_device(device_sub)
 
     p_demo = sub.add_parser(
         "demo",

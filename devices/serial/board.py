@@ -132,6 +132,9 @@ class EmulatedBoard:
             self.human = SimulatedHuman(cfg.person, int(_seed(cfg.seed, 2).integers(2**31)), target)
         #: What the person sees as the box; the shell may set it (default: the handle).
         self.seen_box_m: float | None = None
+        #: A known load on the handle (N, + toward +x): the weight or spring scale a technician
+        #: applies when calibrating the force sensor's gain; the shell or a test sets it.
+        self.known_load_n = 0.0
         self._rng_bytes = _seed(cfg.seed, 3)
         self._rng_frames = _seed(cfg.seed, 4)
         self._rate = 1.0 + knobs.clock_drift_ppm * 1e-6
@@ -261,6 +264,8 @@ class EmulatedBoard:
         for a, d, f in knobs.pushes:
             if a <= t < a + d:
                 arm += f
+        if self.known_load_n:
+            arm += self.known_load_n
         robot.physics_step(arm)
 
     def _sample(self, t_s: float) -> Sample:
