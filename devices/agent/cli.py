@@ -24,9 +24,22 @@ device:
                         keys: {", ".join(SIM_KEYS)} — seed: population group seed (1);
                         member: the person in the group (default: the assigned slot);
                         group: group size (3); population: healthy | patient (healthy)
+  serial:PATH[,baud=N][,uncalibrated][,clear_faults][,home]
+                        a robot board on a serial port (docs/device-protocol.md), e.g.
+                        serial:/dev/ttyACM0 or the path `haptinet device emulate` prints;
+                        baud: for a USB-serial bridge (921600; CDC-ACM ignores it).
+                        The board must speak protocol version 1, have a calibration file
+                        (run `haptinet device calibrate PATH` first) and be homed since power-up,
+                        or its motor is never enabled. uncalibrated: read a board without a
+                        calibration, its motor kept off (nothing moves). clear_faults: the board's
+                        latched faults (over-force, end stop, ...) are cleared once at start: a
+                        person's decision, after checking the robot. home: after a power-up, rest
+                        the carriage on its -x end stop and start with home; the encoder is homed
+                        there, then move the handle off the stop and the motor comes on.
 
 examples:
   haptinet agent --token T1 --device sim:seed=4 --log-dir logs/
+  haptinet agent --token T1 --device serial:/dev/ttyACM0 --spin-us 500
   HAPTINET_TOKEN=T1 haptinet agent --server ws://clinic-server:8080 --exit-after-trials 3
 
 real-time:
@@ -68,7 +81,8 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
         type=_device,
         default=DeviceSpec(),
         metavar="SPEC",
-        help="the terminal's hardware: sim[:key=value,...] (default: sim)",
+        help="the terminal's hardware: sim[:key=value,...] or serial:PATH[,baud=N] "
+        "(e.g. serial:/dev/ttyACM0; see 'device' below) (default: sim)",
     )
     p.add_argument(
         "--spin-us",

@@ -18,7 +18,7 @@ from devices.agent.device_spec import DeviceSpec
 from devices.agent.trial_setup import TrialSetup
 from devices.interface import HapticDevice
 
-__all__ = ["DeviceDriver", "TrialSetup", "make_driver"]
+__all__ = ["DeviceDriver", "TrialSetup", "device_flags", "make_driver"]
 
 
 class DeviceDriver(Protocol):
@@ -38,9 +38,26 @@ class DeviceDriver(Protocol):
         """Motors off for good (exit, parent gone)."""
 
 
+class ReportsFlags(Protocol):
+    def device_flags(self) -> int:
+        """:class:`~devices.safety.Flag` bits from the hardware's side (a board's fault, its lost
+        port or stale states), for the loop's report beside the terminal's safety flags."""
+
+
+def device_flags(driver: DeviceDriver) -> int:
+    """The driver's own safety flags (0 for a driver that has none, like the simulated one)."""
+    fn = getattr(driver, "device_flags", None)
+    return int(fn()) if callable(fn) else 0
+
+
 def make_driver(spec: DeviceSpec) -> DeviceDriver:
     if spec.kind == "sim":
         from devices.agent.sim_driver import SimDriver
 
         return SimDriver(spec)
-    raise ValueError(f"unknown device kind {spec.kind!r}: only 'sim' exists in this release")
+    if spec.kind == "serial":
+        # Imported only for a real robot: the simulated agents never load pyserial.
+        from devices.serial.driver import SerialDriver
+
+        return SerialDriver(spec)
+    raise ValueError(f"unknown device kind {spec.kind!r}: 'sim' or 'serial'")

@@ -52,7 +52,7 @@ def test_a_bad_device_spec_is_an_argument_error(capsys: pytest.CaptureFixture[st
     with pytest.raises(SystemExit) as info:
         parser().parse_args(["--token", "t", "--device", "robot:port=1"])
     assert info.value.code == 2
-    assert "only 'sim'" in capsys.readouterr().err
+    assert "unknown device kind 'robot'; expected sim" in capsys.readouterr().err
 
 
 def test_the_token_is_required(
