@@ -5,6 +5,10 @@ Run as a script in a fresh process, with the source tree to measure first on ``s
 nothing from ``bench`` and only what every revision of the loop has had: ``HapticLoop``,
 ``SimDriver``, the pipe tuples and ``Start``. It prints one JSON object on stdout.
 
+Why one file of ~430 lines: run inside an old revision's tree, it can import no helper module of
+its own (that tree's ``bench/`` is the one on ``sys.path``), so the driving loop, the timers and
+the instrumentation all live here.
+
 The workload is deterministic: the real :class:`~devices.agent.haptic_loop.HapticLoop` with a
 :class:`~devices.agent.sim_driver.SimDriver` and a trial recorder, driven tick by tick on a
 virtual clock (as ``tests/devices/agent/test_haptic_loop.py`` does) — a heartbeat and one packet
@@ -112,7 +116,6 @@ def _rig(users: int, predictor: str, ticks: int, pipe_out: Callable[[Any], None]
     from devices.agent.haptic_loop import HapticLoop
     from devices.agent.sim_driver import SimDriver
     from game.protocol import Start
-    from game.trajectory import make_trajectory
 
     spec = parse_device_spec(f"sim:seed=3,member=0,group={users}")
     core = HapticLoop(
@@ -131,7 +134,15 @@ def _rig(users: int, predictor: str, ticks: int, pipe_out: Callable[[Any], None]
         predictor=predictor, trajectory="multisine", trajectory_seed=3, x0=0.0,
     )  # fmt: skip
     core.handle((m.START, *(getattr(s, f.name) for f in fields(s))), t)
-    target = make_trajectory("multisine", 3, s.seconds + 5.0)
+    # The partners follow the trial's target.
+    try:
+        from game import trial_plan
+
+        target = trial_plan.trial_trajectory("multisine", 3, s.seconds)
+    except ImportError:  # a revision before game.trial_plan: the target as its loop built it
+        from game.trajectory import make_trajectory
+
+        target = make_trajectory("multisine", 3, s.seconds + 5.0)
     msgs = _partner_messages(users, s.t0 - t, n, m, target)
     # Server clock = local (offset 0): partner tuples carry local times shifted by t.
     shifted = [

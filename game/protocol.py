@@ -19,6 +19,10 @@ Theory of operation (the full description for implementers is ``docs/protocol.md
 Every decoding failure raises :class:`ProtocolError` with a machine-readable ``code`` and a
 sentence for a person; the server sends both back in an :class:`Error` before it closes.
 
+Why one module of ~520 lines: it is the one definition of wire format v1; each message's fields,
+the schema checks derived from them and the hand-written fast paths for ``state``/``partner``
+must agree byte for byte, and are read and changed together.
+
 >>> msg = decode(encode(Ping(id=7, t0=12.5)))
 >>> msg
 Ping(id=7, t0=12.5)

@@ -9,7 +9,8 @@ Three parts, the decisions pure so that tests feed them constructed figures:
 * :class:`LoopWatch` reads the lobby (``Room.status``, the body of ``GET /api/rooms/{id}``) while
   trials run and says, once per trial and terminal, when a report window shows the loop behind.
 
-All the thresholds are the constants below.
+All the thresholds are the constants below. Why one module of ~425 lines: the three parts
+judge the same loop by these shared thresholds and sentences, which are tuned together here.
 """
 
 from __future__ import annotations

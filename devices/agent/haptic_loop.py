@@ -24,77 +24,44 @@ Safety (``docs/protocol.md``, normative):
 
 Which of these holds is one value, :class:`~devices.agent.loop_state.LoopState`, changed only
 through its transition table (``_fire``); the report's "motors enabled" is read from it.
+
+Its parts, by job: a start becomes a trial in :mod:`devices.agent.loop_trial`, the clock offset
+is jumped or slewed in :mod:`devices.agent.loop_clock`, the once-a-second report is built in
+:mod:`devices.agent.loop_report`, the warm-up's throwaway trial is
+:mod:`devices.agent.loop_warm_up`. The tick stays here, in one function: it is the 1 kHz path,
+and a call per part would cost on every tick.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Final
 
 from devices.agent import messages as m
-from devices.agent.driver import DeviceDriver, TrialSetup
+from devices.agent.driver import DeviceDriver, device_flags
 from devices.agent.lateness import LatenessStats
+from devices.agent.loop_clock import LoopClock
+from devices.agent.loop_report import loop_report
 from devices.agent.loop_state import INITIAL, LoopEvent, LoopState, next_state
-from devices.agent.trial_log import LogWriter, TrialRecorder
-from devices.safety import Flag, WallClockSlew
+from devices.agent.loop_trial import (
+    JOIN_AFTER_S,
+    LoopTrial,
+    build_trial,
+    partner_state,
+    same_trial,
+    start_from_wire,
+)
+from devices.agent.loop_warm_up import warm_up
+from devices.agent.trial_log import LogWriter
 from devices.terminal import Terminal
-from devices.trial_session import Rig, TrialSession
-from game.conditions import Condition
-from game.params import T_LOC_S, WorldParams
+from game.params import T_LOC_S
 from game.protocol import Start
-from game.state import TerminalState
-from game.trajectory import make_trajectory
-from game.trial_plan import TrialPlan
 from predictors.model_file import ModelBundle
-from predictors.registry import check_predictor, load_bundle
+from predictors.registry import load_bundle
 
 Emit = Callable[[m.FromLoop], None]
 Status = Callable[[str], None]
-
-#: A start received this long after game time 0 is a late join (the handle is placed where the
-#: target is now), not a countdown that the message merely overtook.
-JOIN_AFTER_S: Final = 0.05
-#: Partner packets waiting for their tick (normally none: they are handed over at the next
-#: tick); bounds the queue if a burst arrives during a long stall.
-PENDING_MAX: Final = 512
-
-
-@dataclass
-class _Trial:
-    start: Start
-    terminal: Terminal
-    #: The one-terminal trial session: deliver → terminal step → the driver's world moves.
-    session: TrialSession[Rig]
-    recorder: TrialRecorder | None
-    #: The terminal's device, its commands slew-limited in wall-clock time (catch-up ticks).
-    guard: WallClockSlew
-    #: Whether the terminal's safety layer currently has the link (mirrors ``HapticLoop``).
-    link_ok: bool = True
-    #: True while game time is in [0, seconds): the terminal is rendering.
-    stepping: bool = False
-    pending: deque[tuple[float, TerminalState]] = field(
-        default_factory=lambda: deque(maxlen=PENDING_MAX)
-    )
-
-
-def _same_trial(a: Start, b: Start) -> bool:
-    """A re-sent start of one trial: the protocol promises the same number and the same t0."""
-    return a.trial == b.trial and abs(a.t0 - b.t0) < 1e-6
-
-
-def _partner_state(msg: m.PartnerWire, t0_s: float) -> TerminalState:
-    """A ``partner`` message as the terminal takes it: its send time moved onto game time.
-
-    Its fields are used as they come: the server's frame was validated and its numbers typed
-    (an integer where a float is meant made a float) by ``game.protocol.decode`` in the network
-    process, and the message's shape holds them (no per-field conversion in the 1 kHz loop).
-    """
-    _tag, slot, seq, t, x, v, bx, bv, f, flags = msg  # by position: off the pipe, a plain tuple
-    return TerminalState(slot, seq, t - t0_s, x, v, bx, bv, f, flags)
 
 
 class HapticLoop:
@@ -124,17 +91,13 @@ class HapticLoop:
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.resume_timeout_s = resume_timeout_s
         self.report_period_s = report_period_s
-        self.offset_slew_per_tick_s = offset_slew_per_tick_s
-        self.offset_jump_s = offset_jump_s
         self.device_text = device_text
         self.model_path = model_path
         self.writer = LogWriter(log_dir) if log_dir is not None else None
         self.stats = LatenessStats()
         self.room = "room"
         #: Server − local clock, as applied (slewed toward the latest estimate during a trial).
-        self.offset_s = 0.0
-        self._offset_target_s = 0.0
-        self._offset_known = False
+        self._clock = LoopClock(offset_slew_per_tick_s, offset_jump_s)
         #: Trial, STOP latch and link in one value (:mod:`devices.agent.loop_state`).
         self._state: LoopState = INITIAL
         #: When a reconnect during a trial stops waiting for the re-sent start; ∞ unless resuming
@@ -142,7 +105,7 @@ class HapticLoop:
         self._resume_deadline_s = math.inf
         self._last_msg_s: float | None = None
         self._next_report_s: float | None = None
-        self._trial: _Trial | None = None
+        self._trial: LoopTrial | None = None
         #: The start of the trial a STOP hit: a terminal rebuilt for it stays stopped.
         self._stopped_start: Start | None = None
         self._model: ModelBundle | None = None
@@ -165,8 +128,13 @@ class HapticLoop:
     def trial(self) -> Start | None:
         return self._trial.start if self._trial is not None else None
 
+    @property
+    def offset_s(self) -> float:
+        """Server − local clock, as applied now."""
+        return self._clock.applied_s
+
     def server_time(self, t_local_s: float) -> float:
-        return t_local_s + self.offset_s
+        return t_local_s + self._clock.applied_s
 
     # -- messages from the network process ------------------------------------------------------
     def handle(self, msg: m.ToLoopWire, now_s: float) -> None:
@@ -185,17 +153,11 @@ class HapticLoop:
             case m.PARTNER:
                 tr = self._trial
                 if tr is not None:
-                    tr.pending.append((now_s, _partner_state(msg, tr.start.t0)))
+                    tr.pending.append((now_s, partner_state(msg, tr.start.t0)))
             case m.STOP:
                 self._on_stop(str(msg[1]), now_s)
             case m.START:
-                _tag, trial, t0, seconds, condition, users, slot, r_n, pred, traj, seed, x0 = msg
-                start = Start(
-                    trial=trial, t0=t0, seconds=seconds, condition=condition, users=users,
-                    slot=slot, resistance_n=r_n, predictor=pred, trajectory=traj,
-                    trajectory_seed=seed, x0=x0,
-                )  # fmt: skip
-                self._on_start(start, now_s)
+                self._on_start(start_from_wire(msg), now_s)
             case m.END:
                 tr = self._trial
                 if tr is not None and tr.start.trial == int(msg[1]):
@@ -203,7 +165,8 @@ class HapticLoop:
             case m.LINK:
                 self._on_link(bool(msg[1]), now_s)
             case m.OFFSET:
-                self._on_offset(float(msg[1]))
+                tr = self._trial
+                self._clock.estimate(float(msg[1]), tr is not None and tr.stepping)
             case m.WELCOME:
                 self.room = str(msg[1])
             case m.QUIT:
@@ -240,25 +203,9 @@ class HapticLoop:
                 self._resume_deadline_s = now_s + self.resume_timeout_s
             self._fire(LoopEvent.LINK_UP)
 
-    def _on_offset(self, offset_s: float) -> None:
-        # A running trial's game time must not jump with every better ping: small corrections
-        # are slewed in (≤ 10 µs per 1-ms tick); the first estimate, any correction before game
-        # time 0 and large ones (a new server) are jumps.
-        tr = self._trial
-        jump = (
-            not self._offset_known
-            or tr is None
-            or not tr.stepping
-            or abs(offset_s - self.offset_s) > self.offset_jump_s
-        )
-        if jump:
-            self.offset_s = offset_s
-        self._offset_target_s = offset_s
-        self._offset_known = True
-
     def _on_start(self, s: Start, now_s: float) -> None:
         tr = self._trial
-        if tr is not None and _same_trial(tr.start, s):
+        if tr is not None and same_trial(tr.start, s):
             # The server re-sent the running trial after a reconnect: carry on with this terminal.
             if self._state.resuming:
                 self._status(f"trial {s.trial}: resumed")
@@ -267,7 +214,7 @@ class HapticLoop:
         if tr is not None:
             self._finish("superseded")
         # A STOP latches for the trial it hit (even one that ended here); any other start drops it.
-        latched = self._stopped_start is not None and _same_trial(s, self._stopped_start)
+        latched = self._stopped_start is not None and same_trial(s, self._stopped_start)
         if not latched:
             self._stopped_start = None
         self._fire(LoopEvent.START_LATCHED if latched else LoopEvent.START_NEW)
@@ -276,7 +223,10 @@ class HapticLoop:
             self._status(f"trial {s.trial}: already over on the local clock; not joining")
             return
         try:
-            self._trial = self._build(s, g_now, now_s)
+            self._trial = build_trial(
+                self.driver, s, g_now, now_s, model=self._ilmp_model, stopped=latched,
+                record=self.writer is not None, room=self.room, device_text=self.device_text,
+            )  # fmt: skip
         except Exception as exc:  # a start the terminal cannot run must not end the loop
             self.driver.hold()
             self._warn(f"trial {s.trial}: cannot run it: {exc}")
@@ -292,62 +242,11 @@ class HapticLoop:
             f"{s.predictor}, R={s.resistance_n:g} N, {s.seconds:g} s)"
         )
 
-    def _build(self, s: Start, g_now: float, now_s: float) -> _Trial:
-        plan = TrialPlan.from_start(s)
-        condition = plan.condition
-        predictor = check_predictor(s.predictor)
-        joining = g_now > JOIN_AFTER_S
-        target = plan.target()
-        x_place = target.position(g_now) if joining else s.x0
-        device = self.driver.prepare(TrialSetup(s.trial, s.slot, x_place, plan, target))
-        device.command_force(0.0)
-        guard = WallClockSlew(device, now_s)
-        # A late joiner's box replica starts under its own handle; the sync terms (eq. 3) pull
-        # it to the partners' replicas, instead of a coupling spring stretched across the rail.
-        x0_box = device.read().position_m if joining else s.x0
-        model = None
-        if predictor == "ilmp":
-            if self._model is None:
-                self._model = load_bundle(self.model_path)
-            model = self._model
-        terminal = Terminal(
-            s.slot,
-            s.users,
-            guard,
-            plan.world_params(),
-            condition,
-            predictor,
-            x0_m=x0_box,
-            target=target,
-            model=model,
-        )
-        if self._stopped_start is not None and _same_trial(s, self._stopped_start):
-            terminal.stop()  # STOP latches for the trial it hit
-        recorder = None
-        if self.writer is not None:
-            recorder = TrialRecorder(
-                len(terminal.remotes),
-                {
-                    "room": self.room,
-                    "trial": s.trial,
-                    "slot": s.slot,
-                    "users": s.users,
-                    "condition": condition.value,
-                    "predictor": predictor,
-                    "trajectory": s.trajectory,
-                    "trajectory_seed": s.trajectory_seed,
-                    "t0_s": s.t0,
-                    "seconds": s.seconds,
-                    "resistance_n": s.resistance_n,
-                    "x0_m": s.x0,
-                    "device": self.device_text,
-                    "end_reason": "",
-                    "partner_slots": list(terminal.remotes),
-                },
-            )
-        # The server's start is this trial's reset: the session steps the rig just built.
-        session = TrialSession.of(Rig([terminal], [self.driver]))
-        return _Trial(s, terminal, session, recorder, guard)
+    def _ilmp_model(self) -> ModelBundle:
+        """The ILMP's model, loaded at the first trial that needs it and kept for the next."""
+        if self._model is None:
+            self._model = load_bundle(self.model_path)
+        return self._model
 
     def _finish(self, reason: str) -> None:
         """The current trial is over: motors to zero, save its log, tell the network process."""
@@ -384,10 +283,9 @@ class HapticLoop:
     def tick(self, t_local_s: float, lateness_s: float) -> None:
         """The tick whose deadline is ``t_local_s``; it actually runs ``lateness_s`` later."""
         self.stats.add(lateness_s)
-        d = self._offset_target_s - self.offset_s
-        if d:
-            step = self.offset_slew_per_tick_s
-            self.offset_s += step if d > step else (-step if d < -step else d)
+        clock = self._clock
+        if clock.target_s != clock.applied_s:
+            clock.slew()  # toward a better estimate, during a trial (devices.agent.loop_clock)
         last = self._last_msg_s
         if last is None:
             self._last_msg_s = t_local_s
@@ -413,7 +311,7 @@ class HapticLoop:
             self.driver.hold()
             return
         s = tr.start
-        g = t_local_s + self.offset_s - s.t0
+        g = t_local_s + clock.applied_s - s.t0
         if g >= s.seconds:
             tr.stepping = False
             self._finish("complete")
@@ -480,60 +378,13 @@ class HapticLoop:
         self.stats.skipped(n_ticks)
 
     def _report(self) -> None:
-        w = self.stats.take_window()
-        tr = self._trial
-        delay_ms = -1.0
-        enabled = False
-        if tr is not None:
-            term = tr.terminal
-            delays = [
-                term.delay_s[i] for i, f in enumerate(term.fades) if math.isfinite(f.last_rx_s)
-            ]
-            if delays:
-                delay_ms = 1e3 * sum(delays) / len(delays)
-            flags = int(term.safety.flags)
-            # Armed with the link up (the state), rendering (game time ≥ 0), the device enabled.
-            enabled = tr.stepping and self._state.motors_may_run and term.device.enabled
-        else:
-            state = self._state
-            flags = int(
-                (Flag.STOPPED if state.stopped else Flag.NONE)
-                | (Flag.NONE if state.link_ok else Flag.LINK_LOST)
-            )
-        self._emit(
-            m.Report(
-                m.REPORT,
-                w.p50_s * 1e3,
-                w.p99_s * 1e3,
-                w.max_s * 1e3,
-                w.late_ticks,
-                delay_ms,
-                flags,
-                enabled,
-            )
-        )
+        flags = device_flags(self.driver)  # once a second: the board's side of safety
+        self._emit(loop_report(self.stats.take_window(), self._trial, self._state, flags))
 
     def warm_up(self) -> None:
-        """Run the trial machinery once on a throwaway simulated terminal before the first tick.
-
-        First calls import lazily, fill caches and allocate (the first trial build took 6 ms
-        against 1 ms after); done here they do not stall the first real trial.
-        """
-        from devices.simulated_robot import SimulatedRobot
-
-        target = make_trajectory("multisine", 1, 2.0)
-        robot = SimulatedRobot(0)
-        term = Terminal(0, 2, robot, WorldParams(), Condition.HAPTIC, "cvmp", target=target)
-        for k in range(30):
-            t = k * self.period_s
-            if k % 10 == 0:
-                term.receive(TerminalState(1, k, t, 0.0, 0.0, 0.0, 0.0, 0.0), t)
-            term.step(t)
-            robot.physics_step(0.0)
-        if self.writer is not None:
-            rec = TrialRecorder(1, {})
-            rec.add(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, False, 0, [0.0])
-            rec.arrays()
+        """Run the trial machinery once on a throwaway simulated terminal before the first tick
+        (:mod:`devices.agent.loop_warm_up`): its first calls do not stall the first real trial."""
+        warm_up(self.period_s, record=self.writer is not None)
 
     # -- the end --------------------------------------------------------------------------------
     def shutdown(self, reason: str = "exit") -> None:

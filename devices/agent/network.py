@@ -16,6 +16,9 @@ Exit codes of :meth:`NetworkAgent.run`: 0 asked to stop (signal, enough trials);
 process died; 2 the server refused the agent (``auth``, ``version``: the token or the program is
 wrong, retrying cannot help; ``replaced``: another agent holds this slot, and two agents taking it
 from each other in turn would toggle a patient's forces).
+
+Why one module of ~540 lines: it is one class, :class:`NetworkAgent`, whose handlers (hello,
+clock sync, relay both ways, silence probes, reconnects) share one connection's state.
 """
 
 from __future__ import annotations

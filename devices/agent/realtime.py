@@ -31,6 +31,9 @@ loop late, and a late partner fades out of the coupling.
 
 Threads the loop process starts later (the trial-log writer) inherit its policy; they run
 between trials, briefly, and block on file I/O.
+
+Why one module of ~480 lines: each request's rule, its refusal sentence and the
+:class:`LinuxOs` call that grants it are read together when a PC's rights are set up.
 """
 
 from __future__ import annotations

@@ -28,6 +28,9 @@ Only token *hashes* (server.auth.token_hash) are stored, as in the records.
 
 Everything is ``async`` on ``redis.asyncio``; a client must be made with
 ``decode_responses=True`` (:meth:`RoomDirectory.from_url` does that).
+
+Why one module of ~410 lines: it is one class over the one key layout above, whose writers
+(registration, heartbeat, rooms, tokens) and readers must change together with that layout.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bench.loop import lateness_figures, parse_summary
+from bench.loop_live import lateness_figures, parse_summary
 from haptinet.cli import main
 
 REPO = Path(__file__).resolve().parents[2]
@@ -42,6 +42,10 @@ def test_lateness_figures_count_late_and_skipped_ticks() -> None:
     assert f["late_ticks"] == 2  # 1.5 ms and 3 ms: more than 1 ms late
     assert f["max_ms"] == 3.0
     assert f["p50_ms"] == 0.1
+    assert f["last_game_ms"] == 9.008
+    # A stall across the start: the first logged tick is at 3 ms, so ticks 0, 1, 2 were skipped.
+    g = lateness_figures(np.array([0.1, 0.1]) * 1e-3, np.array([3.0, 4.0]) * 1e-3)
+    assert (g["ticks"], g["skipped_ticks"]) == (2, 3)
 
 
 def test_the_agents_summary_line_is_parsed() -> None:
@@ -105,12 +109,16 @@ def test_short_run_has_consistent_parts_and_lateness(tmp_path: Path) -> None:
         assert "error" not in a, a
         assert a["exit_code"] == 0
         assert a["p50_ms"] <= a["p99_ms"] <= a["max_ms"]
-        # One logged row per 1-ms tick of the trial, less what the loop skipped: to within a
-        # tick at each end, and the clock offset the loop slews in during the trial (at most
-        # 10 µs of game time per 1-ms tick: a correction after a loaded moment shifts the tick
-        # count that spans the trial by up to 1 %).
+        # One logged row per 1-ms tick from game time 0 to the last logged one, less what the
+        # loop skipped: to within a tick, and the clock offset the loop slews in during the
+        # trial (at most 10 µs of game time per 1-ms tick: a correction after a loaded moment
+        # shifts the count by up to 1 %).
         slew_ticks = 0.01 * seconds * 1000  # HapticLoop's offset_slew_per_tick_s = 10 µs
-        assert abs(a["ticks"] + a["skipped_ticks"] - seconds * 1000) <= 2 + slew_ticks, a
+        span = a["last_game_ms"] + 1
+        assert abs(a["ticks"] + a["skipped_ticks"] - span) <= 1 + slew_ticks, a
+        # The log reaches the trial's end but for what the server's end cut off a loop that
+        # ran late (at most its worst lateness, plus a tick each way).
+        assert a["last_game_ms"] >= seconds * 1000 - a["max_ms"] - 2, a
         run_s = a["run_summary"]
         assert run_s is not None
         # The agent's own summary covers the lobby too: never fewer ticks than the trial's.

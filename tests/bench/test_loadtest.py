@@ -9,16 +9,17 @@ from pathlib import Path
 
 import pytest
 
-from bench.loadtest import ROW_KEYS, _client_frame
+from bench.load_agent import client_frame
+from bench.loadtest import ROW_KEYS
 from game import protocol as p
 from haptinet.cli import main
 
 
 def test_client_frame_is_a_masked_text_frame_with_a_zero_key() -> None:
-    short = _client_frame(b"x" * 10)
+    short = client_frame(b"x" * 10)
     assert short[:2] == bytes((0x81, 0x80 | 10)) and short[2:6] == b"\0\0\0\0"
     assert short[6:] == b"x" * 10
-    long = _client_frame(b"y" * 300)
+    long = client_frame(b"y" * 300)
     assert long[:4] == bytes((0x81, 0x80 | 126, 300 >> 8, 300 & 0xFF))
     assert long[8:] == b"y" * 300
 

@@ -14,7 +14,8 @@ from typing import Any
 
 import pytest
 
-from devices.doctor import (
+from devices.doctor import as_json
+from devices.doctor_findings import (
     EXIT_CODES,
     NOT_READY,
     READY,
@@ -25,13 +26,9 @@ from devices.doctor import (
     ServerTrip,
     TimerFindings,
     Verdict,
-    as_json,
-    http_base,
-    measure_server,
-    read_clocksource,
-    read_governor,
     verdict,
 )
+from devices.doctor_probes import http_base, measure_server, read_clocksource, read_governor
 
 FIFO_REFUSAL = "SCHED_FIFO refused (RLIMIT_RTPRIO is 0, no CAP_SYS_NICE): ... limits.conf ..."
 LOCK_REFUSAL = "memory not locked (RLIMIT_MEMLOCK is 8 MiB, ...): ... LimitMEMLOCK=infinity."

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import pytest_asyncio
 
-from bench.loop import loop_pid
+from bench.loop_procs import loop_pid
 from devices.safety import Flag
 from game.protocol import End, State, Stop, Stopped
 from tests.devices.agent.fake_server import FakeServer

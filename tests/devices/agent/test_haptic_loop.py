@@ -330,3 +330,19 @@ def test_a_start_the_terminal_cannot_run_is_refused_without_a_crash() -> None:
     assert any("sim:group=3" in x for x in h.status)
     h.run(0.1)  # ticks on, motors at rest
     assert h.sent(m.REPORT) == []  # (first report after 1 s)
+
+
+def test_the_hardwares_own_flags_reach_the_report_in_and_between_trials() -> None:
+    # A board's latched fault (or its lost port) is the driver's to know: the once-a-second
+    # report carries it beside the terminal's safety flags, so the lobby and dashboard show it.
+    h = Harness()
+    h.driver.device_flags = lambda: int(Flag.FAULT)  # type: ignore[attr-defined]
+    h.run(1.01)  # idle: the loop's own flags
+    idle = h.sent(m.REPORT)[-1]
+    assert idle[6] & Flag.FAULT and not idle[6] & Flag.LINK_LOST
+    h.start()
+    h.run(1.01)  # in a trial: the terminal's flags
+    assert h.sent(m.REPORT)[-1][6] & Flag.FAULT
+    h.driver.device_flags = lambda: 0  # type: ignore[attr-defined]
+    h.run(1.0)
+    assert not h.sent(m.REPORT)[-1][6] & Flag.FAULT
