@@ -96,7 +96,9 @@ def add_bench_parser(sub: Any) -> None:
         "ILMP room on 30-ms links, one trial per scenario: a idle; b a CPU hog on every core; "
         "c agent 0's loop and network process confined to one core with a hog (a small PC); "
         "d as b with the loop processes at SCHED_FIFO, set by the bench (needs root or rtprio); "
-        "e as b with the agents' own --realtime auto. Hogs and agents are bounded in time and "
+        "e as b with the agents' own --realtime auto; f a real terminal's settings on agent 0 "
+        "(--realtime auto --spin-us 500 --cpu 1), its partners at normal priority, a hog per "
+        "core. Hogs and agents are bounded in time and "
         "killed at the end. Writes bench/results/loop.json.",
     )
     lp.add_argument("--json", action="store_true", help="print the result JSON to stdout")
@@ -107,7 +109,7 @@ def add_bench_parser(sub: Any) -> None:
     lp.add_argument(
         "--scenarios",
         default="a,b,c,d",
-        help="comma list of a,b,c,d,e, or none for the CPU part only (default a,b,c,d)",
+        help="comma list of a,b,c,d,e,f, or none for the CPU part only (default a,b,c,d)",
     )
     lp.add_argument(
         "--baseline",
