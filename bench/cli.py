@@ -126,6 +126,46 @@ def add_bench_parser(sub: Any) -> None:
     )
     lp.set_defaults(func=_run_loop)
 
+    dv = bsub.add_parser(
+        "device",
+        help="the serial driver: host CPU per frame; round trip command → applied force",
+        description="(1) Host-side CPU per tick of the serial driver's read + command (decode, "
+        "session state machine, encode + write), in virtual time over a replayed emulated board "
+        "and live against the pty emulator process (`haptinet device emulate`), split into "
+        "parts. (2) Round trip from the host's send of command k to the first state carrying "
+        "it (host clock), and the board's own age of k then (board clock), in the 1 kHz loop "
+        "and polled; p50/p99/max with lost and corrupt frames; a second scenario with "
+        "--corrupt. Loopback (pty) only; the emulator processes are ended at the end. About "
+        "25 s with the defaults. Writes bench/results/device.json.",
+    )
+    dv.add_argument("--json", action="store_true", help="print the result JSON to stdout")
+    dv.add_argument("--out", type=Path, default=None, help="results dir (default bench/results)")
+    dv.add_argument(
+        "--seconds", type=float, default=5.0, help="1 kHz ticks per live scenario (default 5 s)"
+    )
+    dv.add_argument(
+        "--corrupt",
+        type=float,
+        default=0.01,
+        metavar="P",
+        help="second live scenario: this share of bytes corrupted each way (0.01; 0: none)",
+    )
+    dv.add_argument("--ticks", type=int, default=3000, help="virtual-time ticks (default 3000)")
+    dv.add_argument("--repeats", type=int, default=3, help="virtual-time repeats (best kept; 3)")
+    dv.add_argument(
+        "--pings", type=int, default=150, help="polled round trips per scenario (default 150)"
+    )
+    dv.add_argument("--seed", type=int, default=1, help="the emulated board's seed (1)")
+    dv.add_argument(
+        "--realtime",
+        choices=("fifo", "off"),
+        default="fifo",
+        help="fifo: the emulator (a board has its own processor) and the driver's loop at "
+        "SCHED_FIFO when this user may (root or rtprio; what was granted is in the JSON); "
+        "off: both at normal priority, starved by whatever else runs (default fifo)",
+    )
+    dv.set_defaults(func=_run_device)
+
 
 def add_loadtest_parser(sub: Any) -> None:
     """``haptinet loadtest`` (a top-level command: it is a capacity test, not a paper figure)."""
@@ -171,6 +211,12 @@ def _run_loadtest(args: argparse.Namespace) -> int:
 
 def _run_consistency(args: argparse.Namespace) -> int:
     from bench.consistency import run
+
+    return run(args)
+
+
+def _run_device(args: argparse.Namespace) -> int:
+    from bench.device import run
 
     return run(args)
 

@@ -32,6 +32,8 @@ from devices.serial.board import BoardConfig, EmulatedBoard, FaultKnobs
 from devices.serial.firmware import VIOLATIONS, BoardIdentity
 
 #: The board's transmit buffer (bytes): beyond it, new frames are dropped.
+#: SCHED_FIFO priority of the emulated board: above the agent's loop (80).
+EMULATOR_PRIORITY = 81
 TX_BUFFER = 4096
 
 
@@ -186,6 +188,14 @@ def build_parser(prog: str = "haptinet device emulate") -> argparse.ArgumentPars
         default=921600,
         help="link speed, 8N1 (921600: ~92 kB/s each way; 1 kHz states need 39 kB/s)",
     )
+    ap.add_argument(
+        "--realtime",
+        choices=("auto", "off"),
+        default="auto",
+        help=f"auto: run at SCHED_FIFO {EMULATOR_PRIORITY} (above the agent's loop at 80), as a "
+        "real board is hardware a busy PC cannot stall (stalls come from --stall); off: normal "
+        "priority (default auto; refused without the rights, said once)",
+    )
     ap.add_argument("--seconds", type=float, default=0.0, metavar="S",
                     help="exit after S seconds (0: run until Ctrl-C)")  # fmt: skip
     ap.add_argument("--x0", type=float, default=0.0, metavar="M",
@@ -303,8 +313,25 @@ def run(board: EmulatedBoard, port: PtyPort, baud: int, seconds: float) -> None:
             time.sleep(timeout)
 
 
+def request_fifo(priority: int = EMULATOR_PRIORITY) -> str | None:
+    """SCHED_FIFO for this process; ``None`` when granted, else why not (for the operator)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        return (
+            f"SCHED_FIFO {priority} refused ({exc}): the emulated board runs at normal priority, "
+            "so a busy PC can stall it (its states arrive late, its watchdog may trip); run as "
+            "root or grant rtprio, or pass --realtime off to accept that"
+        )
+    return None
+
+
 def main(argv: Sequence[str] | None = None, prog: str = "haptinet device emulate") -> int:
     args = build_parser(prog).parse_args(argv)
+    if args.realtime == "auto":
+        refused = request_fifo()
+        if refused is not None:
+            print(refused, file=sys.stderr, flush=True)
     board = EmulatedBoard(config_from_args(args))
     port = PtyPort(args.link)
     path = port.open()

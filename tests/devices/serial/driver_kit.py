@@ -194,6 +194,25 @@ def save_calibration_dir(directory: Path, *cals: Calibration) -> Path:
     return directory
 
 
+@contextmanager
+def host_at_fifo(priority: int = 80) -> Iterator[None]:
+    """This thread at SCHED_FIFO ``priority`` (the agent's loop asks for 80), back to normal
+    after: the driver's tick loop here stands in for the agent's real-time loop, so a busy
+    machine does not starve it into tripping the board's 10-ms watchdog the test is not about.
+    Without the rights the loop runs at normal priority (said on stderr)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        granted = True
+    except OSError as exc:
+        print(f"driver_kit: SCHED_FIFO refused ({exc}): the host loop may starve", file=sys.stderr)
+        granted = False
+    try:
+        yield
+    finally:
+        if granted:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 class Ticker:
     """The agent's loop in miniature: a tick every 1 ms of wall time (late ones run late)."""
 

@@ -30,6 +30,7 @@ from tests.devices.serial.driver_kit import (
     emulator,
     exchange,
     home,
+    host_at_fifo,
     save_calibration_dir,
 )
 
@@ -90,13 +91,14 @@ class Run:
         """Tick (read, command ``force(k)``) until ``until()``; failing after PATIENCE_S."""
         device = self.driver.device
         deadline = time.monotonic() + PATIENCE_S
-        while not until():
-            assert time.monotonic() < deadline, "the awaited condition never came"
-            device.read()
-            device.command_force(force(self.ticker.k))
-            if each is not None:
-                each(self.ticker.k)
-            self.ticker.wait()
+        with host_at_fifo():
+            while not until():
+                assert time.monotonic() < deadline, "the awaited condition never came"
+                device.read()
+                device.command_force(force(self.ticker.k))
+                if each is not None:
+                    each(self.ticker.k)
+                self.ticker.wait()
 
     def ticks(self, n: int, force: Callable[[int], float] = lambda _k: 0.0) -> None:
         end = self.ticker.k + n
