@@ -127,6 +127,8 @@ class NetworkAgent:
         self._sent_offset = math.nan
         self._slot = 0
         self._seq = 0
+        #: (room, slot) of the last welcome: a new seat numbers its states from 1 again.
+        self._seat: tuple[str, int] | None = None
         self._ping_id = 0
         self._last_rx = 0.0
         self._last_ping = 0.0
@@ -412,8 +414,12 @@ class NetworkAgent:
             return True
 
     def _welcome(self, w: Welcome, t3: float) -> None:
+        # Back in the same room and slot (a reconnect), the states go on numbering where they
+        # were: the records hold one state per (trial, slot, seq), a resumed trial included.
+        if (w.room, w.slot) != self._seat:
+            self._seq = 0
+            self._seat = (w.room, w.slot)
         self._slot = w.slot
-        self._seq = 0
         self._sync = ClockSync()
         self._last_rx = t3
         self._to_loop(m.Welcome(m.WELCOME, w.room, w.slot, w.users))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import os
 import re
 import sys
@@ -387,3 +388,6 @@ async def test_a_dropped_connection_resumes_the_trial_when_the_server_resends_st
     assert np.all(np.diff(t) > 0.0009)  # the re-welcome did not step game time back
     assert str(log["end_reason"]) == "complete"
     assert "resumed" in agent.stderr
+    # Its states went on numbering across the reconnect: one record per (trial, slot, seq).
+    seqs = [st.seq for _t, st in server.states()]
+    assert len(seqs) > 100 and all(b > a for a, b in itertools.pairwise(seqs)), seqs
