@@ -155,16 +155,18 @@ async def room_status(request: web.Request) -> web.Response:
 
 async def room_action(request: web.Request) -> web.Response:
     await therapist(request)
-    await read_body(request)
+    data = await read_body(request)
     room = await live_room(request)
     hub = request.app[HUB]
     action = request.match_info["action"]
+    # Start and Next wait for the patients' questionnaires unless the therapist says not to.
+    skip = data.get("skip_questionnaires") is True
     try:
         if action == "start":
-            number = hub.start_trials(room)
+            number = hub.start_trials(room, skip)
             return json_response({"trial": number, "state": room.state.value})
         if action == "next":
-            number = hub.next_trial(room)
+            number = hub.next_trial(room, skip)
             return json_response({"trial": number, "state": room.state.value})
         if action == "pause":
             hub.pause(room)

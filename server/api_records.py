@@ -12,6 +12,8 @@ from aiohttp import web
 from server.api_base import fail, json_response, read_body, room_token, therapist
 from server.keys import HUB
 from server.records import RecordsError
+from server.records.model import RecordsConflict
+from server.trial_run import QuestionnaireRefused
 
 
 async def room_trials(request: web.Request) -> web.Response:
@@ -234,8 +236,21 @@ async def questionnaire(request: web.Request) -> web.Response:
     phase = data.pop("phase", None)
     if not isinstance(phase, str):
         fail(web.HTTPBadRequest, "phase (the phase just played) is required")
+    hub = request.app[HUB]
+    # The live room knows which phases it ended and who answered; the records check again
+    # inside their write (a room on another node, or two answers racing each other).
+    room = hub.live_room(rec.room_id)
+    if room is not None:
+        try:
+            room.check_answer(phase, rec.slot)
+        except QuestionnaireRefused as exc:
+            fail(web.HTTPConflict if exc.kind == "duplicate" else web.HTTPBadRequest, str(exc))
     try:
-        stored = await request.app[HUB].add_questionnaire(rec.room_id, phase, rec.slot, data)
+        stored = await hub.add_questionnaire(rec.room_id, phase, rec.slot, data)
+    except RecordsConflict as exc:
+        fail(web.HTTPConflict, str(exc))
     except RecordsError as exc:
         fail(web.HTTPBadRequest, str(exc))
+    if room is not None:
+        room.answered(phase, rec.slot)
     return json_response(stored, status=201)

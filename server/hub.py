@@ -171,13 +171,13 @@ class Hub(RecordQueries):
 
     # -- therapist actions on a room (RoomError: not now, and why) -------------------------------
 
-    def start_trials(self, room: Room) -> int | None:
+    def start_trials(self, room: Room, skip_questionnaires: bool = False) -> int | None:
         """Start the next trial, and the autostart loop again if the room's config runs one."""
         room.resume_autostart()
-        return self.guard(room, room.start_trial, self.clock.now())
+        return self.guard(room, room.start_trial, self.clock.now(), skip_questionnaires)
 
-    def next_trial(self, room: Room) -> int | None:
-        return self.guard(room, room.start_trial, self.clock.now())
+    def next_trial(self, room: Room, skip_questionnaires: bool = False) -> int | None:
+        return self.guard(room, room.start_trial, self.clock.now(), skip_questionnaires)
 
     def pause(self, room: Room) -> None:
         self.guard(room, room.pause, self.clock.now())

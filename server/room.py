@@ -19,6 +19,10 @@ outside (the viewers' frame, the status JSON) is ``server.room_views``.
 
 The lifecycle is the table :data:`TRANSITIONS`, keyed by state and :class:`RoomEvent`;
 :func:`next_state` refuses anything not in it.
+
+Why one module of ~450 lines: the table and every hook or therapist action that fires one of its
+events are read together (each handler is a few lines around one transition); the relay, the
+trial run and the views, which fire none, are already apart.
 """
 
 from __future__ import annotations
@@ -136,13 +140,15 @@ class Room:
         self.created_s = now_s
         self.slots = [Slot(i) for i in range(config.users)]
         self.viewers: set[int] = set()
+        #: The viewers that are a patient's screen: connection key → slot.
+        self.patient_screens: dict[int, int] = {}
         self.outbox: list[tuple[int, bytes]] = []
         self.to_close: list[tuple[int, int, bytes]] = []
         self.records: list[RecordOp] = []
         self.trial: Trial | None = None
         #: Trials started so far (the next trial's number is this + 1).
         self.trials_done = 0
-        self.plan = SessionPlan(config.phases())
+        self.plan = SessionPlan(config.phases(), config.users)
         self.last_trial_end_s: float | None = None
         self.last_result: dict[str, Any] | None = None
         #: The autostart loop runs until a STOP (a therapist's STOP must not be undone by a timer).
@@ -243,13 +249,25 @@ class Room:
     def on_stopped(self, slot: int, msg: p.Stopped, now_s: float) -> None:
         self.slots[slot].stopped_ack_s = msg.t
 
-    def add_viewer(self, key: int) -> None:
+    def add_viewer(self, key: int, patient_slot: int | None = None) -> None:
+        """A viewer connected; ``patient_slot`` if it is that slot's patient screen."""
         if self.state is S.CLOSED:
             raise RoomError("the room is closed")
         self.viewers.add(key)
+        if patient_slot is not None:
+            self.patient_screens[key] = patient_slot
 
     def remove_viewer(self, key: int) -> None:
         self.viewers.discard(key)
+        self.patient_screens.pop(key, None)
+
+    def screens_open(self) -> list[int]:
+        """Per slot: how many patient screens are open."""
+        counts = [0] * self.config.users
+        for slot in self.patient_screens.values():
+            if 0 <= slot < len(counts):
+                counts[slot] += 1
+        return counts
 
     # -- therapist actions -----------------------------------------------------------------------
 
@@ -258,8 +276,13 @@ class Room:
         """The current phase of the session plan (None once the plan is complete)."""
         return self.plan.current
 
-    def start_trial(self, now_s: float) -> int:
-        """Begin the next trial of the current phase (countdown first). Returns its number."""
+    def start_trial(self, now_s: float, skip_questionnaires: bool = False) -> int:
+        """Begin the next trial of the current phase (countdown first). Returns its number.
+
+        While a patient has not answered an ended phase's questionnaire the trial is refused
+        (its countdown would run hidden behind the questionnaire) unless
+        ``skip_questionnaires``: the questionnaire then waits on the patient's screen until
+        this trial has ended."""
         if self.state not in (S.READY, S.RESULTS):
             raise RoomError(
                 f"cannot start a trial while the room is {self.state.value}"
@@ -271,9 +294,22 @@ class Room:
         phase = self.phase
         if phase is None:
             raise RoomError("the session plan is complete: every phase has run")
+        waiting = self.plan.waiting()
+        if waiting and not skip_questionnaires:
+            who = "; ".join(
+                f"the {self.plan.phases[i].name} questionnaire from slot(s) "
+                + ", ".join(str(s) for s in slots)
+                for i, slots in waiting
+            )
+            raise RoomError(
+                f"patients are still answering: waiting for {who}. Start once they have "
+                "answered, or start anyway (the questionnaire then waits until the trial ends)"
+            )
         self._go(E.TRIAL_STARTED)
         number = self.trials_done + 1
         self.trial, started = begin_trial(self.id, number, phase, self.config, now_s)
+        self.trial.phase_index = self.plan.index
+        self.trial.in_phase = self.plan.complete + 1
         for s in self.slots:
             s.stopped_ack_s = None
             s.reports = []
@@ -353,16 +389,35 @@ class Room:
             and self.state in (S.READY, S.RESULTS)
             and self.all_present
             and self.phase is not None
+            and not self._answers_coming()
             and (self.last_trial_end_s is None or now_s - self.last_trial_end_s >= cfg.rest_s)
         ):
-            self.start_trial(now_s)
+            # The loop waits for the answers of open patient screens only: the demo runs with
+            # none, and a closed screen keeps its questionnaire for when it is opened again.
+            self.start_trial(now_s, skip_questionnaires=True)
         if self.viewers and now_s - self._last_view_s >= VIEW_PERIOD_S:
             self._last_view_s = now_s
             frame = orjson.dumps(self.view_frame(now_s))
             for v in self.viewers:
                 self.outbox.append((v, frame))
 
+    # -- questionnaires --------------------------------------------------------------------------
+
+    def check_answer(self, phase: str, slot: int) -> None:
+        """May ``slot`` answer the questionnaire of ``phase`` now? ``QuestionnaireRefused`` (a
+        phase this room has not ended, or already answered) if not; nothing changes."""
+        self.plan.check_answer(phase, slot)
+
+    def answered(self, phase: str, slot: int) -> None:
+        """``slot``'s questionnaire after ``phase`` was stored."""
+        self.plan.answer(phase, slot)
+
     # -- internals -------------------------------------------------------------------------------
+
+    def _answers_coming(self) -> bool:
+        """Does a patient screen that is open still owe a questionnaire?"""
+        screens = self.screens_open()
+        return any(screens[s] for _i, slots in self.plan.waiting() for s in slots)
 
     def _flush(self, now_s: float) -> None:
         if self.trial is not None:

@@ -27,6 +27,7 @@ def view_frame(room: Room, now_s: float) -> dict[str, Any]:
         "phase": phase.name if phase else None,
         "phase_index": room.plan.index,
         "phases": len(room.plan.phases),
+        "session": room.plan.position(trial, room.last_result),
         "terminals": [
             {"slot": s.index, "connected": s.present, "flags": s.report.get("flags", 0)}
             for s in room.slots
@@ -93,6 +94,7 @@ def status(room: Room, now_s: float) -> dict[str, Any]:
         "phase_index": room.plan.index,
         "phase": room.phase.name if room.phase else None,
         "phase_complete": room.plan.complete,
+        "session": room.plan.position(trial, room.last_result),
         "trial": (
             {
                 "number": trial.number,
@@ -120,6 +122,7 @@ def status(room: Room, now_s: float) -> dict[str, Any]:
             for s in room.slots
         ],
         "viewers": len(room.viewers),
+        "patient_screens": room.screens_open(),
     }
 
 
@@ -158,6 +161,9 @@ def result(
     return {
         "trial": trial.number,
         "phase": trial.phase.name,
+        "phase_index": trial.phase_index,
+        "in_phase": trial.in_phase,
+        "of": trial.phase.trials,
         "status": status,
         "room": room_m,
         "users": user_m,

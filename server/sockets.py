@@ -187,7 +187,7 @@ async def view_socket(request: web.Request) -> web.WebSocketResponse:
                 p.Welcome(p.PROTOCOL_VERSION, room.id, role, slot, room.config.users, hub.now())
             ),
         )
-        hub.guard(room, room.add_viewer, c.key)
+        hub.guard(room, room.add_viewer, c.key, slot if role == "patient" else None)
         while not c.closing:
             msg = await next_message(ws, flood, None)
             if msg is None:

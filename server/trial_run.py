@@ -6,14 +6,17 @@ referee per game: a shared one in co-op phases, one per slot in solo phases) wit
 its start; :meth:`Trial.observe` takes a terminal's state, :meth:`Trial.advance` steps the
 referees to the server time, :func:`flush_ops` hands what was observed to the records and
 :func:`finish_metrics` aggregates the referees' metrics with what the terminals reported.
-:class:`SessionPlan` counts complete trials through the phases (baseline → training → post-test).
+:class:`SessionPlan` counts complete trials through the phases (baseline → training → post-test),
+keeps who has answered each ended phase's questionnaire (one answer per phase and slot) and says
+where the session is (:meth:`SessionPlan.position`, the ``session`` object of the status and of
+the viewers' frame that the dashboard and the patient page both read).
 """
 
 from __future__ import annotations
 
 import statistics
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from game import protocol as p
 from game.conditions import Condition
@@ -34,28 +37,150 @@ FLUSH_PERIOD_S = 1.0
 
 
 class SessionPlan:
-    """Where a room is in its session plan: the phase, and its complete trials so far."""
+    """Where a room is in its session plan: the phase, its complete trials so far, and the
+    questionnaires asked after the phases that ended. This is the one source of truth the
+    status, the dashboard and the patient page read (:meth:`position`)."""
 
-    def __init__(self, phases: tuple[Phase, ...]) -> None:
+    def __init__(self, phases: tuple[Phase, ...], users: int = 1) -> None:
         self.phases = phases
+        self.users = users
         self.index = 0
         #: Complete trials in the current phase (stopped or paused ones are repeated).
         self.complete = 0
+        #: Complete trials of each phase (the timeline's "done").
+        self.done = [0] * len(phases)
+        #: Per ended phase (by index): the slots that have answered its questionnaire.
+        self.answered: dict[int, set[int]] = {}
 
     @property
     def current(self) -> Phase | None:
         """The current phase (None once the plan is complete)."""
         return self.phases[self.index] if self.index < len(self.phases) else None
 
+    @property
+    def finished(self) -> bool:
+        return self.index >= len(self.phases)
+
     def trial_completed(self, phase: Phase) -> bool:
         """Count a trial of ``phase`` that ran to its end; True if that was the phase's last
-        (the plan has moved on to the next phase)."""
+        (the plan has moved on to the next phase, whose questionnaire is now asked)."""
         self.complete += 1
+        self.done[self.index] += 1
         if phase.trials and self.complete >= phase.trials:
+            self.answered[self.index] = set()
             self.index += 1
             self.complete = 0
             return True
         return False
+
+    def phase_index_of(self, name: str) -> int | None:
+        return next((i for i, ph in enumerate(self.phases) if ph.name == name), None)
+
+    def check_answer(self, name: str, slot: int) -> int:
+        """The index of the ended phase ``name`` whose questionnaire ``slot`` may answer now;
+        :class:`QuestionnaireRefused` (with the sentence to show) if it may not."""
+        i = self.phase_index_of(name)
+        if i is None:
+            names = ", ".join(ph.name for ph in self.phases)
+            raise QuestionnaireRefused(
+                "unknown", f"this room's plan has no phase {name!r} (its phases: {names})"
+            )
+        if i not in self.answered:
+            raise QuestionnaireRefused(
+                "unknown", f"the {name} phase has not ended yet: it is asked about once it has"
+            )
+        if not 0 <= slot < self.users:
+            raise QuestionnaireRefused("unknown", f"this room has no slot {slot}")
+        if slot in self.answered[i]:
+            raise QuestionnaireRefused(
+                "duplicate", f"slot {slot} has already answered the {name} questionnaire"
+            )
+        return i
+
+    def answer(self, name: str, slot: int) -> None:
+        """``slot``'s answers after phase ``name`` were stored (:meth:`check_answer` first)."""
+        self.answered[self.check_answer(name, slot)].add(slot)
+
+    def waiting(self) -> list[tuple[int, list[int]]]:
+        """The ended phases whose questionnaire some slot has not answered: (index, slots)."""
+        everyone = range(self.users)
+        out = [(i, [s for s in everyone if s not in got]) for i, got in self.answered.items()]
+        return [(i, slots) for i, slots in sorted(out) if slots]
+
+    def position(self, trial: Trial | None, last: dict[str, Any] | None) -> dict[str, Any]:
+        """Where the session is, as JSON: the timeline of phases (done / now / next), the trial
+        within its phase (the running one, else the last one ended), what Start or Next runs
+        next, the complete trials left, and the questionnaires still awaited."""
+        limited = all(ph.trials for ph in self.phases)
+        timeline = []
+        for i, ph in enumerate(self.phases):
+            state = "done" if i < self.index else "now" if i == self.index else "next"
+            timeline.append({**ph.to_json(), "done": self.done[i], "state": state})
+        shown: dict[str, Any] | None = None
+        if trial is not None:
+            shown = {
+                "phase": trial.phase.name,
+                "phase_index": trial.phase_index,
+                "number": trial.in_phase,
+                "of": trial.phase.trials,
+                "status": "running",
+            }
+        elif last is not None:
+            shown = {
+                "phase": last["phase"],
+                "phase_index": last["phase_index"],
+                "number": last["in_phase"],
+                "of": last["of"],
+                "status": last["status"],
+            }
+        cur = self.current
+        nxt = (
+            None
+            if cur is None or trial is not None
+            else {
+                "phase": cur.name,
+                "phase_index": self.index,
+                "condition": cur.condition.value,
+                "number": self.complete + 1,
+                "of": cur.trials,
+            }
+        )
+        left = (
+            sum(ph.trials for ph in self.phases[self.index :]) - self.complete if limited else None
+        )
+        questionnaires = [
+            {
+                "phase": self.phases[i].name,
+                "phase_index": i,
+                "condition": self.phases[i].condition.value,
+                "answered": sorted(self.answered[i]),
+                "waiting": slots,
+            }
+            for i, slots in self.waiting()
+        ]
+        return {
+            "phases": timeline,
+            "phase_index": self.index,
+            "phase": cur.name if cur else None,
+            "trial": shown,
+            "next": nxt,
+            "done": sum(self.done),
+            "total": sum(ph.trials for ph in self.phases) if limited else None,
+            "trials_left": left,
+            "complete": self.finished,
+            "stopped": trial is None and last is not None and last["status"] == "stopped",
+            "questionnaires": questionnaires,
+            "answered": {str(i): sorted(got) for i, got in self.answered.items()},
+        }
+
+
+class QuestionnaireRefused(Exception):
+    """A questionnaire answer the room does not take: ``kind`` is "unknown" (no such ended phase
+    or slot) or "duplicate" (already answered); the message is the sentence to show."""
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass
@@ -72,6 +197,10 @@ class Trial:
     log: list[LogRow] = field(default_factory=list)
     last_flush_s: float = 0.0
     stop_sent_s: float | None = None
+    #: The phase's index in the plan and this trial's number within the phase (1-based; a
+    #: stopped or paused trial's re-run has the same number).
+    phase_index: int = 0
+    in_phase: int = 1
 
     @property
     def solo(self) -> bool:

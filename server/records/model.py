@@ -25,6 +25,11 @@ class RecordsError(Exception):
     """Something the caller asked for cannot be recorded or found; the message says why."""
 
 
+class RecordsConflict(RecordsError):
+    """What the caller asked to record is already recorded (e.g. a second answer to one
+    questionnaire); nothing was changed."""
+
+
 @dataclass(frozen=True)
 class Therapist:
     id: int

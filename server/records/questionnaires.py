@@ -8,7 +8,7 @@ from typing import Any
 from server.records import validation as v
 from server.records.backend import marks
 from server.records.core import StoreCore
-from server.records.model import QUESTIONNAIRE_ITEMS, RecordsError
+from server.records.model import QUESTIONNAIRE_ITEMS, RecordsConflict, RecordsError
 
 #: Asked after every phase; the cooperation items are not asked after a solo phase.
 REQUIRED_ITEMS: tuple[str, ...] = ("engagement", "haptic_realism")
@@ -25,7 +25,11 @@ class QuestionnaireRecords(StoreCore):
     ) -> dict[str, Any]:
         """Store a patient's answers after ``phase``, with the latest trial of that phase in the
         room and the patient who sat in ``slot`` then. Engagement and haptic realism are required;
-        the cooperation items may be None (not asked after a solo phase)."""
+        the cooperation items may be None (not asked after a solo phase).
+
+        One answer per (room, phase, slot): a plan's phase names are distinct, so the phase's
+        name in its room is the phase instance. A phase the room has run no trial of is refused
+        (RecordsError), and so is a second answer (RecordsConflict); nothing is stored then."""
         slot_i = v.as_int(slot, "slot")
         phase_t = v.as_text(phase, "phase", v.MAX_ID_CHARS)
         unknown = sorted(set(answers) - set(QUESTIONNAIRE_ITEMS))
@@ -49,14 +53,26 @@ class QuestionnaireRecords(StoreCore):
                 " ORDER BY started_s DESC, id DESC LIMIT 1",
                 (room_id, phase_t),
             ).fetchone()
-            trial_id = int(trial[0]) if trial else None
-            patient_id = None
-            if trial_id is not None:
-                seat = c.execute(
-                    f"SELECT patient_id FROM trial_patients WHERE trial_id = {p} AND slot = {p}",
-                    (trial_id, slot_i),
-                ).fetchone()
-                patient_id = int(seat[0]) if seat else None
+            if trial is None:
+                raise RecordsError(
+                    f"room {room_id!r} has run no trial of a phase {phase_t!r}: "
+                    "answers are taken only after a phase the room ran"
+                )
+            trial_id = int(trial[0])
+            dup = c.execute(
+                f"SELECT 1 FROM questionnaires WHERE room_id = {p} AND phase = {p} AND slot = {p}",
+                (room_id, phase_t, slot_i),
+            ).fetchone()
+            if dup is not None:
+                raise RecordsConflict(
+                    f"slot {slot_i} has already answered the {phase_t} questionnaire "
+                    "of this room; the first answer is kept"
+                )
+            seat = c.execute(
+                f"SELECT patient_id FROM trial_patients WHERE trial_id = {p} AND slot = {p}",
+                (trial_id, slot_i),
+            ).fetchone()
+            patient_id = int(seat[0]) if seat else None
             created_s = v.as_real(now_s, "now_s")
             c.execute(
                 "INSERT INTO questionnaires (room_id, trial_id, phase, slot, patient_id, "

@@ -15,10 +15,12 @@ from server.records.model import FrameRow, LogRow, RecordsError
 
 USERNAME_RE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 USERNAME_RULE = "1–64 characters, each a letter, digit, '_', '.' or '-'"
-PATIENT_CODE_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{1,31}")
+# At least one digit: a code is a number a clinic hands out, and a run-together name such as
+# "JaneDoe" passes every other rule.
+PATIENT_CODE_RE = re.compile(r"(?=[^0-9]*[0-9])[A-Za-z0-9][A-Za-z0-9_-]{1,31}")
 PATIENT_CODE_RULE = (
     "a pseudonymous code (never a name) of 2–32 characters: letters, digits, '_' or '-', "
-    "starting with a letter or digit"
+    "starting with a letter or digit and holding at least one digit, e.g. P-017"
 )
 # Refusing anything but a SHA-256 hex digest stops a raw token from being stored by mistake.
 TOKEN_HASH_RE = re.compile(r"[0-9a-f]{64}")

@@ -333,7 +333,8 @@ def test_patients_unique(store: Store) -> None:
 
 
 @pytest.mark.parametrize(
-    "code", ["", "P", "-P01", "_P01", "P 01", "Jane Doe", "P01\n", "x" * 33, "Pé01", "P.01"]
+    "code",
+    ["", "P", "-P01", "_P01", "P 01", "Jane Doe", "JaneDoe", "P01\n", "x" * 33, "Pé01", "P.01"],
 )
 def test_bad_patient_code_is_rejected_naming_the_rule(store: Store, code: str) -> None:
     with pytest.raises(RecordsError, match=r"pseudonymous code.*2–32 characters") as info:
@@ -342,7 +343,7 @@ def test_bad_patient_code_is_rejected_naming_the_rule(store: Store, code: str) -
     assert store.list_patients() == []
 
 
-@pytest.mark.parametrize("code", ["P01", "ab", "9z", "s1_b-2", "A" * 32])
+@pytest.mark.parametrize("code", ["P01", "a1", "9z", "s1_b-2", "A" * 31 + "7"])
 def test_good_patient_codes_are_accepted(store: Store, code: str) -> None:
     assert store.add_patient(code, None, "", 1.0).code == code
 
@@ -690,3 +691,28 @@ def test_questionnaire_is_stored_with_the_phase_s_last_trial_and_in_the_patient_
         assert by_phase["training"]["q_engagement"] == "5"
         assert by_phase["baseline"]["q_haptic_realism"] == "2"
         assert by_phase["baseline"]["q_cooperation_realism"] == ""
+
+
+def test_one_questionnaire_answer_per_phase_and_slot_only_after_a_phase_that_ran(
+    store: Store,
+) -> None:
+    """The records' own check (a room on another node, two answers racing): a second answer to
+    (room, phase, slot) and a phase the room ran no trial of are refused; nothing is stored."""
+    from server.records.model import RecordsConflict
+
+    _room(store)
+    store.start_trial(
+        "r1", 1, "solo", 10.0, "cvmp", "0ms", 2, 20.0, "multisine", 1, 2.0, [], phase="baseline"
+    )
+    ok = {"engagement": 2, "haptic_realism": 5}
+    store.add_questionnaire("r1", "baseline", 1, ok, 3.0)
+    with pytest.raises(RecordsConflict, match="slot 1 has already answered the baseline"):
+        store.add_questionnaire("r1", "baseline", 1, {"engagement": 4, "haptic_realism": 4}, 4.0)
+    with pytest.raises(RecordsError, match="no trial of a phase 'training'"):
+        store.add_questionnaire("r1", "training", 1, ok, 4.0)
+    store.add_questionnaire("r1", "baseline", 0, ok, 5.0)
+    stored = store.questionnaires("r1")
+    assert [(q["slot"], q["engagement"], q["created_s"]) for q in stored] == [
+        (1, 2, 3.0),
+        (0, 2, 5.0),
+    ]

@@ -271,13 +271,11 @@ def test_viewer_is_read_only(server: Any, api: Any, page: Any, shot: Any) -> Non
     page.wait_for_selector("#room-view:not([hidden])")
     page.wait_for_selector("#room-state:text('lobby')")
     assert page.locator("#links").is_hidden() and page.locator("#results").is_hidden()
-    page.click("#btn-start")
-    err = page.locator("#room-error")
-    err.wait_for(state="visible")
-    assert err.inner_text() == "Viewers are read-only: log in as a therapist to start trials."
-    page.click("#stop-button")
-    page.locator(".msg:has-text('read-only')").first.wait_for()
-    time.sleep(0.3)
+    # No control a viewer could press only to be told "read-only" (issue 11, finding 11).
+    for control in ("#btn-start", "#btn-pause", "#btn-next", "#btn-close", "#stop-button"):
+        assert page.locator(control).is_hidden(), control
+    assert "log in as a therapist" in page.inner_text("#read-only-note")
+    page.keyboard.press("Escape")  # the STOP shortcut: nothing to stop for a viewer
     _, status = api.call("GET", f"/api/rooms/{rid}")
     assert status["state"] == "lobby" and status["trials_done"] == 0 and status["trial"] is None
     shot(page, "dashboard-viewer")

@@ -65,7 +65,7 @@ export const api = {
   createRoom: (config) => post("/api/rooms", config),
   room: (id) => get(`/api/rooms/${enc(id)}`),
   links: (id) => get(`/api/rooms/${enc(id)}/links`),
-  action: (id, action) => post(`/api/rooms/${enc(id)}/${enc(action)}`, {}),
+  action: (id, action, body = {}) => post(`/api/rooms/${enc(id)}/${enc(action)}`, body),
   roomTrials: (id) => get(`/api/rooms/${enc(id)}/trials`),
   results: (id) => get(`/api/rooms/${enc(id)}/results`),
   trial: (tid) => get(`/api/trials/${enc(tid)}`),

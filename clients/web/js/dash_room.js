@@ -5,6 +5,7 @@ import { api, urls, ApiError } from "./api.js";
 import { groupedBars, PALETTE, RESULTANT_COLOR } from "./charts.js";
 import { $, h, fmt, showError, announce, decodeFlags } from "./dash_util.js";
 import { loadRenderer } from "./dash_live.js";
+import { answersTable, lateCell, linkLimit, LOOP_P99_WARN_MS, renderAnswers, renderTimeline } from "./dash_session.js";
 
 const POLL_MS = 500;
 export const READ_ONLY_START = "Viewers are read-only: log in as a therapist to start trials.";
@@ -29,6 +30,7 @@ export class RoomPage {
     this.bind("#btn-start", () => this.action("start"));
     this.bind("#btn-pause", () => this.action("pause"));
     this.bind("#btn-next", () => this.action("next"));
+    this.bind("#btn-anyway", () => this.action("next", { skip_questionnaires: true }));
     this.bind("#btn-close", () => this.closeRoom());
     $("#btn-close").textContent = "Close room";
     if (!this.readOnly) this.loadLinks();
@@ -61,7 +63,8 @@ export class RoomPage {
       this.status = st;
       this.render();
       if (!this.live && (this.viewerToken || this.readOnly)) this.startLive();
-      const key = `${st.trials_done}:${st.state}`;
+      // A new answer changes the results too (the answers table), not only a trial's end.
+      const key = `${st.trials_done}:${st.state}:${JSON.stringify(st.session?.answered ?? {})}`;
       if (!this.readOnly && key !== this.resultsKey && st.state !== "running") {
         this.resultsKey = key;
         this.loadResults();
@@ -90,6 +93,7 @@ export class RoomPage {
     $("#room-clock").textContent = "–";
     $("#lobby-table tbody").replaceChildren(h("tr", {}, h("td", { colspan: 7 }, "The room is closed: no terminals.")));
     for (const id of ["#btn-start", "#btn-pause", "#btn-next", "#btn-close"]) $(id).disabled = true;
+    $("#btn-anyway").hidden = true;
     this.stopLive();
     $("#live-status").textContent = "The room is closed.";
     if (!this.readOnly) {
@@ -101,29 +105,43 @@ export class RoomPage {
   setState(stateName) {
     const badge = $("#room-state");
     badge.textContent = stateName;
-    badge.className = `state-badge state-${stateName}`;
+    badge.className = `state-badge state-${stateName.replace(/ /g, "-")}`;
   }
 
   render() {
     const st = this.status;
-    const f = this.frame || {};
-    for (const id of ["#btn-start", "#btn-pause", "#btn-next", "#btn-close"]) $(id).disabled = false;
+    const ss = st.session || {};
+    const running = st.state === "running";
+    // The plan's end disables Start and Next: the server would refuse them anyway.
+    const planDone = ss.complete === true;
+    $("#btn-start").disabled = planDone || running;
+    $("#btn-next").disabled = planDone || running;
+    $("#btn-pause").disabled = !running;
+    $("#btn-close").disabled = false;
     $("#room-h").textContent = st.name ? `Room: ${st.name}` : `Room ${st.id}`;
-    this.setState(st.state);
+    // STOPPED is its own state for the therapist (the lifecycle calls it "results").
+    this.setState(ss.stopped && st.state === "results" ? "stopped"
+      : planDone && st.state === "results" ? "plan complete" : st.state);
     const cfg = st.config || {};
-    // Phase: from the status if the server reports it, else from the latest view frame.
-    const phase = st.phase ?? f.phase;
-    const pIdx = st.phase_index ?? f.phase_index;
+    const phases = Array.isArray(ss.phases) ? ss.phases : [];
     const plan = Array.isArray(st.plan) && st.plan.length ? st.plan : (Array.isArray(cfg.plan) ? cfg.plan : null);
-    const nPh = plan ? plan.length : (f.phases ?? null);
-    $("#room-phase").textContent = phase
-      ? `${phase}${typeof pIdx === "number" && nPh ? ` (phase ${pIdx + 1} of ${nPh})` : ""}`
-      : (plan ? "–" : "training");
-    const total = plan ? plan.reduce((a, p) => a + (p.trials || 0), 0) : cfg.trials;
+    const shown = ss.trial;        // the running trial, else the last one ended
+    const phase = running && shown ? shown.phase : ss.phase;
+    const pIdx = running && shown ? shown.phase_index : ss.phase_index;
+    $("#room-phase").textContent = planDone ? "plan complete"
+      : phase ? `${phase}${phases.length > 1 ? ` (phase ${pIdx + 1} of ${phases.length})` : ""}` : "–";
     const tr = st.trial;
-    $("#room-trial").textContent = tr
-      ? `${tr.number}${total ? ` of ${total}` : ""} · score ${fmt(tr.score, 0, "%")}`
-      : `${st.trials_done} done${total ? ` of ${total}` : ""}`;
+    const of = (t) => `${t.phase} ${t.number}${t.of ? ` of ${t.of}` : ""}`;
+    $("#room-trial").textContent = tr && shown
+      ? `${of(shown)} · score ${fmt(tr.score, 0, "%")}`
+      : `${ss.done ?? st.trials_done} done${ss.total ? ` of ${ss.total}` : ""}`;
+    $("#room-next").textContent = planDone ? "nothing: every phase has run"
+      : ss.next ? `${of(ss.next)}${ss.trials_left != null ? ` · ${ss.trials_left} trial${ss.trials_left === 1 ? "" : "s"} left` : ""}`
+      : running ? "after this trial" : "–";
+    renderTimeline($("#room-timeline"), phases);
+    renderAnswers($("#room-answers"), $("#room-screens"), ss, st);
+    const waiting = Array.isArray(ss.questionnaires) && ss.questionnaires.length > 0;
+    $("#btn-anyway").hidden = this.readOnly || !waiting || running || planDone;
     if (tr && typeof tr.game_t_s === "number") {
       $("#room-clock").textContent = tr.game_t_s < 0
         ? `countdown ${(-tr.game_t_s).toFixed(1)} s`
@@ -139,7 +157,7 @@ export class RoomPage {
     ].filter(Boolean).join(" · ");
     const last = st.last_result;
     $("#room-last").textContent = last
-      ? `trial ${last.trial} ${last.status}: score ${fmt(last.room?.score, 0, "%")}, MAE ${fmt(last.room?.tracking_mae_cm, 2, "cm")}`
+      ? `trial ${last.trial} ${last.status}${last.phase ? ` (${last.phase} ${last.in_phase ?? "?"}${last.of ? ` of ${last.of}` : ""})` : ""}: score ${fmt(last.room?.score, 0, "%")}, MAE ${fmt(last.room?.tracking_mae_cm, 2, "cm")}`
       : "–";
     this.renderLobby();
   }
@@ -160,8 +178,8 @@ export class RoomPage {
         h("td", {}, t.connected
           ? h("span.ok-text.connected", {}, "✓ connected")
           : h("span.bad-text.disconnected", {}, t.dropped_s_ago != null ? `✗ dropped ${t.dropped_s_ago.toFixed(0)} s ago` : "✗ not connected")),
-        h("td.num", {}, fmt(delay, 1, "ms")),
-        h("td.num", {}, fmt(rep.loop_p99_ms, 2, "ms")),
+        lateCell(delay, linkLimit(st.config), "link delay", fmt(delay, 1, "ms")),
+        lateCell(rep.loop_p99_ms, LOOP_P99_WARN_MS, "loop lateness", fmt(rep.loop_p99_ms, 2, "ms")),
         h("td.flags", {}, flags.length ? flags.map((fl) => h(`span.flag${fl.severe ? ".severe" : ""}`, {}, fl.name)) : h("span.muted", {}, "none")),
         h("td.small", {}, t.device || "–"));
     });
@@ -170,7 +188,7 @@ export class RoomPage {
 
   // -- actions -----------------------------------------------------------------------------------
 
-  async action(name) {
+  async action(name, body = {}) {
     const err = $("#room-error");
     showError(err, null);
     if (this.readOnly) {
@@ -181,7 +199,7 @@ export class RoomPage {
       return;
     }
     try {
-      const res = await api.action(this.id, name);
+      const res = await api.action(this.id, name, body);
       announce(name === "start" || name === "next"
         ? `Trial ${res.trial ?? ""} starting.` : name === "pause" ? "Trial paused." : `${name} done.`, "ok");
     } catch (e) {
@@ -409,6 +427,8 @@ function renderResults(box, res, cfg) {
   const charts = h("div.charts", {}, fig5);
   if (latest) charts.append(forceChart(latest, patients));
   nodes.push(h("h3", {}, "Per phase"), phaseTable(phases, series), charts);
+  const answers = answersTable(res.phases || [], patients);
+  if (answers) nodes.push(h("h3", {}, "Questionnaire answers"), answers);
   nodes.push(h("h3", {}, "Per trial"), trialTable(all, patients, charts));
   box.replaceChildren(...nodes);
 }
@@ -417,15 +437,18 @@ function forceChart(t, patients) {
   const users = t.metrics.users || [];
   const R = t.resistance_n;
   const groups = users.map((u, i) => ({ label: userLabel(u.slot ?? i, patients), values: [u.applied_force_n] }));
-  groups.push({ label: "Resultant", values: [t.metrics.room.resultant_force_n] });
+  // A solo game has no partners' forces to add up: no resultant bar then.
+  const solo = t.condition === "solo";
+  if (!solo) groups.push({ label: "Resultant", values: [t.metrics.room.resultant_force_n] });
   const svg = groupedBars({
     title: `Forces, trial ${t.number} (${t.condition})`, yLabel: "mean |force| (N)", series: ["mean |F|"],
     groups, colors: [PALETTE[0]], ref: Number.isFinite(R) ? { value: R, label: "R" } : null, digits: 1,
-    note: "Each user's applied force and the resultant |ΣF| vs the resistance R",
+    note: solo ? "Each user's applied force vs the resistance R (solo: each played alone)"
+      : "Each user's applied force and the resultant |ΣF| vs the resistance R",
   });
   // Colour the resultant bar apart from the users'.
   const bars = svg.querySelectorAll("rect.bar");
-  if (bars.length) bars[bars.length - 1].setAttribute("fill", RESULTANT_COLOR);
+  if (bars.length && !solo) bars[bars.length - 1].setAttribute("fill", RESULTANT_COLOR);
   svg.id = "chart-forces";
   return svg;
 }

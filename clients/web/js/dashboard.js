@@ -5,13 +5,17 @@ import { api, useToken, urls, ApiError } from "./api.js";
 import { lineChart } from "./charts.js";
 import { $, $$, h, fmt, showError, announce, dateTime } from "./dash_util.js";
 import { RoomPage } from "./dash_room.js";
+import { ANSWER_ITEMS } from "./dash_session.js";
 
 const state = { user: null, token: null, role: null, tokenRoom: null, room: null, patients: [] };
 const VIEWS = ["login-view", "home-view", "room-view", "patient-view", "token-view"];
 
 function show(view) {
   $("#loading").hidden = true;
+  const changed = document.body.dataset.view !== view;
   for (const v of VIEWS) $("#" + v).hidden = v !== view;
+  // A new page opens at its top (not where the previous page's form was scrolled to).
+  if (changed) window.scrollTo(0, 0);
   const stop = $("#stop-button");
   // STOP is on every page where there is something to stop (never on the login form).
   stop.hidden = !(view === "home-view" || view === "room-view" || view === "patient-view");
@@ -264,6 +268,12 @@ async function onCreateRoom(ev) {
 
 // -- one patient -------------------------------------------------------------------------------
 
+/** A questionnaire's answers in one short line (1 least … 5 most), or "–". */
+function answersText(q) {
+  if (!q) return "–";
+  return ANSWER_ITEMS.filter(([k]) => q[k] != null).map(([k, label]) => `${label} ${q[k]}`).join(" · ");
+}
+
 async function openPatient(code) {
   show("patient-view");
   document.title = `HaptiNet — patient ${code}`;
@@ -303,7 +313,7 @@ async function openPatient(code) {
     if (!rows.length) { table.replaceChildren(h("p.muted", {}, "No trials yet.")); return; }
     table.replaceChildren(h("div.table-wrap", {}, h("table", {},
       h("caption.sr-only", {}, `Trials of ${code}`),
-      h("thead", {}, h("tr", {}, ["Date", "Room", "Phase", "Condition", "R", "Predictor", "Latency", "Status", "Score", "MAE", "Own force", "CSV"]
+      h("thead", {}, h("tr", {}, ["Date", "Room", "Phase", "Condition", "R", "Predictor", "Latency", "Status", "Score", "MAE", "Own force", "Answers", "CSV"]
         .map((c) => h("th", { scope: "col" }, c)))),
       h("tbody", {}, rows.map((r) => h("tr", {},
         h("td.small", {}, dateTime(r.t.started_s)),
@@ -317,6 +327,7 @@ async function openPatient(code) {
         h("td.num", {}, fmt(r.score, 0, "%")),
         h("td.num", {}, fmt(r.mae, 2, "cm")),
         h("td.num", {}, fmt(r.force, 2, "N")),
+        h("td.small.answers", {}, answersText(r.t.questionnaire)),
         h("td", {}, h("a", { href: urls.trialCsv(r.t.id), download: `haptinet-trial-${r.t.id}.csv` }, "CSV"))))))));
   } catch (e) {
     table.replaceChildren(h("p.error", {}, e.message));
@@ -342,6 +353,8 @@ function openRoom(id, readOnly = false) {
   show("room-view");
   document.body.classList.toggle("read-only", readOnly);
   $$(".therapist-only").forEach((el) => { el.hidden = readOnly; });
+  // A viewer can change nothing: no controls to press that would only answer "read-only".
+  if (readOnly) $("#stop-button").hidden = true;
   $("#read-only-note").hidden = !readOnly;
   state.room = new RoomPage(id, { readOnly, token: state.token, onGone: () => { if (!readOnly) location.hash = "#/"; } });
   state.room.start();

@@ -19,17 +19,20 @@ class PatientPage {
     this.token = token;
     this.slot = null;
     this.room = null;
-    this.config = null;
     this.lastFrame = null;
     this.lastRun = null;          // the latest running frame
-    this.asked = new Set();       // phase keys already asked about
+    this.submitted = new Set();   // phases whose answers this page has stored
+    this.asking = null;           // the phase of the questionnaire the server asked for
     this.partnerDown = new Set();
     this.countShown = null;
     this.goUntil = 0;
     this.lastScoreSpoken = 0;
     this.lastTrialSeen = null;
     this.canvas = new GameCanvas($("canvas"), { ownSlot: null, highContrast: true });
-    this.quest = new Questionnaire($("quest"), (body) => this.postAnswers(body), () => this.render());
+    this.quest = new Questionnaire($("quest"), (body) => this.postAnswers(body), () => {
+      if (this.lastFrame) this.syncQuestionnaire(this.lastFrame);
+      this.render();
+    });
     this.socket = new ViewSocket(viewSocketUrl(), token, {
       onWelcome: (m) => this.welcome(m),
       onFrame: (f) => this.frame(f),
@@ -70,35 +73,33 @@ class PatientPage {
     }
     document.body.dataset.slot = String(this.slot ?? "");
     this.setStatus("Waiting for your therapist…");
-    this.fetchConfig();
   }
 
-  async fetchConfig() {
-    try {
-      const r = await fetch(`/api/rooms/${encodeURIComponent(this.room)}`, {
-        headers: { Authorization: `Bearer ${this.token}` },
-      });
-      if (r.ok) {
-        const body = await r.json();
-        this.config = { ...(body.config || {}), plan: body.plan || body.config?.plan || null };
-        this.render();
-      }
-    } catch (_) { /* the page works without it: "Trial 3" instead of "Trial 3 of 5" */ }
+  /** The questionnaire this patient owes, from the server's session state: the first ended
+   * phase whose answers the server still awaits from this slot (null: none). */
+  owed(f) {
+    const qs = f.session && Array.isArray(f.session.questionnaires) ? f.session.questionnaires : [];
+    return qs.find((q) => Array.isArray(q.waiting) && q.waiting.includes(this.slot)
+      && !this.submitted.has(q.phase)) || null;
   }
 
-  /** Trials in the current phase (0/null: no limit or unknown). */
-  trialsInPhase(frame) {
-    const cfg = this.config;
-    if (!cfg) return null;
-    if (Array.isArray(cfg.plan) && cfg.plan.length && isNum(frame?.phase_index)) {
-      const ph = cfg.plan[frame.phase_index] || cfg.plan.find((p) => p.phase === frame.phase);
-      return ph && isNum(ph.trials) ? ph.trials : null;
+  /** Show or hide the questionnaire: the server says what is owed; it is asked between trials
+   * only (a trial started anyway hides it until that trial has ended, never loses it). */
+  syncQuestionnaire(f) {
+    if (this.slot === null) return;
+    const q = this.quest;
+    if (f.state === "running" || f.state === "closed") {
+      if (q.open) q.hide();            // the game (or the end screen) comes first
+      return;
     }
-    return isNum(cfg.trials) ? cfg.trials : null;
-  }
-
-  phaseKey(f) {
-    return `${f.phase_index ?? ""}:${f.phase ?? ""}`;
+    if (q.thanking) return;            // "Thank you" shows its moment, then we look again
+    const owed = this.owed(f);
+    if (owed && (!q.open || q.phase !== owed.phase)) {
+      q.show(owed.phase, owed.condition === "solo", phaseTitle(owed.phase));
+      this.asking = owed.phase;
+    } else if (!owed && q.open && q.phase === this.asking) {
+      q.hide();                        // answered elsewhere (another screen of this slot)
+    }
   }
 
   frame(f) {
@@ -106,18 +107,8 @@ class PatientPage {
     this.lastFrame = f;
     this.canvas.push(f);
     const running = f.state === "running";
-    if (running) {
-      // A trial of a new phase while the previous phase was never asked about.
-      if (this.lastRun && f.phase !== undefined && this.phaseKey(f) !== this.phaseKey(this.lastRun)
-          && this.lastRun.trial !== undefined) {
-        this.askFor(this.lastRun);
-      }
-      this.lastRun = f;
-    } else if (prev && prev.state === "running" && this.lastRun && f.phase !== undefined
-               && this.phaseKey(f) !== this.phaseKey(this.lastRun)) {
-      // The trial ended and the room moved on to another phase.
-      this.askFor(this.lastRun);
-    }
+    if (running) this.lastRun = f;
+    this.syncQuestionnaire(f);
     if (running && f.trial !== this.lastTrialSeen) {
       this.lastTrialSeen = f.trial;
       this.lastScoreSpoken = 0;
@@ -136,10 +127,6 @@ class PatientPage {
     } else if (e.kind === "partner_back") {
       this.partnerDown.delete(e.slot);
       if (!this.partnerDown.size) this.announce("Your partner is back.");
-    } else if (e.kind === "phase_end") {
-      const f = this.lastRun || this.lastFrame || {};
-      this.askFor({ ...f, phase: e.phase ?? f.phase, phase_index: e.phase_index ?? f.phase_index,
-        condition: e.condition ?? f.condition });
     } else if ((e.kind === "catch" || e.kind === "miss") && isNum(e.score)) {
       const now = performance.now() / 1000;
       if (now - this.lastScoreSpoken > SCORE_ANNOUNCE_S) {
@@ -150,25 +137,21 @@ class PatientPage {
     this.render();
   }
 
-  askFor(f) {
-    const key = this.phaseKey(f);
-    if (this.asked.has(key)) return;
-    this.asked.add(key);
-    const solo = f.condition === "solo";
-    this.quest.show(f.phase || "training", solo);
-  }
-
   async postAnswers(body) {
     const r = await fetch("/api/questionnaire", {
       method: "POST",
       headers: { Authorization: `Bearer ${this.token}`, "Content-Type": "application/json" },
       body: JSON.stringify(body),
     });
-    if (!r.ok) {
-      let msg = `error ${r.status}`;
-      try { msg = (await r.json()).error || msg; } catch (_) { /* not JSON */ }
-      throw new Error(msg);
+    // 409: this phase's answers are already stored (sent twice, e.g. a retry after a lost
+    // reply): the first answer stands, nothing more to ask.
+    if (r.ok || r.status === 409) {
+      this.submitted.add(body.phase);
+      return;
     }
+    let msg = `error ${r.status}`;
+    try { msg = (await r.json()).error || msg; } catch (_) { /* not JSON */ }
+    throw new Error(msg);
   }
 
   error(e) {
@@ -203,14 +186,21 @@ class PatientPage {
     const offline = running && Array.isArray(f.terminals)
       ? f.terminals.filter((t) => t.slot !== this.slot && t.connected === false).length : 0;
 
-    // Trial x of y · phase
-    const trial = running ? f.trial : f.last?.trial;
-    const total = this.trialsInPhase(f);
-    $("trial").textContent = isNum(trial)
-      ? `Trial ${trial}${total ? ` of ${total}` : ""}` : "Trial —";
-    const phases = isNum(f.phases) && f.phases > 1 && isNum(f.phase_index)
-      ? ` (part ${f.phase_index + 1} of ${f.phases})` : "";
-    $("phase").textContent = f.phase ? `${phaseTitle(f.phase)}${phases}` : "";
+    // "Trial k of n" within the phase, from the server's session state (a stopped trial's
+    // re-run keeps its number); between trials the last one played.
+    const ss = f.session || {};
+    const tr = ss.trial;
+    const complete = ss.complete === true;
+    $("trial").textContent = complete ? "Session complete"
+      : tr && isNum(tr.number) ? `Trial ${tr.number}${tr.of ? ` of ${tr.of}` : ""}` : "Trial —";
+    const phaseName = tr ? tr.phase : ss.phase ?? f.phase;
+    const nPh = Array.isArray(ss.phases) ? ss.phases.length : f.phases;
+    const pIdx = tr ? tr.phase_index : ss.phase_index ?? f.phase_index;
+    const phases = isNum(nPh) && nPh > 1 && isNum(pIdx) ? ` (part ${pIdx + 1} of ${nPh})` : "";
+    $("phase").textContent = phaseName && !complete ? `${phaseTitle(phaseName)}${phases}` : "";
+    // No partners to show in a solo game (the running one, else the one Start runs next).
+    const condition = running ? f.condition : ss.next?.condition;
+    $("legend-partners").hidden = condition === "solo";
 
     // Score
     const g = running ? gameForSlot(f, this.slot) : null;
@@ -248,6 +238,8 @@ class PatientPage {
     else if (running) status = "Follow the yellow line and catch the balls";
     else if (f.state === "closed") status = "The session has ended. Thank you!";
     else if (f.state === "lobby" || f.state === "created") status = "Waiting for everyone to join…";
+    else if (complete && !this.owed(f)) status = "The session is complete. Thank you!";
+    else if (ss.stopped) status = "Your therapist stopped the trial. Please wait…";
     else status = "Waiting for your therapist…";
     if (this.socket && !this.socket.connected) status = "Connection lost. Reconnecting…";
     this.setStatus(status);

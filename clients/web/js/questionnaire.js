@@ -47,6 +47,14 @@ export class Questionnaire {
     this.phase = null;
     this.solo = false;
     this.busy = false;
+    // Each show() is a new questionnaire: a "Thank you" timer of an earlier one must not hide
+    // it (it would vanish unanswered).
+    this.shown = 0;
+    this.thanking = false;
+    // Questions below the fold get a cue that goes once the patient has scrolled to the end.
+    this.more = root.querySelector("#quest-more");
+    root.addEventListener("scroll", () => this.cueMore());
+    window.addEventListener("resize", () => this.cueMore());
     this.form.addEventListener("submit", (ev) => {
       ev.preventDefault();
       this._submit();
@@ -57,10 +65,14 @@ export class Questionnaire {
     return !this.root.hidden;
   }
 
-  show(phase, solo) {
+  /** Ask about ``phase`` (its name on the wire); ``title`` names it for the patient. */
+  show(phase, solo, title = null) {
+    this.shown += 1;
+    this.thanking = false;
     this.phase = phase;
     this.solo = solo;
     this.busy = false;
+    this.root.querySelector("#quest-title").textContent = title ? `${title}: how was it?` : "How was it?";
     this.list.replaceChildren();
     this.error.textContent = "";
     this.button.disabled = false;
@@ -86,12 +98,24 @@ export class Questionnaire {
     this.thanks.hidden = true;
     this.root.hidden = false;
     document.body.classList.add("quest-open");
+    this.root.querySelector("#quest-intro").textContent =
+      `Choose one answer for each of the ${qs.length} questions: 1 is the least, 5 the most.`;
+    this.root.scrollTop = 0;
+    this.cueMore();
     const first = this.root.querySelector("h1");
     first.setAttribute("tabindex", "-1");
     first.focus();
   }
 
+  cueMore() {
+    if (!this.more || this.root.hidden) return;
+    const below = this.root.scrollHeight - this.root.clientHeight - this.root.scrollTop;
+    this.more.hidden = below <= 4;
+  }
+
   hide() {
+    this.shown += 1;                   // a pending "Thank you" timer is now stale
+    this.thanking = false;
     this.root.hidden = true;
     document.body.classList.remove("quest-open");
   }
@@ -119,6 +143,7 @@ export class Questionnaire {
     this.busy = true;
     this.button.disabled = true;
     this.error.textContent = "";
+    const which = this.shown;
     try {
       await this.submitFn(questionnaireBody(this.phase, answers, this.solo));
     } catch (exc) {
@@ -127,10 +152,14 @@ export class Questionnaire {
       this.error.textContent = `Sorry, that did not save (${exc.message}). Please press Submit again.`;
       return;
     }
+    if (which !== this.shown) return;  // another questionnaire was shown meanwhile
     this.form.hidden = true;
     this.thanks.hidden = false;
+    this.thanking = true;
     this.root.querySelector("#thanks-title").focus();
     setTimeout(() => {
+      if (which !== this.shown) return;
+      this.thanking = false;
       this.hide();
       if (this.onDone) this.onDone();
     }, 2500);
