@@ -71,7 +71,8 @@ def lateness_figures(lateness_s: np.ndarray, t_game_s: np.ndarray) -> dict[str, 
     a = np.asarray(lateness_s, dtype=float) * 1e3
     t = np.asarray(t_game_s, dtype=float)
     gaps = np.rint(np.diff(t) / 1e-3) - 1.0
-    leading = max(0, int(np.rint(t[0] / 1e-3))) if t.size else 0
+    # Ticks fall at any phase of game time: the first one at 0 ≤ t < 1 ms skipped nothing.
+    leading = max(0, int(np.floor(t[0] / 1e-3 + 1e-6))) if t.size else 0
     return {
         "ticks": int(a.size),
         "p50_ms": round(float(np.percentile(a, 50)), 3) if a.size else None,

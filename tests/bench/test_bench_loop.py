@@ -43,9 +43,11 @@ def test_lateness_figures_count_late_and_skipped_ticks() -> None:
     assert f["max_ms"] == 3.0
     assert f["p50_ms"] == 0.1
     assert f["last_game_ms"] == 9.008
-    # A stall across the start: the first logged tick is at 3 ms, so ticks 0, 1, 2 were skipped.
-    g = lateness_figures(np.array([0.1, 0.1]) * 1e-3, np.array([3.0, 4.0]) * 1e-3)
+    # A stall across the start: the first logged tick is at 3.6 ms, so the ticks near 0.6, 1.6
+    # and 2.6 ms were skipped; a first tick at 0.6 ms skipped none.
+    g = lateness_figures(np.array([0.1, 0.1]) * 1e-3, np.array([3.6, 4.6]) * 1e-3)
     assert (g["ticks"], g["skipped_ticks"]) == (2, 3)
+    assert lateness_figures(np.array([0.1]) * 1e-3, np.array([0.6e-3]))["skipped_ticks"] == 0
 
 
 def test_the_agents_summary_line_is_parsed() -> None:
