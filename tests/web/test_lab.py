@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -46,11 +47,16 @@ def test_lab_view_draws_a_running_trial(
     assert "Trial 1" in page.inner_text("#trial")
     assert "Terminal 3" in page.inner_text("#legend")
     if webgl:
-        # The viewer's own scene graph moves: a handle's position changes over time.
-        a = page.evaluate("window.labPosition('/haptinet/terminal/0/handle')")
-        page.wait_for_timeout(800)
-        b = page.evaluate("window.labPosition('/haptinet/terminal/0/handle')")
-        assert a is not None and b is not None and a != b, (a, b)
+        # The viewer's own scene graph moves: a handle's position changes over time. Waited for
+        # (a busy browser may draw nothing new in a given 0.8 s), not sampled at a fixed delay.
+        handle = "window.labPosition('/haptinet/terminal/0/handle')"
+        a = page.evaluate(handle)
+        assert a is not None
+        page.wait_for_function(
+            f"(a) => {{ const b = {handle}; return b !== null && JSON.stringify(b) !== a; }}",
+            arg=json.dumps(a, separators=(",", ":")),
+            timeout=20000,
+        )
         assert page.evaluate("window.labPosition('/haptinet/target')")[3] is True
     else:  # pragma: no cover - depends on the browser build
         pytest.fail("no WebGL in this Chromium: the page degrades, but the 3D view is untested")
