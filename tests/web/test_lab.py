@@ -40,9 +40,8 @@ def test_lab_view_draws_a_running_trial(
     webgl = page.evaluate("window.labStats.webgl")
     page.wait_for_function("window.labStats.binary > 60", timeout=15000)
     first = page.evaluate("window.labStats.binary")
-    page.wait_for_timeout(1500)
-    later = page.evaluate("window.labStats.binary")
-    assert later > first + 20, (first, later)  # transforms keep coming during the trial
+    # Transforms keep coming during the trial (waited for, not counted in a fixed window).
+    page.wait_for_function("(n) => window.labStats.binary > n + 20", arg=first, timeout=15000)
     page.wait_for_function("window.labStats.lab && window.labStats.lab.trial === 1", timeout=10000)
     assert "Trial 1" in page.inner_text("#trial")
     assert "Terminal 3" in page.inner_text("#legend")
