@@ -157,11 +157,12 @@ def test_whole_therapist_flow(server: Any, api: Any, agents: Any, page: Any, sho
     page.wait_for_function(
         "document.getElementById('room-clock').textContent.includes(' of ')", timeout=8_000
     )
-    time.sleep(0.8)
+    # The live canvas moves: waited for, not sampled a fixed time apart (a busy machine's
+    # browser draws at its own pace).
     a = canvas_data(page)
-    time.sleep(0.5)
-    b = canvas_data(page)
-    assert a != b, "the live canvas did not change during a running trial"
+    page.wait_for_function(
+        "(a) => document.querySelector('#live-canvas').toDataURL() !== a", arg=a, timeout=15_000
+    )
     assert "trial 1" in page.inner_text("#live-status")
     shot(page, "dashboard-live")
     page.evaluate("window.scrollTo(0, 0)")
