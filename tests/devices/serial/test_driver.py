@@ -60,7 +60,11 @@ class Run:
             self.ports.append(port)
             return port
 
-        self.driver = SerialDriver(spec, open_port=open_port, warn=self.warnings.append)
+        # The board's answer is awaited as long as the test's patience, not the agent's 2 s:
+        # on a busy machine the emulator process can take longer to start answering.
+        self.driver = SerialDriver(
+            spec, open_port=open_port, warn=self.warnings.append, connect_timeout_s=PATIENCE_S
+        )
         self.driver.host.record = []
         self.ticker = Ticker()
         host = self.driver.host
