@@ -235,11 +235,7 @@ class BoardHost:
         if self.phase is not Phase.HELLO:
             return
         if info.protocol_version != HOST_VERSION:
-            self._refuse(
-                f"the board on {self.port_name} speaks device protocol version "
-                f"{info.protocol_version}; this host speaks version {HOST_VERSION}. Update the "
-                "host or the board's firmware so that they agree; the motor was never enabled"
-            )
+            self._refuse_version(info.protocol_version)
             return
         first = self.first_info
         if first is not None and (first.device_id, first.serial_number) != (
@@ -270,14 +266,20 @@ class BoardHost:
             -float("inf"),
         )
 
+    def _refuse_version(self, board_version: int) -> None:
+        # One sentence whichever side noticed first: the board's INFO (its version) or its NACK
+        # of our HELLO (its version in the detail) can arrive first, and the technician's fix is
+        # the same.
+        self._refuse(
+            f"the board on {self.port_name} speaks device protocol version {board_version}; "
+            f"this host speaks version {HOST_VERSION}. Update the host or the board's firmware "
+            "so that they agree; the motor was never enabled"
+        )
+
     def _on_ack(self, ack: p.Ack, now_s: float) -> None:
         self.last_ack = ack
         if ack.of_type == p.T_HELLO and ack.result == p.ACK_VERSION:
-            self._refuse(
-                f"the board on {self.port_name} refused this host's protocol version "
-                f"{HOST_VERSION} (it speaks {ack.detail}). Update the host or the board's "
-                "firmware so that they agree; the motor was never enabled"
-            )
+            self._refuse_version(ack.detail)
             return
         pend = self._pending
         if pend is None or p.MESSAGE_TYPES[ack.of_type][0] is not type(pend.msg):
@@ -375,6 +377,8 @@ class BoardHost:
         self._out += p.Hello(HOST_VERSION).encode()
 
     def _refuse(self, why: str) -> None:
+        if self.phase is Phase.REFUSED:
+            return  # the first reason stands and is said once (a NACK may follow the INFO)
         self.phase = Phase.REFUSED
         self.refusal = why
         self.want_active = False

@@ -22,8 +22,9 @@ SEED = 3  # the simulated people: sample_group(3, 3), one per agent (sim:seed=3,
 SECONDS = 10.0
 
 
-def _headless_band(n_seeds: int = 4) -> dict[str, tuple[float, float]]:
-    """The same room in the headless runner over several noise seeds: mean and SD per metric."""
+def _headless_band(delay_ms: float, n_seeds: int = 4) -> dict[str, tuple[float, float]]:
+    """The same room in the headless runner, at a constant one-way partner delay of
+    ``delay_ms``, over several noise seeds: mean and SD per metric."""
     people = tuple(sample_group(SEED, size=3, kind="healthy"))
     runs = [
         run_trial(
@@ -32,7 +33,7 @@ def _headless_band(n_seeds: int = 4) -> dict[str, tuple[float, float]]:
                 users=3,
                 resistance_n=10.0,
                 predictor="ilmp",
-                link=parse_profile("30ms"),
+                link=parse_profile(f"{delay_ms:.1f}ms"),
                 seconds=SECONDS,
                 seed=s,
                 trajectory_seed=1,
@@ -140,8 +141,12 @@ async def test_networked_trial_is_recorded_and_agrees_with_the_headless_runner(
 
     # Agreement with the headless runner: within 4 SD of its seed-to-seed spread (the networked
     # run differs in noise seeds, real timing and a 100 Hz referee), with a floor per metric for
-    # when the spread happens to be tiny.
-    band = _headless_band()
+    # when the spread happens to be tiny. The headless room runs at the partner delay the agents
+    # measured in this run (the emulated 30 ms plus this machine's hops, which a loaded machine
+    # stretches: tracking error grows with delay, ~2.1 cm at 30 ms to ~2.5 cm at 60 ms), so the
+    # comparison is like for like on a fast or a slow machine.
+    measured_ms = statistics.fmean(u["link_delay_ms"] for u in recorded["users"])
+    band = _headless_band(measured_ms)
     room_m = recorded["room"]
     got = {
         "tracking_mae_cm": room_m["tracking_mae_cm"],

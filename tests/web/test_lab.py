@@ -27,7 +27,9 @@ def _wait_state(api: Any, rid: str, states: tuple[str, ...], timeout_s: float = 
 def test_lab_view_draws_a_running_trial(
     page: Any, server: Any, api: Any, agents: Callable[..., list[Any]], shot: Any
 ) -> None:
-    room = api.room(users=3, condition="haptic", predictor="cvmp", seconds=30, countdown_s=0)
+    # A trial far longer than the test's waits: on a loaded machine the browser may take many
+    # seconds to load the viewer, and a trial that ended meanwhile stops sending transforms.
+    room = api.room(users=3, condition="haptic", predictor="cvmp", seconds=300, countdown_s=0)
     rid = room["room"]["id"]
     agents(room["tokens"]["terminals"])
     _wait_state(api, rid, ("ready",))
