@@ -13,6 +13,7 @@ from devices.headless import TrialConfig, run_trial
 from devices.interface import DeviceLimits
 from devices.simulated_robot import SimulatedRobot
 from devices.terminal import Terminal
+from devices.trial_session import Rig, TrialSession
 from game.conditions import Condition
 from game.latency import Link, LinkProfile
 from game.params import WorldParams
@@ -85,13 +86,16 @@ def test_the_coupled_room_stays_bounded_with_people_in_the_loop(users, predictor
 
 
 class PassiveHand:
-    """A relaxed arm holding its own rest point: no intent, only impedance (docs/design.md §4)."""
+    """A relaxed arm holding its own rest point on a simulated robot: no intent, only impedance
+    (docs/design.md §4). The session's :class:`~devices.trial_session.Plant` for this test."""
 
-    def __init__(self, rest_m: float) -> None:
+    def __init__(self, robot: SimulatedRobot, rest_m: float) -> None:
+        self.robot = robot
         self.rest_m = rest_m
 
-    def force(self, x: float, v: float) -> float:
-        return -135.0 * (x - self.rest_m) - 7.0 * v
+    def advance(self, t_game_s: float, box_x_m: float) -> None:
+        r = self.robot
+        r.physics_step(-135.0 * (r.x_m - self.rest_m) - 7.0 * r.v_m_s)
 
 
 @pytest.mark.parametrize(
@@ -101,7 +105,6 @@ def test_a_perturbed_room_settles_instead_of_oscillating(users, predictor, delay
     """Start hands and replicas apart, let go: the delayed couplings must dissipate the energy."""
     world = WorldParams(resistance_n=4.0)
     robots = [SimulatedRobot(seed=i, hand_mass_kg=1.0, x0_m=0.04 * (i - 1)) for i in range(users)]
-    hands = [PassiveHand(0.04 * (i - 1)) for i in range(users)]
     condition = Condition.HAPTIC if users > 1 else Condition.SOLO
     terms = [
         Terminal(i, users, robots[i], world, condition, predictor, x0_m=-0.05 + 0.05 * i)
@@ -113,20 +116,11 @@ def test_a_perturbed_room_settles_instead_of_oscillating(users, predictor, delay
         for j in range(users)
         if i != j
     }
+    plants = [PassiveHand(robots[i], 0.04 * (i - 1)) for i in range(users)]
+    session = TrialSession.of(Rig(list(terms), list(plants), links))
     speeds = []
     for k in range(8000):
-        t = k * 0.001
-        for (_i, j), link in links.items():
-            for pkt in link.deliver(t):
-                terms[j].receive(pkt, t)
-        for i, term in enumerate(terms):
-            pkt = term.step(t)
-            if pkt is not None:
-                for j in range(users):
-                    if j != i:
-                        links[(i, j)].send(t, pkt)
-            r = robots[i]
-            r.physics_step(hands[i].force(r.x_m, r.v_m_s))
+        session.step(k * 0.001)
         speeds.append(max(abs(r.v_m_s) for r in robots) + max(abs(t.world.v_m_s) for t in terms))
     early = max(speeds[:2000])
     late = max(speeds[-2000:])

@@ -33,6 +33,10 @@ of this device; the board's limits and watchdog are a second layer behind it):
   emulator's ``--link`` follows its replug); the new session must be the same board.
 * Latched board faults switch the motor off and keep it off (:attr:`Flag.FAULT`) until a person
   clears them (``serial:PATH,clear_faults`` at start).
+
+Why one module of ~420 lines (a tenth of it this docstring): it is one I/O shell around one
+session, and the safety rules above are each a few lines of :class:`SerialDriver` that read the
+same port, clock and host; split up, each rule would be half here and half in another file.
 """
 
 from __future__ import annotations

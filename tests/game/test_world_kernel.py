@@ -20,7 +20,9 @@ from devices.people.human import SimulatedHuman
 from devices.people.population import sample_group
 from devices.simulated_robot import SimulatedRobot
 from devices.terminal import Terminal
+from devices.trial_session import PersonOnRobot, Rig, TrialSession
 from game.conditions import Condition
+from game.latency import Link, LinkProfile
 from game.params import WorldParams
 from game.state import TerminalState
 from game.trajectory import make_trajectory
@@ -138,20 +140,13 @@ def closed_loop(kernel: str, seconds: float = 3.0) -> list[tuple[bytes, ...]]:
                  world_kernel=kernel)
         for i in range(2)
     ]  # fmt: skip
-    in_flight: list[tuple[float, int, TerminalState]] = []
+    links = {(i, 1 - i): Link[TerminalState](LinkProfile(delay_ms=20.0), seed=i) for i in range(2)}
+    plants = [PersonOnRobot(robots[i], humans[i]) for i in range(2)]
+    session = TrialSession.of(Rig(list(terms), list(plants), links))
     rows = []
     for k in range(round(seconds / dt)):
-        t = k * dt
-        for item in [f for f in in_flight if f[0] <= t]:
-            in_flight.remove(item)
-            terms[item[1]].receive(item[2], t)
+        session.step(k * dt)
         for i, term in enumerate(terms):
-            pkt = term.step(t)
-            if pkt is not None:
-                in_flight.append((t + 0.02, 1 - i, pkt))
-        for i, term in enumerate(terms):
-            f = humans[i].step(t, robots[i].x_m, robots[i].v_m_s, term.world.x_m)
-            robots[i].physics_step(f)
             rows.append(
                 (bits(term.world.x_m), bits(term.world.v_m_s), bits(term.last_command_n),
                  bits(robots[i].x_m))
