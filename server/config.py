@@ -51,11 +51,14 @@ class RoomConfig:
     #: Trials to run; 0 means no limit (the demo's loop).
     trials: int = 0
     countdown_s: float = 3.0
-    #: Pause between trials when ``autostart`` runs them in a loop.
+    #: Rest between trials while the plan runs by itself.
     rest_s: float = 2.0
-    #: Start trials by themselves as soon as every terminal is present (the demo); otherwise the
-    #: therapist starts each one.
+    #: Run the plan by itself as soon as every terminal is present (the demo); otherwise it runs
+    #: from the therapist's Start (Next runs one trial).
     autostart: bool = False
+    #: While the plan runs by itself, hold before each new phase until Start is pressed again
+    #: (the therapist talks to the patients between baseline, training and the final test).
+    pause_between_phases: bool = False
     #: A dropped terminal mid-trial: the trial goes on with its partners fading it out
     #: ("continue"), or it ends as "paused" and the room waits for the terminal ("pause").
     on_drop: DropPolicy = "continue"
@@ -92,6 +95,9 @@ class RoomConfig:
         _finite(self.countdown_s, "countdown_s", 0.0, 30.0)
         _finite(self.rest_s, "rest_s", 0.0, 600.0)
         _require(isinstance(self.autostart, bool), "autostart", "true or false")
+        _require(
+            isinstance(self.pause_between_phases, bool), "pause_between_phases", "true or false"
+        )
         _require(self.on_drop in ("continue", "pause"), "on_drop", "continue | pause")
         _finite(self.reconnect_window_s, "reconnect_window_s", 0.0, 3600.0)
         _require(self.trajectory in ("multisine", "strokes"), "trajectory", "multisine | strokes")

@@ -172,9 +172,10 @@ class Hub(RecordQueries):
     # -- therapist actions on a room (RoomError: not now, and why) -------------------------------
 
     def start_trials(self, room: Room, skip_questionnaires: bool = False) -> int | None:
-        """Start the next trial, and the autostart loop again if the room's config runs one."""
-        room.resume_autostart()
-        return self.guard(room, room.start_trial, self.clock.now(), skip_questionnaires)
+        """Start: the next trial now, and the plan runs on by itself after it."""
+        number = self.guard(room, room.start_trial, self.clock.now(), skip_questionnaires)
+        room.run_plan()
+        return number
 
     def next_trial(self, room: Room, skip_questionnaires: bool = False) -> int | None:
         return self.guard(room, room.start_trial, self.clock.now(), skip_questionnaires)

@@ -151,8 +151,13 @@ class Room:
         self.plan = SessionPlan(config.phases(), config.users)
         self.last_trial_end_s: float | None = None
         self.last_result: dict[str, Any] | None = None
-        #: The autostart loop runs until a STOP (a therapist's STOP must not be undone by a timer).
+        #: The plan runs by itself (the next trial starts after the rest and the answers): from
+        #: the room's creation with ``config.autostart``, else from Start. STOP, Pause and Close
+        #: end it (a therapist's STOP must not be undone by a timer), and with
+        #: ``config.pause_between_phases`` so does the end of each phase but the last.
         self.autostart = config.autostart
+        #: The plan's loop holds before a new phase (``pause_between_phases``) until Start.
+        self.held_between_phases = False
         self.closed_reason = ""
         self.relay = Relay(config, link_seed)
         self._last_view_s = -math.inf
@@ -306,6 +311,7 @@ class Room:
                 "answered, or start anyway (the questionnaire then waits until the trial ends)"
             )
         self._go(E.TRIAL_STARTED)
+        self.held_between_phases = False
         number = self.trials_done + 1
         self.trial, started = begin_trial(self.id, number, phase, self.config, now_s)
         self.trial.phase_index = self.plan.index
@@ -342,8 +348,10 @@ class Room:
         self._finish(now_s, "paused")
         self._go(E.THERAPIST_PAUSED)
 
-    def resume_autostart(self) -> None:
-        self.autostart = self.config.autostart
+    def run_plan(self) -> None:
+        """Start: the plan runs by itself from here (each next trial after the rest)."""
+        self.autostart = True
+        self.held_between_phases = False
 
     def close(self, now_s: float, reason: str = "closed by the therapist") -> None:
         if self.state is S.CLOSED:
@@ -438,6 +446,9 @@ class Room:
         self.last_trial_end_s = now_s
         if status == "complete" and self.plan.trial_completed(trial.phase):
             self._broadcast(phase_end_frame(trial, room_m))
+            if self.autostart and self.config.pause_between_phases and not self.plan.finished:
+                self.autostart = False
+                self.held_between_phases = True
 
     def _broadcast_event(self, kind: str, slot: int) -> None:
         self._broadcast(event_frame(kind, self.trial, slot))

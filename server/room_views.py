@@ -90,6 +90,7 @@ def status(room: Room, now_s: float) -> dict[str, Any]:
         "config": room.config.to_json(),
         "trials_done": room.trials_done,
         "autostart": room.autostart,
+        "held_between_phases": room.held_between_phases,
         "plan": [ph.to_json() for ph in room.plan.phases],
         "phase_index": room.plan.index,
         "phase": room.phase.name if room.phase else None,

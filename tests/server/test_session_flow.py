@@ -241,3 +241,80 @@ def test_the_autostart_loop_waits_for_the_answers_of_open_patient_screens_only()
     assert room.trial is not None and room.trial.phase.name == "training"
     room.remove_viewer(7)
     assert room.status(clock.t)["patient_screens"] == [0, 0]
+
+
+def _phases_run(room: Room, clock: Clock, ticks: int, after: int = 0) -> list[tuple[str, int]]:
+    """Tick the room at 100 Hz for ``ticks``; the (phase, trial number) of each trial seen
+    running whose number is above ``after``."""
+    started: list[tuple[str, int]] = []
+    for _ in range(ticks):
+        clock.t += 0.01
+        room.tick(clock.t)
+        tr = room.trial
+        if tr is not None and tr.number > after and (not started or started[-1][1] != tr.number):
+            started.append((tr.phase.name, tr.number))
+    return started
+
+
+@pytest.mark.parametrize("pause_between_phases", [False, True])
+def test_start_runs_the_plan_by_itself_holding_between_phases_when_asked(
+    pause_between_phases: bool,
+) -> None:
+    # No patient screen is open, so the run awaits no answers (a therapist's Start does).
+    cfg = RoomConfig(
+        users=2,
+        countdown_s=0.0,
+        seconds=2.0,
+        predictor="cvmp",
+        rest_s=0.5,
+        plan=PLAN,
+        pause_between_phases=pause_between_phases,
+    )
+    room, clock = Room("r1", cfg, now_s=1000.0), Clock()
+    for i in range(2):
+        room.on_join(i, 100 + i, clock.t)
+    assert _phases_run(room, clock, 300) == []  # no autostart: nothing runs before Start
+    # Start (the hub's start_trials): the next trial now, then the plan runs on.
+    room.start_trial(clock.t)
+    room.run_plan()
+    # 4 trials of 2 s with 0.5-s rests fit in 12 s of ticks many times over.
+    runs = _phases_run(room, clock, 1200)
+    if not pause_between_phases:
+        assert runs == [("baseline", 1), ("training", 2), ("training", 3), ("post-test", 4)]
+        assert room.plan.finished and not room.held_between_phases
+        return
+    # Held after the baseline: the status says so, and the next Start runs the training phase
+    # (both its trials, by themselves), then holds again before the final test.
+    assert runs == [("baseline", 1)]
+    st = room.status(clock.t)
+    assert (st["autostart"], st["held_between_phases"]) == (False, True)
+    for slot in range(2):
+        room.answered("baseline", slot)
+    room.start_trial(clock.t)
+    room.run_plan()
+    assert not room.held_between_phases
+    assert _phases_run(room, clock, 1200, after=1) == [("training", 2), ("training", 3)]
+    assert room.held_between_phases and room.phase is not None
+    room.start_trial(clock.t, skip_questionnaires=True)
+    room.run_plan()
+    _run_to_end(room, clock)
+    # The plan is complete: no hold is shown for a phase that does not exist.
+    assert room.plan.finished and not room.held_between_phases
+
+
+def test_stop_ends_the_plans_run_and_a_refused_start_does_not_begin_one() -> None:
+    room, clock = _room(), Clock()
+    room.start_trial(clock.t)
+    room.run_plan()
+    room.stop(clock.t)
+    assert not room.autostart
+    assert _phases_run(room, clock, 600) == []  # a timer never undoes a STOP
+    # The stopped baseline is re-run with Next (one trial): the run stays off after it.
+    room.start_trial(clock.t)
+    _run_to_end(room, clock)
+    assert _phases_run(room, clock, 600) == []
+    # Patients owe the baseline questionnaire on open screens: Start is refused, nothing runs.
+    room.add_viewer(7, patient_slot=0)
+    with pytest.raises(RoomError, match="still answering"):
+        room.start_trial(clock.t)
+    assert not room.autostart and room.trial is None

@@ -91,6 +91,8 @@ def test_three_phase_plan_with_two_patient_pages(
         countdown_s=2.0,
         seconds=6.0,
         autostart=False,
+        # Start runs the plan by itself, holding before each new phase for the next Start.
+        pause_between_phases=True,
         patients=["P-101", ""],
         plan=PLAN,
     )
@@ -121,6 +123,7 @@ def test_three_phase_plan_with_two_patient_pages(
 
     # -- baseline: one solo trial, then its questionnaire on both screens ---------------------
     page.click("#btn-start")
+    wait_text(page, "#room-clock", "countdown .*|[0-9.]+ of 6 s")
     for p in pats:
         wait_text(p, "#trial", "Trial 1 of 1")
         wait_text(p, "#phase", "Baseline \\(part 1 of 3\\)")
@@ -128,6 +131,8 @@ def test_three_phase_plan_with_two_patient_pages(
     for p in pats:
         p.locator("#quest").wait_for(state="visible", timeout=WAIT_MS)
     wait_text(page, "#room-trial", "1 done of 4")
+    # The plan's run holds at the end of the phase (pause between phases).
+    wait_text(page, "#room-clock", "paused between phases: Start runs the next phase")
     wait_text(page, "#room-answers", "baseline questionnaire: waiting for 1 \\(P-101\\), 2")
     assert page.locator("#btn-anyway").is_visible()
 
@@ -149,7 +154,8 @@ def test_three_phase_plan_with_two_patient_pages(
     assert page.locator("#btn-anyway").is_hidden()
     wait_text(page, "#room-next", "training 1 of 2 · 3 trials left")
 
-    # -- training: trial 1 is STOPped and re-run as trial 1 of 2, then trial 2 of 2 ----------
+    # -- training: trial 1 (Next: one trial) is STOPped; Start re-runs it as trial 1 of 2 and
+    # the plan runs on by itself to trial 2 of 2, then holds before the final test. ----------
     page.click("#btn-next")
     page.wait_for_selector("#room-state:text('running')", timeout=WAIT_MS)
     page.click("#stop-button")
@@ -161,6 +167,7 @@ def test_three_phase_plan_with_two_patient_pages(
         wait_text(p, "#trial", "Trial 1 of 2")
     wait_text(page, "#room-next", "training 1 of 2 · 3 trials left")
     wait_text(page, "#room-trial", "1 done of 4")
+    wait_text(page, "#room-clock", "waiting for Start \\(or Next for one trial\\)")  # STOP ends it
 
     page.click("#btn-start")
     for p in pats:
@@ -171,13 +178,12 @@ def test_three_phase_plan_with_two_patient_pages(
     wait_text(page, "#room-next", "training 2 of 2 · 2 trials left")
     for p in pats:  # between the two training trials: no questionnaire (the phase goes on)
         assert p.locator("#quest").is_hidden()
-    wait_text(page, "#room-trial", "2 done of 4")
-    page.click("#btn-next")
-    for p in pats:
+    for p in pats:  # no Next pressed: the plan's run starts it after the rest
         wait_text(p, "#trial", "Trial 2 of 2")
     for p in pats:
         p.locator("#quest").wait_for(state="visible", timeout=WAIT_MS)
     wait_text(page, "#room-trial", "3 done of 4")
+    wait_text(page, "#room-clock", "paused between phases: Start runs the next phase")
     shot(page, "session-panel", docs="session-panel.png", full_page=False)
 
     # Patient 1 answers; patient 2 is still answering when the therapist starts anyway.

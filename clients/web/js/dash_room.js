@@ -147,13 +147,17 @@ export class RoomPage {
         ? `countdown ${(-tr.game_t_s).toFixed(1)} s`
         : `${tr.game_t_s.toFixed(1)} of ${fmt(cfg.seconds, 0, "s")}`;
     } else {
-      $("#room-clock").textContent = st.autostart ? "autostart on" : "waiting for Start";
+      $("#room-clock").textContent = planDone ? "plan complete"
+        : st.autostart ? "the plan runs: the next trial starts by itself"
+          : st.held_between_phases ? "paused between phases: Start runs the next phase"
+            : "waiting for Start (or Next for one trial)";
     }
     $("#room-settings").textContent = [
       `${cfg.users} ${cfg.users === 1 ? "user" : "users"}`, cfg.condition, `R ${fmt(cfg.resistance_n, 0, "N")}`,
       (cfg.predictor || "").toUpperCase(), `latency ${cfg.latency}`, `${fmt(cfg.seconds, 0, "s")} trials`,
       plan && plan.length > 1 ? `plan: ${plan.map((p) => `${p.phase} (${p.condition}) ${p.trials}`).join(" → ")}` : null,
-      st.autostart ? "autostart" : null,
+      cfg.autostart ? "autostart" : null,
+      cfg.pause_between_phases ? "pause between phases" : null,
     ].filter(Boolean).join(" · ");
     const last = st.last_result;
     $("#room-last").textContent = last

@@ -217,6 +217,7 @@ export function roomConfigFromForm() {
     predictor: $("#room-predictor").value,
     seconds: num("#room-seconds"),
     autostart: $("#room-autostart").checked,
+    pause_between_phases: $("#room-pause-phases").checked,
   };
   const r = $("#room-resistance").value;
   cfg.resistance_n = r === "custom" ? num("#room-resistance-custom") : Number(r);
