@@ -35,6 +35,7 @@ from psycopg import sql
 
 from server.records import RecordsError, Store
 from server.records.backend import Cursor, Tx
+from server.records.model import RecordsConflict
 from server.records.schema import Column, ColumnType
 
 __all__ = ["PgStore", "PostgresBackend"]
@@ -195,7 +196,10 @@ class PostgresBackend:
             except (psycopg.errors.IntegrityError, psycopg.errors.DataError) as e:
                 _rollback(conn)
                 # The methods check their inputs first; this is the backstop for what they miss.
-                raise RecordsError(f"the records refused this change: {e}") from e
+                # A unique key is a conflict (already recorded), as the methods' own check says.
+                unique = isinstance(e, psycopg.errors.UniqueViolation)
+                error = RecordsConflict if unique else RecordsError
+                raise error(f"the records refused this change: {e}") from e
             except BaseException:
                 _rollback(conn)
                 raise

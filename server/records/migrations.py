@@ -21,7 +21,7 @@ from server.records.backend import Backend, upsert
 from server.records.model import RecordsError
 from server.records.schema import TABLES, Column, Index, Table
 
-SCHEMA_VERSION: int = 2
+SCHEMA_VERSION: int = 3
 
 # The bookkeeping table, in SQL both dialects take as it is (its INTEGERs are PostgreSQL's 4-byte
 # ones, as every database created so far has them).
@@ -83,11 +83,20 @@ def schema_steps(version: int, tables: Sequence[Table] = TABLES) -> tuple[Step, 
     return tuple(steps)
 
 
+_KEEP_FIRST_ANSWERS = (
+    "DELETE FROM questionnaires WHERE id NOT IN"
+    " (SELECT MIN(id) FROM questionnaires GROUP BY room_id, phase, slot)"
+)
+
 MIGRATIONS: list[Migration] = [
     Migration(1, schema_steps(1)),
     # Version 2 (the browser clients): the session plan's phase of each trial, and the paper's
     # post-phase questionnaire.
     Migration(2, schema_steps(2)),
+    # Version 3: one questionnaire answer per (room, phase, slot), held by a unique index. Before
+    # version 3 a duplicate answer could be stored (issue 11, bug 2); the first one is what the
+    # patient meant (the server now keeps the first and refuses the rest), so later ones go.
+    Migration(3, (Sql(_KEEP_FIRST_ANSWERS, _KEEP_FIRST_ANSWERS), *schema_steps(3))),
 ]
 
 
@@ -127,7 +136,8 @@ def statements(backend: Backend, step: Step) -> list[str]:
         case AddColumn(table=name, column=c):
             return [f"ALTER TABLE {name} ADD COLUMN {column_sql(backend, c)}"]
         case CreateIndex(table=name, index=i):
-            return [f"CREATE INDEX {i.name} ON {name}({', '.join(i.columns)})"]
+            kind = "UNIQUE INDEX" if i.unique else "INDEX"
+            return [f"CREATE {kind} {i.name} ON {name}({', '.join(i.columns)})"]
         case Sql():
             return backend.split_script(step.script(backend.dialect))
 

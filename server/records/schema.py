@@ -50,6 +50,8 @@ class Index:
     name: str
     columns: tuple[str, ...]
     since: int = 1
+    #: A UNIQUE index: the database itself refuses a second row with these values.
+    unique: bool = False
 
 
 @dataclass(frozen=True)
@@ -243,6 +245,9 @@ TABLES: tuple[Table, ...] = (
         indexes=(
             Index("questionnaires_trial", ("trial_id",), since=2),
             Index("questionnaires_room", ("room_id",), since=2),
+            # One answer per (room, phase, slot) (version 3): the store checks before it writes,
+            # and the database holds it against two writers that both checked first.
+            Index("questionnaires_answer", ("room_id", "phase", "slot"), since=3, unique=True),
         ),
         since=2,
     ),

@@ -20,7 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from server.records.backend import Cursor, Tx
-from server.records.model import RecordsError
+from server.records.model import RecordsConflict, RecordsError
 from server.records.schema import Column
 
 
@@ -163,7 +163,9 @@ class SqliteBackend:
             except sqlite3.IntegrityError as e:
                 conn.execute("ROLLBACK")
                 # The methods check their inputs first; this is the backstop for what they miss.
-                raise RecordsError(f"the records refused this change: {e}") from e
+                # A unique key is a conflict (already recorded), as the methods' own check says.
+                error = RecordsConflict if "UNIQUE constraint" in str(e) else RecordsError
+                raise error(f"the records refused this change: {e}") from e
             except BaseException:
                 conn.execute("ROLLBACK")
                 raise

@@ -1,4 +1,5 @@
-"""The records' schema scripts as released before server/records/ became a package (git 0ea3fba).
+"""The records' schema scripts as released: versions 1–2 before server/records/ became a package
+(git 0ea3fba), version 3 with the unique answer index.
 
 Recorded verbatim, never regenerated: databases created by these scripts exist on disk (SQLite
 files in --data-dir, a cluster's PostgreSQL), so the one schema of server.records.schema must
@@ -264,4 +265,12 @@ CREATE TABLE questionnaires (
 );
 CREATE INDEX questionnaires_trial ON questionnaires(trial_id);
 CREATE INDEX questionnaires_room ON questionnaires(room_id);
+"""
+
+# Version 3 (issue 11): one questionnaire answer per (room, phase, slot). Written by hand as the
+# upgrade must run, the same in both dialects; from here on it is released and never edited.
+SQLITE_V3 = PG_V3 = """
+DELETE FROM questionnaires WHERE id NOT IN
+    (SELECT MIN(id) FROM questionnaires GROUP BY room_id, phase, slot);
+CREATE UNIQUE INDEX questionnaires_answer ON questionnaires(room_id, phase, slot);
 """

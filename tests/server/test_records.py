@@ -716,3 +716,38 @@ def test_one_questionnaire_answer_per_phase_and_slot_only_after_a_phase_that_ran
         (1, 2, 3.0),
         (0, 2, 5.0),
     ]
+
+
+def test_a_version_2_database_keeps_the_first_answer_and_the_database_then_refuses_a_second(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Before version 3 a duplicate answer could be stored (issue 11, bug 2). Upgrading keeps
+    each (room, phase, slot)'s first answer; afterwards the database itself refuses a second one,
+    even written past the store's own check (two writers that both checked first)."""
+    from server.records.model import RecordsConflict
+
+    path = tmp_path / "v2.db"
+    monkeypatch.setattr(migrations, "MIGRATIONS", migrations.MIGRATIONS[:2])
+    with Store(path) as s:
+        assert s.schema_version == 2
+        _room(s)
+        s.start_trial(
+            "r1", 1, "solo", 10.0, "cvmp", "0ms", 2, 20.0, "multisine", 1, 2.0, [], phase="baseline"
+        )
+    raw = sqlite3.connect(path)
+    insert = (
+        "INSERT INTO questionnaires (room_id, trial_id, phase, slot, engagement, haptic_realism,"
+        " created_s) VALUES ('r1', 1, 'baseline', ?, ?, 3, ?)"
+    )
+    for slot, engagement, t in ((0, 4, 3.0), (0, 1, 4.0), (1, 2, 5.0), (0, 5, 6.0)):
+        raw.execute(insert, (slot, engagement, t))
+    raw.commit()
+    raw.close()
+    monkeypatch.undo()
+    with Store(path) as s:
+        assert s.schema_version == 3
+        kept = [(q["slot"], q["engagement"], q["created_s"]) for q in s.questionnaires("r1")]
+        assert kept == [(0, 4, 3.0), (1, 2, 5.0)]
+        with pytest.raises(RecordsConflict, match="UNIQUE"), s._tx(write=True) as c:
+            c.execute(insert.replace("?", "{}").format(1, 5, 7.0))
+        assert len(s.questionnaires("r1")) == 2

@@ -67,7 +67,7 @@ def _store_structure(s: Store) -> dict[str, Any]:
 
 
 def test_a_new_file_has_the_released_schema(tmp_path: Path) -> None:
-    _legacy_file(tmp_path / "released.db", legacy.SQLITE_V1, legacy.SQLITE_V2)
+    _legacy_file(tmp_path / "released.db", legacy.SQLITE_V1, legacy.SQLITE_V2, legacy.SQLITE_V3)
     raw = sqlite3.connect(tmp_path / "released.db")
     expected = _structure(raw)
     raw.close()
@@ -91,11 +91,11 @@ def test_a_version_1_file_is_upgraded_as_before(tmp_path: Path) -> None:
     raw.commit()
     raw.close()
     with Store(path) as s:
-        assert s.schema_version == 2
+        assert s.schema_version == 3
         trial = s.trial(1)
         assert trial is not None and trial.phase == "training"  # the v2 column's default
         upgraded = _store_structure(s)
-    _legacy_file(tmp_path / "released.db", legacy.SQLITE_V1, legacy.SQLITE_V2)
+    _legacy_file(tmp_path / "released.db", legacy.SQLITE_V1, legacy.SQLITE_V2, legacy.SQLITE_V3)
     raw = sqlite3.connect(tmp_path / "released.db")
     released = _structure(raw)
     raw.close()
@@ -133,7 +133,9 @@ def test_the_database_enforces_what_the_schema_declares(store: Store) -> None:
 def test_a_history_out_of_order_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
     gap = Migration(len(migrations.MIGRATIONS) + 2, (Sql(sqlite="", postgresql=""),))
     monkeypatch.setattr(migrations, "MIGRATIONS", [*migrations.MIGRATIONS, gap])
-    with pytest.raises(RecordsError, match=r"numbered 1, 2, 3, \.\.\. in order, got \[1, 2, 4\]"):
+    with pytest.raises(
+        RecordsError, match=r"numbered 1, 2, 3, \.\.\. in order, got \[1, 2, 3, 5\]"
+    ):
         Store(":memory:")
 
 

@@ -170,7 +170,7 @@ def _legacy_schema(pg: PostgresService, schema: str, *scripts: str) -> None:
 
 def test_a_new_database_has_the_released_schema(pg: PostgresService, schema: str) -> None:
     released = f"{schema}_released"
-    _legacy_schema(pg, released, legacy.PG_V1, legacy.PG_V2)
+    _legacy_schema(pg, released, legacy.PG_V1, legacy.PG_V2, legacy.PG_V3)
     expected = _pg_structure(pg, released)
     PgStore(pg.dsn, schema=schema).close()
     got = _pg_structure(pg, schema)
@@ -190,9 +190,9 @@ def test_a_version_1_database_is_upgraded_as_before(pg: PostgresService, schema:
             " 'multisine', 7, 2.0, NULL, 'running')"
         )
     with PgStore(pg.dsn, schema=schema) as s:
-        assert s.schema_version == 2
+        assert s.schema_version == 3
         trial = s.trial(1)
         assert trial is not None and trial.phase == "training"
     released = f"{schema}_released"
-    _legacy_schema(pg, released, legacy.PG_V1, legacy.PG_V2)
+    _legacy_schema(pg, released, legacy.PG_V1, legacy.PG_V2, legacy.PG_V3)
     assert _pg_structure(pg, schema) == _pg_structure(pg, released)
