@@ -15,6 +15,19 @@ class DeviceLimits:
     max_force_rate_n_per_s: float = 2000.0
 
 
+class HardwareId(NamedTuple):
+    """Which hardware a terminal renders its forces on, for the trial's records."""
+
+    #: The board's model (``Info.device_id``), or ``"sim"`` for the simulated terminal.
+    device_id: str
+    #: Its serial number ("" when it has none).
+    serial_number: str
+    #: Its firmware version (``major.minor.patch``), or what the simulation is.
+    firmware: str
+    #: The ISO date of the calibration the driver loaded ("" when it drives none).
+    calibrated: str
+
+
 class DeviceReading(NamedTuple):
     """One sample as a real terminal measures it: encoder position, estimated velocity, force.
 

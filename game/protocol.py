@@ -19,7 +19,7 @@ Theory of operation (the full description for implementers is ``docs/protocol.md
 Every decoding failure raises :class:`ProtocolError` with a machine-readable ``code`` and a
 sentence for a person; the server sends both back in an :class:`Error` before it closes.
 
-Why one module of ~520 lines: it is the one definition of wire format v1; each message's fields,
+Why one module of ~535 lines: it is the one definition of wire format v1; each message's fields,
 the schema checks derived from them and the hand-written fast paths for ``state``/``partner``
 must agree byte for byte, and are read and changed together.
 
@@ -188,6 +188,18 @@ class Report:
 
 
 @dataclass(frozen=True, slots=True)
+class Hardware:
+    """Terminal → server once its device is armed for a trial (again after a reconnect, or if
+    it changes): which hardware renders the forces, for the trial's records."""
+
+    TYPE: ClassVar[str] = "hardware"
+    device_id: str  # the board's model, or "sim"
+    serial_number: str  # "" when it has none
+    firmware: str  # major.minor.patch ("" for the simulation)
+    calibrated: str  # the ISO date of the calibration the agent loaded; "" when none
+
+
+@dataclass(frozen=True, slots=True)
 class Stopped:
     """Terminal → server: acknowledges :class:`Stop`; ``t`` is when the motors went off."""
 
@@ -266,6 +278,7 @@ Message = (
     | Ping
     | Pong
     | Report
+    | Hardware
     | Stopped
     | Start
     | End
@@ -281,6 +294,7 @@ MESSAGE_TYPES: Final[tuple[type[Any], ...]] = (
     Ping,
     Pong,
     Report,
+    Hardware,
     Stopped,
     Start,
     End,
@@ -290,7 +304,7 @@ MESSAGE_TYPES: Final[tuple[type[Any], ...]] = (
 )
 #: What a client may send; anything else from a client is ``unexpected``.
 CLIENT_MESSAGES: Final[frozenset[str]] = frozenset(
-    {Hello.TYPE, State.TYPE, Ping.TYPE, Report.TYPE, Stopped.TYPE}
+    {Hello.TYPE, State.TYPE, Ping.TYPE, Report.TYPE, Hardware.TYPE, Stopped.TYPE}
 )
 
 

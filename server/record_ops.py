@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal, TypeAlias
 
-from server.records import FrameRow, LogRow
+from server.records import FrameRow, LogRow, TrialDevice
 
 #: A metric's value as the records take it (None: not available).
 MetricValue: TypeAlias = float | int | None
@@ -60,6 +60,15 @@ class FramesAppended:
 
 
 @dataclass(frozen=True, slots=True)
+class DeviceReported:
+    """Which hardware one slot of a running trial renders on (its agent said, or had said)."""
+
+    room_id: str
+    number: int
+    device: TrialDevice
+
+
+@dataclass(frozen=True, slots=True)
 class TrialEnded:
     """A trial ended with its results; ``user_metrics[slot]`` are that slot's."""
 
@@ -71,9 +80,10 @@ class TrialEnded:
     user_metrics: Sequence[Mapping[str, MetricValue]]
 
 
-RecordOp: TypeAlias = TrialStarted | LogAppended | FramesAppended | TrialEnded
+RecordOp: TypeAlias = TrialStarted | LogAppended | FramesAppended | DeviceReported | TrialEnded
 
 __all__ = [
+    "DeviceReported",
     "EndStatus",
     "FramesAppended",
     "LogAppended",

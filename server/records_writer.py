@@ -16,7 +16,14 @@ from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar, assert_never
 
-from server.record_ops import FramesAppended, LogAppended, RecordOp, TrialEnded, TrialStarted
+from server.record_ops import (
+    DeviceReported,
+    FramesAppended,
+    LogAppended,
+    RecordOp,
+    TrialEnded,
+    TrialStarted,
+)
 from server.records import Store, TokenRecord
 
 log = logging.getLogger("haptinet.server")
@@ -107,6 +114,8 @@ class RecordsWriter:
                 self._trial_ids[key] = rec.id
             case LogAppended():
                 self.store.append_log(self._trial_ids[key], op.rows)
+            case DeviceReported():
+                self.store.set_trial_device(self._trial_ids[key], op.device)
             case FramesAppended():
                 self.store.append_frames(self._trial_ids[key], op.rows)
             case TrialEnded():

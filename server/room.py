@@ -20,7 +20,7 @@ outside (the viewers' frame, the status JSON) is ``server.room_views``.
 The lifecycle is the table :data:`TRANSITIONS`, keyed by state and :class:`RoomEvent`;
 :func:`next_state` refuses anything not in it.
 
-Why one module of ~450 lines: the table and every hook or therapist action that fires one of its
+Why one module of ~495 lines: the table and every hook or therapist action that fires one of its
 events are read together (each handler is a few lines around one transition); the relay, the
 trial run and the views, which fire none, are already apart.
 """
@@ -37,7 +37,8 @@ import orjson
 from game import protocol as p
 from server import room_views
 from server.config import Phase, RoomConfig
-from server.record_ops import EndStatus, RecordOp, TrialEnded
+from server.record_ops import DeviceReported, EndStatus, RecordOp, TrialEnded
+from server.records import TrialDevice
 from server.relay import Relay
 from server.trial_run import (
     FLUSH_PERIOD_S,
@@ -126,6 +127,8 @@ class Slot:
     reports: list[dict[str, Any]] = field(default_factory=list)  # this trial's, for metrics
     stopped_ack_s: float | None = None
     reconnects: int = 0
+    #: Which hardware the terminal on this connection renders on (None: not said yet).
+    hardware: p.Hardware | None = None
 
     @property
     def present(self) -> bool:
@@ -195,6 +198,7 @@ class Room:
         was_dropped = s.dropped_at_s is not None
         s.key = key
         s.client, s.device = client, device
+        s.hardware = None  # a new connection says again which hardware it is
         if was_dropped:
             self.on_reconnect(slot, now_s)
         else:
@@ -250,6 +254,23 @@ class Room:
         s.report = d
         if self.trial is not None:
             s.reports.append(d)
+
+    def on_hardware(self, slot: int, msg: p.Hardware, now_s: float) -> None:
+        """The terminal said which hardware it renders on: kept for the slot, and recorded for
+        the running trial (a first trial's agent says so during its countdown)."""
+        s = self.slots[slot]
+        if s.hardware == msg:
+            return
+        s.hardware = msg
+        if self.trial is not None:
+            self._record_device(s)
+
+    def _record_device(self, s: Slot) -> None:
+        hw, trial = s.hardware, self.trial
+        if hw is None or trial is None:
+            return
+        device = TrialDevice(s.index, hw.device_id, hw.serial_number, hw.firmware, hw.calibrated)
+        self.records.append(DeviceReported(self.id, trial.number, device))
 
     def on_stopped(self, slot: int, msg: p.Stopped, now_s: float) -> None:
         self.slots[slot].stopped_ack_s = msg.t
@@ -322,6 +343,8 @@ class Room:
             if s.key is not None:
                 self.outbox.append((s.key, p.encode(self.trial.start[s.index])))
         self.records.append(started)
+        for s in self.slots:
+            self._record_device(s)  # the hardware said before this trial, if any
         self.trials_done = number
         return number
 

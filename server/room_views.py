@@ -115,6 +115,8 @@ def status(room: Room, now_s: float) -> dict[str, Any]:
                 "dropped_s_ago": (now_s - s.dropped_at_s) if s.dropped_at_s else None,
                 "client": s.client,
                 "device": s.device,
+                # Which hardware it said it renders on (None until its first trial armed it).
+                "hardware": _hardware(s.hardware),
                 "packets": s.packets,
                 "reconnects": s.reconnects,
                 "report": s.report,
@@ -168,4 +170,15 @@ def result(
         "status": status,
         "room": room_m,
         "users": user_m,
+    }
+
+
+def _hardware(hw: p.Hardware | None) -> dict[str, str] | None:
+    if hw is None:
+        return None
+    return {
+        "device_id": hw.device_id,
+        "serial_number": hw.serial_number,
+        "firmware": hw.firmware,
+        "calibrated": hw.calibrated,
     }

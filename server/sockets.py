@@ -155,6 +155,8 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
                 hub.guard(room, room.on_report, slot, msg, now)
             elif isinstance(msg, p.Stopped):
                 hub.guard(room, room.on_stopped, slot, msg, now)
+            elif isinstance(msg, p.Hardware):
+                hub.guard(room, room.on_hardware, slot, msg, now)
             else:
                 raise Reject("unexpected", f"a terminal does not send {msg.TYPE}")
     except Reject as rej:

@@ -16,9 +16,9 @@ from typing import Protocol
 
 from devices.agent.device_spec import DeviceSpec
 from devices.agent.trial_setup import TrialSetup
-from devices.interface import HapticDevice
+from devices.interface import HapticDevice, HardwareId
 
-__all__ = ["DeviceDriver", "TrialSetup", "device_flags", "make_driver"]
+__all__ = ["DeviceDriver", "TrialSetup", "device_flags", "hardware_of", "make_driver"]
 
 
 class DeviceDriver(Protocol):
@@ -42,6 +42,17 @@ class ReportsFlags(Protocol):
     def device_flags(self) -> int:
         """:class:`~devices.safety.Flag` bits from the hardware's side (a board's fault, its lost
         port or stale states), for the loop's report beside the terminal's safety flags."""
+
+
+class DescribesHardware(Protocol):
+    def hardware(self) -> HardwareId | None:
+        """Which hardware this is, once known (a real board: after its handshake)."""
+
+
+def hardware_of(driver: DeviceDriver) -> HardwareId | None:
+    """The driver's :class:`~devices.interface.HardwareId`, if it can say (None: not yet)."""
+    fn = getattr(driver, "hardware", None)
+    return fn() if callable(fn) else None
 
 
 def device_flags(driver: DeviceDriver) -> int:

@@ -39,7 +39,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from devices.agent import messages as m
-from devices.agent.driver import DeviceDriver, device_flags
+from devices.agent.driver import DeviceDriver, device_flags, hardware_of
 from devices.agent.lateness import LatenessStats
 from devices.agent.loop_clock import LoopClock
 from devices.agent.loop_report import loop_report
@@ -54,6 +54,7 @@ from devices.agent.loop_trial import (
 )
 from devices.agent.loop_warm_up import warm_up
 from devices.agent.trial_log import LogWriter
+from devices.interface import HardwareId
 from devices.terminal import Terminal
 from game.params import T_LOC_S
 from game.protocol import Start
@@ -92,6 +93,8 @@ class HapticLoop:
         self.resume_timeout_s = resume_timeout_s
         self.report_period_s = report_period_s
         self.device_text = device_text
+        #: The hardware last told to the network process (sent again only if it changes).
+        self._hardware: HardwareId | None = None
         self.model_path = model_path
         self.writer = LogWriter(log_dir) if log_dir is not None else None
         self.stats = LatenessStats()
@@ -232,6 +235,10 @@ class HapticLoop:
             self._warn(f"trial {s.trial}: cannot run it: {exc}")
             return
         self._fire(LoopEvent.TRIAL_BUILT)
+        hw = hardware_of(self.driver)  # known once the device was armed (a board: handshake)
+        if hw is not None and hw != self._hardware:
+            self._hardware = hw
+            self._emit(m.Hardware(m.HARDWARE, *hw))
         what = (
             f"joined at game time {g_now:.2f} s"
             if g_now > JOIN_AFTER_S

@@ -18,7 +18,8 @@ processes), ``server`` the server clock.
 Network process → loop process (:data:`ToLoop`): :class:`Hb`, :class:`Welcome`, :class:`Offset`,
 :class:`Link`, :class:`Start`, :class:`Partner`, :class:`End`, :class:`Stop`, :class:`Quit`.
 Loop process → network process (:data:`FromLoop`): :class:`Ready`, :class:`State`,
-:class:`Stopped`, :class:`Report`, :class:`Ended`, :class:`Summary`, :class:`Status`.
+:class:`Stopped`, :class:`Report`, :class:`Ended`, :class:`Summary`, :class:`Status`,
+:class:`Hardware`.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ REPORT: Final = "report"
 ENDED: Final = "ended"
 SUMMARY: Final = "summary"
 STATUS: Final = "status"
+HARDWARE: Final = "hardware"
 
 
 # -- network process → loop process -------------------------------------------------------------
@@ -204,10 +206,21 @@ class Status(NamedTuple):
     warning: bool
 
 
+class Hardware(NamedTuple):
+    """Which hardware this terminal's device is, once it is armed for a trial (and again if it
+    changes): for the trial's records (``devices.interface.HardwareId``)."""
+
+    tag: Literal["hardware"]
+    device_id: str
+    serial_number: str
+    firmware: str
+    calibrated: str
+
+
 #: What the network process sends (built as these classes).
 ToLoop = Hb | Welcome | Offset | Link | Start | Partner | End | Stop | Quit
 #: What the loop process sends.
-FromLoop = Ready | State | Stopped | Report | Ended | Summary | Status
+FromLoop = Ready | State | Stopped | Report | Ended | Summary | Status | Hardware
 
 # -- what a receiver gets off the pipe: each message's plain-tuple shape ------------------------
 # Each class above is a subtype of its shape, so a receiver typed with these takes both, and
@@ -231,6 +244,7 @@ ReportWire = tuple[Literal["report"], float, float, float, int, float, int, bool
 EndedWire = tuple[Literal["ended"], int, str]
 SummaryWire = tuple[Literal["summary"], float, float, float, int, int, int, int, str]
 StatusWire = tuple[Literal["status"], str, bool]
+HardwareWire = tuple[Literal["hardware"], str, str, str, str]
 
 #: What the loop process receives.
 ToLoopWire = (
@@ -240,6 +254,7 @@ ToLoopWire = (
 #: What the network process receives.
 FromLoopWire = (
     ReadyWire | StateWire | StoppedWire | ReportWire | EndedWire | SummaryWire | StatusWire
+    | HardwareWire
 )  # fmt: skip
 #: Any message on the pipe, either way, as it arrives.
 Msg = ToLoopWire | FromLoopWire

@@ -17,7 +17,7 @@ process died; 2 the server refused the agent (``auth``, ``version``: the token o
 wrong, retrying cannot help; ``replaced``: another agent holds this slot, and two agents taking it
 from each other in turn would toggle a patient's forces).
 
-Why one module of ~540 lines: it is one class, :class:`NetworkAgent`, whose handlers (hello,
+Why one module of ~555 lines: it is one class, :class:`NetworkAgent`, whose handlers (hello,
 clock sync, relay both ways, silence probes, reconnects) share one connection's state.
 """
 
@@ -44,6 +44,7 @@ from game.protocol import (
     PROTOCOL_VERSION,
     End,
     Error,
+    Hardware,
     Hello,
     Partner,
     Ping,
@@ -136,6 +137,8 @@ class NetworkAgent:
         self.trials_ended = 0
         self.summary: m.SummaryWire | None = None
         self.loop_pid: int | None = None
+        #: The hardware the loop said it drives, as its wire frame (re-sent on each connection).
+        self._hardware_frame: bytes | None = None
         self.dropped_frames = 0
         self.bad_frames = 0
         #: Set when the loop process says ``ready`` (warmed up and ticking): only then does the
@@ -298,6 +301,11 @@ class NetworkAgent:
                 (self._error if warning else self._status)(str(text))
             case m.SUMMARY:
                 self.summary = msg
+            case m.HARDWARE:
+                _, device_id, serial_number, firmware, calibrated = msg
+                hw = Hardware(str(device_id), str(serial_number), str(firmware), str(calibrated))
+                self._hardware_frame = encode(hw)
+                self._put(self._hardware_frame)
             case m.READY:
                 self.loop_pid = int(msg[1])
                 self._loop_ready.set()
@@ -404,6 +412,8 @@ class NetworkAgent:
             )
             q: asyncio.Queue[bytes] = asyncio.Queue(maxsize=OUT_QUEUE_MAX)
             self._out = q
+            if self._hardware_frame is not None:
+                q.put_nowait(self._hardware_frame)  # a new connection is a new slot to the server
             try:
                 await _first_done(
                     self._receiver(ws), self._sender(ws, q), self._pinger(ws), self._watchdog(ws)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from devices.agent.device_spec import DeviceSpec
 from devices.agent.trial_setup import TrialSetup
-from devices.interface import HapticDevice
+from devices.interface import HapticDevice, HardwareId
 from devices.people.human import SimulatedHuman
 from devices.people.params import PersonParams
 from devices.people.population import sample_group
@@ -30,6 +30,7 @@ class SimDriver:
         self.robot: SimulatedRobot | None = None
         self.human: SimulatedHuman | None = None
         self._plant: PersonOnRobot | None = None
+        self._member: int | None = None
 
     def person(self, slot: int) -> PersonParams:
         spec = self.spec
@@ -61,7 +62,15 @@ class SimDriver:
         )
         self.robot, self.human = robot, human
         self._plant = PersonOnRobot(robot, human)
+        self._member = member
         return robot
+
+    def hardware(self) -> HardwareId | None:
+        """The simulated robot, named by the seed and group member that make it (the records
+        then say which simulated unit ran); None before its first trial."""
+        if self._member is None:
+            return None
+        return HardwareId("sim", f"seed={self.spec.seed},member={self._member}", "", "")
 
     def advance(self, t_game_s: float, box_x_m: float) -> None:
         plant = self._plant

@@ -34,7 +34,7 @@ of this device; the board's limits and watchdog are a second layer behind it):
 * Latched board faults switch the motor off and keep it off (:attr:`Flag.FAULT`) until a person
   clears them (``serial:PATH,clear_faults`` at start).
 
-Why one module of ~420 lines (a tenth of it this docstring): it is one I/O shell around one
+Why one module of ~435 lines (a tenth of it this docstring): it is one I/O shell around one
 session, and the safety rules above are each a few lines of :class:`SerialDriver` that read the
 same port, clock and host; split up, each rule would be half here and half in another file.
 """
@@ -48,7 +48,7 @@ from collections.abc import Callable
 
 from devices.agent.device_spec import DeviceSpec
 from devices.agent.trial_setup import TrialSetup
-from devices.interface import DeviceLimits, DeviceReading
+from devices.interface import DeviceLimits, DeviceReading, HardwareId
 from devices.safety import Flag, smoothstep
 from devices.serial import protocol as p
 from devices.serial.board_model import (
@@ -271,6 +271,20 @@ class SerialDriver:
         self._flush()
 
     # -- flags and figures for the report ---------------------------------------------------------
+    def hardware(self) -> HardwareId | None:
+        """The board that passed the gate: its model, serial number, firmware, and the date of
+        the calibration loaded for it ("" when read ``uncalibrated``); None before that."""
+        info = self.host.first_info
+        if info is None or self._calibration_for != info.serial_number:
+            return None
+        cal = self.calibration
+        return HardwareId(
+            info.device_id,
+            str(info.serial_number),
+            info.firmware_text(),
+            cal.created if cal is not None else "",
+        )
+
     def device_flags(self) -> int:
         """:class:`Flag` bits the board's side adds to the terminal's: FAULT, LINK_LOST."""
         flags = 0

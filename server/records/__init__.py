@@ -45,6 +45,7 @@ from server.records.model import (
     RoomRecord,
     Therapist,
     TokenRecord,
+    TrialDevice,
     TrialRecord,
 )
 from server.records.store import Store
@@ -69,6 +70,7 @@ __all__ = [
     "Store",
     "Therapist",
     "TokenRecord",
+    "TrialDevice",
     "TrialRecord",
     "Tx",
 ]

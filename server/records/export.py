@@ -10,8 +10,10 @@ import csv
 import io
 from typing import Any
 
+from server.records.backend import Tx
 from server.records.core import StoreCore
-from server.records.model import QUESTIONNAIRE_ITEMS, RecordsError
+from server.records.devices import DEVICE_CSV_COLUMNS, device_cells
+from server.records.model import QUESTIONNAIRE_ITEMS, RecordsError, TrialDevice
 from server.records.trials import LOG_COLUMNS
 
 TRIAL_CSV_COLUMNS: tuple[str, ...] = (
@@ -28,6 +30,7 @@ TRIAL_CSV_COLUMNS: tuple[str, ...] = (
     "box_v_m_s",
     "force_n",
     "flags",
+    *DEVICE_CSV_COLUMNS,
 )
 PATIENT_CSV_TRIAL_COLUMNS: tuple[str, ...] = (
     "trial_id",
@@ -43,6 +46,7 @@ PATIENT_CSV_TRIAL_COLUMNS: tuple[str, ...] = (
     "status",
     "slot",
     "phase",
+    *DEVICE_CSV_COLUMNS,
 )
 # Always present, in this order, so analysis scripts can rely on them; other metrics follow sorted.
 PATIENT_CSV_KNOWN_METRICS: tuple[str, ...] = (
@@ -74,13 +78,15 @@ class ExportRecords(StoreCore):
                 f"SELECT {LOG_COLUMNS} FROM trial_log WHERE trial_id = {c.placeholder} ORDER BY id",
                 (trial_id,),
             ).fetchall()
+            devices = _devices(c, "trial_id = " + c.placeholder, (trial_id,))
         out = io.StringIO()
         writer = csv.writer(out)
         writer.writerow(TRIAL_CSV_COLUMNS)
         for row in rows:
             slot = row[0]
             code = record.patients[slot] if 0 <= slot < len(record.patients) else None
-            writer.writerow([fmt(trial_id), fmt(slot), fmt(code), *map(fmt, row[1:])])
+            hw = device_cells(devices.get((trial_id, slot)))
+            writer.writerow([fmt(trial_id), fmt(slot), fmt(code), *map(fmt, row[1:]), *hw])
         return out.getvalue()
 
     def patient_csv(self, code: str) -> str:
@@ -103,6 +109,11 @@ class ExportRecords(StoreCore):
                 f" (SELECT trial_id FROM trial_patients WHERE patient_id = {p})",
                 (patient.id,),
             ).fetchall()
+            devices = _devices(
+                c,
+                f"trial_id IN (SELECT trial_id FROM trial_patients WHERE patient_id = {p})",
+                (patient.id,),
+            )
             answers = c.execute(
                 "SELECT trial_id, slot, " + ", ".join(QUESTIONNAIRE_ITEMS) + " FROM questionnaires"
                 f" WHERE patient_id = {p} ORDER BY created_s, id",
@@ -132,5 +143,18 @@ class ExportRecords(StoreCore):
         writer = csv.writer(out)
         writer.writerow([*PATIENT_CSV_TRIAL_COLUMNS, *metric_columns])
         for row, cells in lines:
-            writer.writerow([*map(fmt, row), *(fmt(cells.get(name)) for name in metric_columns)])
+            hw = device_cells(devices.get((row[0], row[-2])))  # (trial id, slot)
+            writer.writerow(
+                [*map(fmt, row), *hw, *(fmt(cells.get(name)) for name in metric_columns)]
+            )
         return out.getvalue()
+
+
+def _devices(c: Tx, where: str, params: tuple[object, ...]) -> dict[tuple[int, int], TrialDevice]:
+    """The trial_devices rows matching ``where``, by (trial id, slot)."""
+    rows = c.execute(
+        "SELECT trial_id, slot, device_id, serial_number, firmware, calibrated FROM trial_devices"
+        f" WHERE {where}",
+        params,
+    ).fetchall()
+    return {(int(r[0]), int(r[1])): TrialDevice(int(r[1]), *map(str, r[2:])) for r in rows}

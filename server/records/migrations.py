@@ -93,9 +93,10 @@ MIGRATIONS: list[Migration] = [
     # Version 2 (the browser clients): the session plan's phase of each trial, and the paper's
     # post-phase questionnaire.
     Migration(2, schema_steps(2)),
-    # Version 3: one questionnaire answer per (room, phase, slot), held by a unique index. Before
-    # version 3 a duplicate answer could be stored (issue 11, bug 2); the first one is what the
-    # patient meant (the server now keeps the first and refuses the rest), so later ones go.
+    # Version 3: which hardware ran each slot of a trial (real robots), and one questionnaire
+    # answer per (room, phase, slot), held by a unique index. Before version 3 a duplicate answer
+    # could be stored (issue 11, bug 2); the first one is what the patient meant (the server now
+    # keeps the first and refuses the rest), so later ones go.
     Migration(3, (Sql(_KEEP_FIRST_ANSWERS, _KEEP_FIRST_ANSWERS), *schema_steps(3))),
 ]
 

@@ -85,6 +85,20 @@ class TrialRecord:
     phase: str = "training"  # the session plan's phase (schema v2)
 
 
+class TrialDevice(NamedTuple):
+    """The hardware one slot of a trial ran on (schema v3)."""
+
+    slot: int
+    #: The board's model ("haptinet-linear-v1"), or "sim" for the simulated terminal.
+    device_id: str
+    #: Its serial number ("" when it has none).
+    serial_number: str
+    #: Its firmware version ("1.0.0"), or the simulation's description.
+    firmware: str
+    #: The ISO date of the calibration the agent loaded ("" when none was).
+    calibrated: str
+
+
 class LogRow(NamedTuple):
     """One 100 Hz terminal state packet as the server received it."""
 

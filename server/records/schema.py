@@ -75,20 +75,29 @@ def _real(name: str, *, null: bool = False) -> Column:
     return Column(name, REAL, null=null)
 
 
-def _int(name: str, *, null: bool = False) -> Column:
-    return Column(name, INTEGER, null=null)
+def _int(name: str, *, null: bool = False, since: int = 1) -> Column:
+    return Column(name, INTEGER, null=null, since=since)
 
 
 def _text(
-    name: str, *, primary_key: bool = False, unique: bool = False, default: str | None = None
+    name: str,
+    *,
+    primary_key: bool = False,
+    unique: bool = False,
+    default: str | None = None,
+    since: int = 1,
 ) -> Column:
-    return Column(name, TEXT, primary_key=primary_key, unique=unique, default=default)
+    return Column(name, TEXT, primary_key=primary_key, unique=unique, default=default, since=since)
 
 
-def _ref(name: str, target: str, *, null: bool = False, on_delete: str | None = None) -> Column:
+def _ref(
+    name: str, target: str, *, null: bool = False, on_delete: str | None = None, since: int = 1
+) -> Column:
     """A column referencing ``target``'s id (rooms are keyed by text, the rest by number)."""
     kind = TEXT if target == "rooms" else INTEGER
-    return Column(name, kind, null=null, references=f"{target}(id)", on_delete=on_delete)
+    return Column(
+        name, kind, null=null, references=f"{target}(id)", on_delete=on_delete, since=since
+    )
 
 
 def _score(name: str, *, null: bool = False, since: int = 1) -> Column:
@@ -224,6 +233,21 @@ TABLES: tuple[Table, ...] = (
             _int("dropped"),
         ),
         indexes=(Index("trial_frames_trial", ("trial_id",)),),
+    ),
+    # Which hardware rendered each slot's forces (version 3): the board's model and serial
+    # number, its firmware, and the date of the calibration the agent loaded ("" if none).
+    Table(
+        "trial_devices",
+        (
+            _ref("trial_id", "trials", on_delete="CASCADE", since=3),
+            _int("slot", since=3),
+            _text("device_id", since=3),
+            _text("serial_number", since=3),
+            _text("firmware", since=3),
+            _text("calibrated", since=3),
+        ),
+        primary_key=("trial_id", "slot"),
+        since=3,
     ),
     # The paper's post-phase questionnaire (version 2), 1–5 each; the two cooperation items are
     # not asked after a solo phase.

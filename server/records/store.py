@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from server.records.devices import DeviceRecords
 from server.records.export import ExportRecords
 from server.records.people import PeopleRecords
 from server.records.questionnaires import QuestionnaireRecords
@@ -9,7 +10,9 @@ from server.records.rooms import RoomRecords
 from server.records.trials import TrialRecords
 
 
-class Store(PeopleRecords, RoomRecords, TrialRecords, ExportRecords, QuestionnaireRecords):
+class Store(
+    PeopleRecords, RoomRecords, TrialRecords, DeviceRecords, ExportRecords, QuestionnaireRecords
+):
     """The records in one database, schema upgraded on open: ``Store(path)`` for a SQLite file
     (or ``":memory:"``); server.cluster.pg_records.PgStore for PostgreSQL.
 

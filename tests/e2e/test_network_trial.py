@@ -93,9 +93,15 @@ async def test_networked_trial_is_recorded_and_agrees_with_the_headless_runner(
         logged = store.trial_log(tid)
         recorded = store.trial_metrics(tid)
         frames = store.trial_frames(tid)
+        devices = store.trial_devices(tid)
     finally:
         store.close()
     assert recorded == api
+    # Each slot's hardware, as its agent said during the countdown: the simulated unit made by
+    # the agent's --device sim:seed=3,member=i, and so in every CSV row of its slot.
+    assert {i: (d.device_id, d.serial_number) for i, d in devices.items()} == {
+        i: ("sim", f"seed={SEED},member={i}") for i in range(3)
+    }
     assert [u["slot"] for u in recorded["users"]] == [0, 1, 2]
     # 100 Hz of game time from each of 3 terminals: one state per 10 ticks its loop stepped
     # (its own 1 kHz log says how many; a stall longer than the catch-up skips ticks, and says
@@ -120,6 +126,7 @@ async def test_networked_trial_is_recorded_and_agrees_with_the_headless_runner(
         assert int(row["slot"]) == rec.slot and int(row["seq"]) == rec.seq
         assert float(row["x_m"]) == rec.x_m and float(row["force_n"]) == rec.force_n
         assert float(row["box_x_m"]) == rec.box_x_m and int(row["flags"]) == rec.flags
+        assert row["device_serial"] == f"seed={SEED},member={rec.slot}"
 
     # Each agent's clock agreed with the server's (whose clock starts at 1000 s): packets were
     # stamped on the server clock. None from the future, and the fastest of ~1000 packets took

@@ -24,6 +24,7 @@ EXAMPLES: list[p.Message] = [
     p.Pong(3, 12.0, 1000.0, 1000.0001),
     p.Report(0.1, 0.9, 4.2, 3, 30.5, 0.4, 0, True),
     p.Stopped(1002.0),
+    p.Hardware("haptinet-linear-v1", "42", "1.2.0", "2026-12-15"),
     p.Start(2, 1003.0, 20.0, "haptic", 3, 1, 10.0, "ilmp", "multisine", 5, -0.01),
     p.End(2, "complete"),
     p.Stop("STOP pressed"),

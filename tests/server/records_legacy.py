@@ -267,10 +267,42 @@ CREATE INDEX questionnaires_trial ON questionnaires(trial_id);
 CREATE INDEX questionnaires_room ON questionnaires(room_id);
 """
 
-# Version 3 (issue 11): one questionnaire answer per (room, phase, slot). Written by hand as the
-# upgrade must run, the same in both dialects; from here on it is released and never edited.
-SQLITE_V3 = PG_V3 = """
+# Version 3 (issues 11, 13): one questionnaire answer per (room, phase, slot), and the hardware
+# each slot ran on. Written by hand as the upgrade must run; from here on released, never edited.
+_DEDUPE_ANSWERS = """
 DELETE FROM questionnaires WHERE id NOT IN
     (SELECT MIN(id) FROM questionnaires GROUP BY room_id, phase, slot);
+"""
+_UNIQUE_ANSWER = """
 CREATE UNIQUE INDEX questionnaires_answer ON questionnaires(room_id, phase, slot);
 """
+SQLITE_V3 = (
+    _DEDUPE_ANSWERS
+    + """
+CREATE TABLE trial_devices (
+    trial_id      INTEGER NOT NULL REFERENCES trials(id) ON DELETE CASCADE,
+    slot          INTEGER NOT NULL,
+    device_id     TEXT NOT NULL,
+    serial_number TEXT NOT NULL,
+    firmware      TEXT NOT NULL,
+    calibrated    TEXT NOT NULL,
+    PRIMARY KEY (trial_id, slot)
+);
+"""
+    + _UNIQUE_ANSWER
+)
+PG_V3 = (
+    _DEDUPE_ANSWERS
+    + """
+CREATE TABLE trial_devices (
+    trial_id      BIGINT NOT NULL REFERENCES trials(id) ON DELETE CASCADE,
+    slot          BIGINT NOT NULL,
+    device_id     TEXT COLLATE "C" NOT NULL,
+    serial_number TEXT COLLATE "C" NOT NULL,
+    firmware      TEXT COLLATE "C" NOT NULL,
+    calibrated    TEXT COLLATE "C" NOT NULL,
+    PRIMARY KEY (trial_id, slot)
+);
+"""
+    + _UNIQUE_ANSWER
+)

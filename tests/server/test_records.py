@@ -20,6 +20,7 @@ from server.records import (
     RecordsError,
     Store,
     TokenRecord,
+    TrialDevice,
     TrialRecord,
     migrations,
 )
@@ -500,18 +501,36 @@ def test_trial_csv_round_trips_exactly(store: Store) -> None:
     trial = _start(store, patients=["P01", None, "P03"])
     rows = _log_rows(60)
     store.append_log(trial.id, rows)
+    # Slot 0 a real board (said twice: the second replaces the first), slot 1 the simulation,
+    # slot 2 never said.
+    store.set_trial_device(trial.id, TrialDevice(0, "haptinet-linear-v1", "7", "0.9.0", ""))
+    store.set_trial_device(
+        trial.id, TrialDevice(0, "haptinet-linear-v1", "42", "1.2.0", "2026-12-15")
+    )
+    store.set_trial_device(trial.id, TrialDevice(1, "sim", "", "sim seed=1", ""))
+    with pytest.raises(RecordsError, match="slots 0–2, not 3"):
+        store.set_trial_device(trial.id, TrialDevice(3, "sim", "", "", ""))
     text = store.trial_csv(trial.id)
     reader = csv.DictReader(io.StringIO(text))
     assert reader.fieldnames == [
         "trial_id", "slot", "patient", "seq", "t_s", "game_t_s", "rx_s",
         "x_m", "v_m_s", "box_x_m", "box_v_m_s", "force_n", "flags",
+        "device_id", "device_serial", "device_firmware", "device_calibrated",
     ]  # fmt: skip
     parsed = list(reader)
     assert len(parsed) == len(rows)
     seat = {0: "P01", 1: "", 2: "P03"}
+    hardware = {
+        0: ["haptinet-linear-v1", "42", "1.2.0", "2026-12-15"],
+        1: ["sim", "", "sim seed=1", ""],
+        2: ["", "", "", ""],
+    }
     for cells, row in zip(parsed, rows, strict=True):
         assert int(cells["trial_id"]) == trial.id
         assert cells["patient"] == seat[row.slot]
+        assert [
+            cells[k] for k in ("device_id", "device_serial", "device_firmware", "device_calibrated")
+        ] == hardware[row.slot]
         for name in LogRow._fields:
             expected = getattr(row, name)
             value = int(cells[name]) if isinstance(expected, int) else float(cells[name])
@@ -602,11 +621,15 @@ def test_patient_csv_one_row_per_trial_sat_in(store: Store) -> None:
         ],
     )
     store.finish_trial(t2.id, 60.0, "stopped", {"score": 10.0}, [{}, {"applied_force_n": 1.0}])
+    # P01's board in trial 1 (slot 0); slot 1's is P02's, not P01's; trial 3 never said.
+    store.set_trial_device(t1.id, TrialDevice(0, "haptinet-linear-v1", "42", "1.2.0", "2026-12-15"))
+    store.set_trial_device(t1.id, TrialDevice(1, "haptinet-linear-v1", "43", "1.2.0", "2026-12-01"))
 
     reader = csv.DictReader(io.StringIO(store.patient_csv("P01")))
     assert reader.fieldnames == [
         "trial_id", "room_id", "number", "started_s", "condition", "resistance_n", "predictor",
         "latency_profile", "users", "seconds", "status", "slot", "phase",
+        "device_id", "device_serial", "device_firmware", "device_calibrated",
         "room_score", "room_caught", "room_dropped", "room_tracking_mae_cm",
         "room_resultant_force_n", "user_applied_force_n", "user_normalised_effort",
         "room_zeta", "user_alpha",
@@ -615,6 +638,9 @@ def test_patient_csv_one_row_per_trial_sat_in(store: Store) -> None:
     rows = list(reader)
     assert [(int(r["trial_id"]), int(r["slot"])) for r in rows] == [(t1.id, 0), (t3.id, 2)]
     first, third = rows
+    hw = ("device_id", "device_serial", "device_firmware", "device_calibrated")
+    assert [first[k] for k in hw] == ["haptinet-linear-v1", "42", "1.2.0", "2026-12-15"]
+    assert [third[k] for k in hw] == ["", "", "", ""]
     assert (first["room_id"], first["number"], first["status"]) == ("r1", "1", "complete")
     assert float(first["started_s"]) == 10.0 and float(first["resistance_n"]) == 10.0
     assert float(first["room_score"]) == 62.5

@@ -318,3 +318,35 @@ def test_stop_ends_the_plans_run_and_a_refused_start_does_not_begin_one() -> Non
     with pytest.raises(RoomError, match="still answering"):
         room.start_trial(clock.t)
     assert not room.autostart and room.trial is None
+
+
+def test_the_hardware_a_terminal_says_is_recorded_for_each_trial_it_runs() -> None:
+    from game import protocol as p
+    from server.record_ops import DeviceReported
+    from server.records import TrialDevice
+
+    room, clock = _room(), Clock()
+    board = p.Hardware("haptinet-linear-v1", "42", "1.2.0", "2026-12-15")
+    room.start_trial(clock.t)
+    room.records.clear()
+    # Slot 0's agent says so during the first trial's countdown: recorded for that trial.
+    room.on_hardware(0, board, clock.t)
+    room.on_hardware(0, board, clock.t)  # said again (a reconnect): recorded once
+    assert room.records == [
+        DeviceReported("r1", 1, TrialDevice(0, "haptinet-linear-v1", "42", "1.2.0", "2026-12-15"))
+    ]
+    assert room.status(clock.t)["terminals"][0]["hardware"] == {
+        "device_id": "haptinet-linear-v1",
+        "serial_number": "42",
+        "firmware": "1.2.0",
+        "calibrated": "2026-12-15",
+    }
+    _run_to_end(room, clock)
+    # The next trial records it at its start, without being told again; slot 1 never said.
+    room.records.clear()
+    room.start_trial(clock.t, skip_questionnaires=True)
+    ops = [op for op in room.records if isinstance(op, DeviceReported)]
+    assert [(op.number, op.device.slot, op.device.serial_number) for op in ops] == [(2, 0, "42")]
+    # A new connection in the slot (another agent, maybe another board) must say it again.
+    room.on_join(0, 555, clock.t)
+    assert room.status(clock.t)["terminals"][0]["hardware"] is None

@@ -185,7 +185,7 @@ export class RoomPage {
         lateCell(delay, linkLimit(st.config), "link delay", fmt(delay, 1, "ms")),
         lateCell(rep.loop_p99_ms, LOOP_P99_WARN_MS, "loop lateness", fmt(rep.loop_p99_ms, 2, "ms")),
         h("td.flags", {}, flags.length ? flags.map((fl) => h(`span.flag${fl.severe ? ".severe" : ""}`, {}, fl.name)) : h("span.muted", {}, "none")),
-        h("td.small", {}, t.device || "–"));
+        h("td.small", {}, hardwareText(t)));
     });
     $("#lobby-table tbody").replaceChildren(...rows);
   }
@@ -500,4 +500,16 @@ function trialTable(trials, patients, charts) {
             if (old) old.replaceWith(svg); else charts.append(svg);
           } }, `Forces ${t.number}`) : null));
     }))));
+}
+
+/** The lobby's Device cell: the board the terminal said it drives (model, serial, firmware,
+ * calibration date), else its --device text. */
+function hardwareText(t) {
+  const hw = t.hardware;
+  if (!hw) return t.device || "–";
+  if (hw.device_id === "sim") return `simulated (${hw.serial_number})`;
+  const parts = [`${hw.device_id} sn ${hw.serial_number}`];
+  if (hw.firmware) parts.push(`fw ${hw.firmware}`);
+  parts.push(hw.calibrated ? `calibrated ${hw.calibrated}` : "not calibrated");
+  return parts.join(" · ");
 }

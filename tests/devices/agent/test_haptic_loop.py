@@ -346,3 +346,16 @@ def test_the_hardwares_own_flags_reach_the_report_in_and_between_trials() -> Non
     h.driver.device_flags = lambda: 0  # type: ignore[attr-defined]
     h.run(1.0)
     assert not h.sent(m.REPORT)[-1][6] & Flag.FAULT
+
+
+def test_the_loop_says_which_hardware_it_drives_once_armed_and_again_only_if_it_changes() -> None:
+    h = Harness(spec=DeviceSpec(seed=4, member=1, group=2))
+    h.run(0.1)
+    assert h.sent(m.HARDWARE) == []  # nothing armed yet: nothing to say
+    h.start(trial=1, seconds=0.5)
+    # Said at the start (during the countdown), with the unit the spec makes.
+    assert h.sent(m.HARDWARE) == [(m.HARDWARE, "sim", "seed=4,member=1", "", "")]
+    h.run(0.7)
+    h.start(trial=2, seconds=0.5)
+    h.run(0.7)
+    assert len(h.sent(m.HARDWARE)) == 1  # the same hardware: not said again

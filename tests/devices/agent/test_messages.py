@@ -24,7 +24,7 @@ from devices.agent.sim_driver import SimDriver
 from game import protocol
 
 TO_LOOP = (m.Hb, m.Welcome, m.Offset, m.Link, m.Start, m.Partner, m.End, m.Stop, m.Quit)
-FROM_LOOP = (m.Ready, m.State, m.Stopped, m.Report, m.Ended, m.Summary, m.Status)
+FROM_LOOP = (m.Ready, m.State, m.Stopped, m.Report, m.Ended, m.Summary, m.Status, m.Hardware)
 
 
 def _tag(cls: type) -> str:
@@ -38,7 +38,7 @@ def test_every_message_is_tagged_first_with_its_own_constant_and_the_unions_hold
         "hb": m.HB, "welcome": m.WELCOME, "offset": m.OFFSET, "link": m.LINK, "start": m.START,
         "partner": m.PARTNER, "end": m.END, "stop": m.STOP, "quit": m.QUIT, "ready": m.READY,
         "state": m.STATE, "stopped": m.STOPPED, "report": m.REPORT, "ended": m.ENDED,
-        "summary": m.SUMMARY, "status": m.STATUS,
+        "summary": m.SUMMARY, "status": m.STATUS, "hardware": m.HARDWARE,
     }  # fmt: skip
     assert all(name == value for name, value in tags.items())
     seen = [_tag(cls) for cls in (*TO_LOOP, *FROM_LOOP)]
@@ -177,6 +177,15 @@ def test_the_network_process_reads_each_field_of_the_loops_messages() -> None:
     }  # fmt: skip
     agent._from_loop(off_the_pipe(m.Stopped(m.STOPPED, t=1234.5)))
     assert orjson.loads(frames.get_nowait()) == {"type": "stopped", "t": 1234.5}
+    hw = m.Hardware(
+        m.HARDWARE, device_id="haptinet-linear-v1", serial_number="42", firmware="1.2.0",
+        calibrated="2026-12-15",
+    )  # fmt: skip
+    agent._from_loop(off_the_pipe(hw))
+    assert orjson.loads(frames.get_nowait()) == {
+        "type": "hardware", "device_id": "haptinet-linear-v1", "serial_number": "42",
+        "firmware": "1.2.0", "calibrated": "2026-12-15",
+    }  # fmt: skip
     said: list[tuple[str, str]] = []
     agent._status = lambda text: said.append(("status", text))
     agent._error = lambda text: said.append(("error", text))

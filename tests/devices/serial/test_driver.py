@@ -127,11 +127,14 @@ def test_handshake_capabilities_and_a_driven_board() -> None:
         home(path)
         run = Run(path)
         d = run.driver
+        assert d.hardware() is None  # no board yet: nothing to tell the records
         dev = d.prepare(check_setup())
         assert dev.enabled and run.warnings == []
         info = d.host.info
         assert info is not None
         assert (info.protocol_version, info.device_id, info.serial_number) == (1, "HN-LIN600", 1)
+        # What the records get: the board's model, serial and firmware, the calibration's date.
+        assert d.hardware() == ("HN-LIN600", "1", "1.0.0", "2026-12-16")
         assert info.state_rate_hz == 1000 and info.capabilities & p.CAP_TARE
         # The calibration's travel and the hardware's limits are what the safety layer sees.
         assert dev.limits == DeviceLimits(0.30, info.force_limit_n, info.slew_limit_n_per_s)

@@ -167,8 +167,14 @@ def test_handshake_enable_and_the_applied_force_follows_the_command(
         assert held and held[-1].applied_force_n == level
     off = [s for s in states if not s.status & p.ST_ACTIVE or s.faults]
     assert not off, off[:3]
-    # The round trip is measurable: a command's age is known in every state that carries it.
-    assert all(0 <= s.cmd_age_us < 0xFFFF for s in states)
+    # The round trip is measurable: a command's age is on the device's clock, growing tick by
+    # tick with its time while the command is in effect, and saturating at 0xFFFF (a command
+    # older than 65 ms, when this loaded test process paused between commands).
+    assert all(0 <= s.cmd_age_us <= 0xFFFF for s in states)
+    assert any(s.cmd_age_us < 0xFFFF for s in states)
+    for a, b in itertools.pairwise(states):
+        if a.cmd_seq == b.cmd_seq and b.cmd_age_us < 0xFFFF:
+            assert b.cmd_age_us - a.cmd_age_us == b.time_us - a.time_us, (a, b)
 
 
 def test_closing_the_port_is_a_disconnect(emulator: tuple[subprocess.Popen[str], str]) -> None:

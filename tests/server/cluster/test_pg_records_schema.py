@@ -174,8 +174,8 @@ def test_a_new_database_has_the_released_schema(pg: PostgresService, schema: str
     expected = _pg_structure(pg, released)
     PgStore(pg.dsn, schema=schema).close()
     got = _pg_structure(pg, schema)
-    # Both released scripts ran: 79 columns in 12 tables, the v2 index among the indices.
-    assert len(expected["columns"]) == 79
+    # The released scripts ran: 85 columns in 13 tables, the v2 index among the indices.
+    assert len(expected["columns"]) == 85
     assert "questionnaires_room" in [name for _t, name, _def in expected["indexes"]]
     for key, value in expected.items():
         assert got[key] == value, key
