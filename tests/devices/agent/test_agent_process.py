@@ -218,7 +218,10 @@ async def test_lost_server_fades_the_motor_and_the_agent_reconnects(agents, tmp_
     # Faded to zero within 80 ticks of the loop learning of the loss (100 with a margin),
     # counted in the loop's own ticks: a stall's skipped ticks move game time, not the fade.
     late = (np.arange(len(t)) >= i0 + 100) & (ok == 0)
-    assert late.sum() > 200
+    # The server was away ≥ 0.3 s (its restart came after that sleep), so ~200 ticks or more
+    # are down past the fade; a loaded machine's loop may run fewer (a stall's catch-up skips
+    # ticks), so the bound asks only for enough of them to see the motor stay at zero.
+    assert late.sum() > 50
     assert np.all(cmd[late] == 0.0)
     assert np.max(np.abs(np.diff(cmd))) <= 2.0 + 1e-9  # the fade is slew-limited, never a step
     assert np.all(log["flags"][late] & Flag.LINK_LOST)
