@@ -164,10 +164,15 @@ async def test_stop_is_acked_at_once_and_the_motor_stays_at_zero(agents, tmp_pat
         # the clock sync, which the agent's measured round trip bounds) and before it came back.
         rtt_s = max((r.rtt_ms for _, r in server.reports()), default=0.0) * 1e-3
         assert sent - max(0.002, rtt_s) <= ack.t <= arrival + 0.001
-        await asyncio.sleep(0.2)
-        # Frames keep their order on the way up: every state behind the ack is a stopped one.
+        # Frames keep their order on the way up: every state behind the ack is a stopped one
+        # (waited for: a few states must have come behind it, however busy the machine).
         i_ack = next(i for i, (_, msg) in enumerate(server.received) if isinstance(msg, Stopped))
-        later = [msg for _, msg in server.received[i_ack:] if isinstance(msg, State)]
+
+        def behind() -> list[State]:
+            return [msg for _, msg in server.received[i_ack:] if isinstance(msg, State)]
+
+        await server.wait_for(lambda: len(behind()) >= 5, 5.0)
+        later = behind()
         assert later and all(s.flags & Flag.STOPPED for s in later)
         await server.send(End(start.trial, "stopped"))
         assert await agent.wait(STARTUP_S) == 0, agent.stderr
