@@ -165,13 +165,14 @@ async def test_stop_is_acked_at_once_and_the_motor_stays_at_zero(agents, tmp_pat
         rtt_s = max((r.rtt_ms for _, r in server.reports()), default=0.0) * 1e-3
         assert sent - max(0.002, rtt_s) <= ack.t <= arrival + 0.001
         # Frames keep their order on the way up: every state behind the ack is a stopped one
-        # (waited for: a few states must have come behind it, however busy the machine).
+        # (waited for: 20 states behind it, one per 10 of the loop's ticks, so the log below
+        # holds 200 stopped ticks or so, however busy the machine).
         i_ack = next(i for i, (_, msg) in enumerate(server.received) if isinstance(msg, Stopped))
 
         def behind() -> list[State]:
             return [msg for _, msg in server.received[i_ack:] if isinstance(msg, State)]
 
-        await server.wait_for(lambda: len(behind()) >= 5, 5.0)
+        await server.wait_for(lambda: len(behind()) >= 20, 10.0)
         later = behind()
         assert later and all(s.flags & Flag.STOPPED for s in later)
         await server.send(End(start.trial, "stopped"))
