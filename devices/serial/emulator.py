@@ -10,6 +10,8 @@ firmware: zero force, unconfigured. A scheduled ``--unplug`` closes the pty alto
 host's reads fail, as when a cable is pulled) and opens a new one when it ends; with ``--link``
 the symlink is moved to it, so a host that reopens the same path finds the board again.
 
+``--watch`` gives the ``--person`` the patient page to look at (:mod:`devices.serial.screen_watch`).
+
 This is an I/O shell only: everything the board does is in the sans-IO
 :mod:`devices.serial.board` and :mod:`devices.serial.firmware`.
 """
@@ -30,6 +32,7 @@ from collections.abc import Sequence
 from devices.people.population import sample_group
 from devices.serial.board import BoardConfig, EmulatedBoard, FaultKnobs
 from devices.serial.firmware import VIOLATIONS, BoardIdentity
+from devices.serial.screen_watch import ScreenModel, ScreenTarget, ScreenWatcher
 
 #: The board's transmit buffer (bytes): beyond it, new frames are dropped.
 #: SCHED_FIFO priority of the emulated board: above the agent's loop (80).
@@ -204,7 +207,23 @@ def build_parser(prog: str = "haptinet device emulate") -> argparse.ArgumentPars
         "--person",
         choices=("none", "healthy", "patient"),
         default="none",
-        help="a simulated person holding the handle still (none: hand off)",
+        help="a simulated person on the handle (none: hand off), seeded by --seed; it holds "
+        "the handle still unless --watch gives it a screen to follow",
+    )
+    w = ap.add_argument_group(
+        "the person's screen",
+        "With --watch, the --person watches the patient page's stream as a patient does: it "
+        "tracks the target shown there and sees its own terminal's box there (30 Hz frames, "
+        "after the server's round trip). Between trials, before the first frame and while "
+        "the page cannot connect, it holds the handle still.",
+    )
+    w.add_argument(
+        "--watch", metavar="URL", help="the patient page's stream: ws://127.0.0.1:8080/ws/view"
+    )
+    w.add_argument(
+        "--watch-token",
+        metavar="TOKEN",
+        help="a patient token of the room (its slot: the terminal this board is on)",
     )
     g = ap.add_argument_group("the truth calibration should find")
     g.add_argument("--travel", type=float, default=0.60, metavar="M",
@@ -234,7 +253,8 @@ def build_parser(prog: str = "haptinet device emulate") -> argparse.ArgumentPars
     return ap
 
 
-def config_from_args(args: argparse.Namespace) -> BoardConfig:
+def config_from_args(args: argparse.Namespace, screen: ScreenModel | None = None) -> BoardConfig:
+    """The board ``args`` describe; with ``screen``, the person tracks the target shown there."""
     ident = BoardIdentity(serial_number=args.serial_number)
     person = None
     if args.person != "none":
@@ -257,16 +277,27 @@ def config_from_args(args: argparse.Namespace) -> BoardConfig:
         sensor_gain=args.sensor_gain,
         x0_m=args.x0,
         person=person,
+        target=ScreenTarget(screen) if screen is not None else None,
         knobs=knobs,
     )
 
 
-def run(board: EmulatedBoard, port: PtyPort, baud: int, seconds: float) -> None:
-    """Serve ``board`` on ``port`` in real time until ``seconds`` (0: forever)."""
+def run(
+    board: EmulatedBoard,
+    port: PtyPort,
+    baud: int,
+    seconds: float,
+    screen: ScreenModel | None = None,
+    t0: float | None = None,
+) -> None:
+    """Serve ``board`` on ``port`` in real time until ``seconds`` (0: forever); the board's true
+    time counts from ``t0`` (``time.monotonic()``; default now). With ``screen``, the person sees
+    its box there (``board.seen_box_m``) while a trial is on it."""
     rate = baud / 10.0
     rx, tx = Bucket(rate, 64.0), Bucket(rate, 64.0)
     txq = bytearray()
-    t0 = time.monotonic()
+    if t0 is None:
+        t0 = time.monotonic()
     was_attached = False
     dropped = 0
     while True:
@@ -294,6 +325,9 @@ def run(board: EmulatedBoard, port: PtyPort, baud: int, seconds: float) -> None:
             was_attached = port.attached
             if data:
                 board.receive(t, data)
+        if screen is not None:
+            # One snapshot read: the watcher thread replaces it, never holds the loop up.
+            board.seen_box_m = screen.seen.box(t)
         board.advance(t)
         out = board.take_output()
         if port.attached:
@@ -327,12 +361,25 @@ def request_fifo(priority: int = EMULATOR_PRIORITY) -> str | None:
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "haptinet device emulate") -> int:
-    args = build_parser(prog).parse_args(argv)
+    ap = build_parser(prog)
+    args = ap.parse_args(argv)
+    if (args.watch is None) != (args.watch_token is None):
+        ap.error("--watch and --watch-token go together: the page's URL and a patient token")
+    if args.watch is not None and args.person == "none":
+        ap.error("--watch needs a --person to watch the screen (healthy or patient)")
+    if args.watch is not None and not args.watch.startswith(("ws://", "wss://")):
+        ap.error(f"--watch takes a WebSocket URL (ws://HOST:PORT/ws/view), got {args.watch!r}")
     if args.realtime == "auto":
         refused = request_fifo()
         if refused is not None:
             print(refused, file=sys.stderr, flush=True)
-    board = EmulatedBoard(config_from_args(args))
+    screen = ScreenModel(rest_m=args.x0) if args.watch is not None else None
+    board = EmulatedBoard(config_from_args(args, screen))
+    t0 = time.monotonic()
+    watcher = None
+    if screen is not None:
+        watcher = ScreenWatcher(args.watch, args.watch_token, screen, lambda: time.monotonic() - t0)
+        watcher.start()
     port = PtyPort(args.link)
     path = port.open()
     print(path, flush=True)
@@ -344,11 +391,18 @@ def main(argv: Sequence[str] | None = None, prog: str = "haptinet device emulate
         flush=True,
     )
     try:
-        run(board, port, args.baud, args.seconds)
+        run(board, port, args.baud, args.seconds, screen, t0)
     except KeyboardInterrupt:
         pass
     finally:
         port.close()
+        if watcher is not None and screen is not None:
+            watcher.stop()
+            print(
+                f"--watch: {screen.frames} frames seen, {screen.trial_frames} of them in a trial",
+                file=sys.stderr,
+                flush=True,
+            )
     return 0
 
 

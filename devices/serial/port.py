@@ -16,11 +16,19 @@ import errno
 import os
 import select
 import termios
+import time
 from typing import Final, Protocol
 
 #: One read takes at most this much; a drain reads until nothing is left (or MAX_READS).
 READ_CHUNK: Final = 4096
 MAX_READS: Final = 16
+#: How long a frame that went out in part may wait for the rest to fit (s).
+PARTIAL_WRITE_PATIENCE_S: Final = 0.002
+#: The frame delimiter of the device protocol (COBS: no frame holds a 0x00 byte).
+DELIMITER: Final = b"\x00"
+#: The system calls a write makes (module names, so a test can stand in for a busy link).
+_os_write = os.write
+_select = select.select
 
 
 class PortGone(OSError):
@@ -53,6 +61,8 @@ class SerialPort:
             raise PortGone(f"cannot open {path}: {exc}") from None
         self.path = path
         self.fd: int = self._ser.fileno()
+        #: The last write went out in part: end that frame before the next one.
+        self._resync = False
         # pyserial leaves VMIN at 0 for timeout=0, where a read with nothing waiting returns
         # b"" as a hang-up does; with VMIN 1 and O_NONBLOCK "nothing yet" is EAGAIN, and b""
         # (or EIO) means the device is gone.
@@ -79,22 +89,33 @@ class SerialPort:
         return b"".join(chunks)
 
     def write(self, data: bytes) -> bool:
+        if self._resync:
+            # The last frame went out half: a lone delimiter ends it first, so the board's
+            # decoder drops it (its CRC fails) and reads this one whole.
+            data = DELIMITER + data
         try:
-            n = os.write(self.fd, data)
+            n = _os_write(self.fd, data)
         except BlockingIOError:
             return False
         except OSError as exc:
             raise PortGone(f"{self.path}: {os.strerror(exc.errno or errno.EIO)}") from None
-        if n != len(data):
-            # A partial frame would corrupt the next one too; what is left would go out late.
-            # It cannot be taken back, so the rest is sent after all (a few bytes at most).
-            rest = data[n:]
+        rest = data[n:]
+        # A partial frame would corrupt the next one too; what is left would go out late. It
+        # cannot be taken back, so the rest goes out if the buffer frees up within a couple of
+        # ms (a few bytes at most); a buffer still full after that is a busy link, not a lost
+        # port: the frame is given up as dropped (and ended before the next, above).
+        deadline = time.monotonic() + PARTIAL_WRITE_PATIENCE_S
+        while rest:
+            _select([], [self.fd], [], 0.001)
             try:
-                while rest:
-                    select.select([], [self.fd], [], 0.001)
-                    rest = rest[os.write(self.fd, rest) :]
+                rest = rest[_os_write(self.fd, rest) :]
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    self._resync = True
+                    return False
             except OSError as exc:
                 raise PortGone(f"{self.path}: {os.strerror(exc.errno or errno.EIO)}") from None
+        self._resync = False
         return True
 
     def wait(self, timeout_s: float) -> None:
