@@ -11,44 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from devices.headless import TrialConfig, run_trial
 from devices.people.population import sample_group
-from game.conditions import Condition
-from game.latency import parse_profile
 from server.records import Store
+from tests.e2e.agreement import band_limit, headless_band, recorded_figures
 from tests.e2e.cluster import agent_output, agents, cluster, load_log, stop_all, wait_exit
 
 SEED = 3  # the simulated people: sample_group(3, 3), one per agent (sim:seed=3,member=i)
 SECONDS = 10.0
-
-
-def _headless_band(delay_ms: float, n_seeds: int = 4) -> dict[str, tuple[float, float]]:
-    """The same room in the headless runner, at a constant one-way partner delay of
-    ``delay_ms``, over several noise seeds: mean and SD per metric."""
-    people = tuple(sample_group(SEED, size=3, kind="healthy"))
-    runs = [
-        run_trial(
-            TrialConfig(
-                Condition.HAPTIC,
-                users=3,
-                resistance_n=10.0,
-                predictor="ilmp",
-                link=parse_profile(f"{delay_ms:.1f}ms"),
-                seconds=SECONDS,
-                seed=s,
-                trajectory_seed=1,
-                people=people,
-            )
-        ).metrics
-        for s in range(1, n_seeds + 1)
-    ]
-    keys = {
-        "tracking_mae_cm": [m["tracking_mae_cm"] for m in runs],
-        "resultant_force_n": [m["resultant_force_n"] for m in runs],
-        "total_applied_force_n": [sum(m["applied_force_n"]) for m in runs],
-        "score": [m["score"] for m in runs],
-    }
-    return {k: (statistics.fmean(v), statistics.stdev(v)) for k, v in keys.items()}
 
 
 @pytest.mark.asyncio
@@ -153,23 +122,11 @@ async def test_networked_trial_is_recorded_and_agrees_with_the_headless_runner(
     # stretches: tracking error grows with delay, ~2.1 cm at 30 ms to ~2.5 cm at 60 ms), so the
     # comparison is like for like on a fast or a slow machine.
     measured_ms = statistics.fmean(u["link_delay_ms"] for u in recorded["users"])
-    band = _headless_band(measured_ms)
-    room_m = recorded["room"]
-    got = {
-        "tracking_mae_cm": room_m["tracking_mae_cm"],
-        "resultant_force_n": room_m["resultant_force_n"],
-        "total_applied_force_n": sum(u["applied_force_n"] for u in recorded["users"]),
-        "score": room_m["score"],
-    }
-    floors = {
-        "tracking_mae_cm": 0.3,
-        "resultant_force_n": 0.8,
-        "total_applied_force_n": 1.5,
-        "score": 20.0,
-    }
-    for key, value in got.items():
+    people = sample_group(SEED, size=3, kind="healthy")
+    band = headless_band(people, measured_ms, SECONDS)
+    for key, value in recorded_figures(recorded).items():
         mean, sd = band[key]
-        assert abs(value - mean) <= max(4 * sd, floors[key]), (key, value, mean, sd)
+        assert abs(value - mean) <= band_limit(key, sd), (key, value, mean, sd)
 
     # The agents' own 1 kHz logs: the motors rendered force and never exceeded the limit.
     for log in logs:

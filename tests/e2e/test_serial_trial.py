@@ -14,11 +14,12 @@ lost mid-trial). At normal priority the network keeps time (38–60 ms, no link 
 What is asserted is what holds here: the trial completes on the three boards, is recorded with
 their device ids and serial numbers slot by slot, the motors rendered the coupling within the
 boards' limit, each person watched the trial on its slot's page, and the link delay the agents
-measured is the emulated 30 ms plus the measured way up and down. The metrics are compared with
-the same room on ``--device sim`` (the headless runner's band, as in
-tests/e2e/test_network_trial.py) and the figures printed, but not asserted: on this machine they
-do not agree (tracking error 5–8 cm against ~2 cm). In virtual time the same board, driver and
-loop are stable, and a person who sees the box through a 30-Hz screen tracks within the band;
+measured is the emulated 30 ms plus the measured way up and down. The metrics are not compared
+with the same room on ``--device sim`` (tests/e2e/agreement.py's band, as in
+tests/e2e/test_network_trial.py): on this machine they do not agree (tracking error 5–10 cm
+against ~2 cm; the figures are in bench/README.md, "the serial trial"). In virtual time the
+same board, driver and loop are stable, and a person who sees the box through a 30-Hz screen
+tracks within the band;
 in real time, with boards that share the CPU, the coupling breaks into ±60-N oscillations
 within ~2 s, the boards latch over-force / end-stop / sensor-range faults and their motors stay
 off for the rest of the trial. With people who hold still it happens too, more mildly.
@@ -29,22 +30,15 @@ from __future__ import annotations
 import os
 import re
 import signal
-import statistics
 import subprocess
 import sys
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
-from devices.headless import TrialConfig, run_trial
-from devices.people.params import PersonParams
-from devices.people.population import sample_group
-from game.conditions import Condition
-from game.latency import parse_profile
 from server.records import Store
 from tests.devices.serial.driver_kit import calibration, home, save_calibration_dir
 from tests.e2e.cluster import cluster, load_log, stop_all, wait_exit
@@ -55,48 +49,6 @@ SEEDS = (1, 2, 3)
 SERIALS = (1, 2, 3)
 #: The emulators' scheduling (see the module's docstring).
 EMULATOR_REALTIME = "off"
-#: The agreement test's floors per metric (tests/e2e/test_network_trial.py), for when the
-#: headless runner's seed-to-seed spread happens to be tiny.
-FLOORS = {
-    "tracking_mae_cm": 0.3,
-    "resultant_force_n": 0.8,
-    "total_applied_force_n": 1.5,
-    "score": 20.0,
-}
-
-
-def _band(delay_ms: float, n_seeds: int = 4) -> dict[str, tuple[float, float]]:
-    """The same room with the same three people in the headless runner (``--device sim``'s
-    terminal and robots), at a constant one-way partner delay of ``delay_ms``: mean and SD over
-    noise seeds."""
-    people = tuple(sample_group(s, size=1, kind="healthy")[0] for s in SEEDS)
-    runs = _runs(delay_ms, people, n_seeds)
-    keys = {
-        "tracking_mae_cm": [m["tracking_mae_cm"] for m in runs],
-        "resultant_force_n": [m["resultant_force_n"] for m in runs],
-        "total_applied_force_n": [sum(m["applied_force_n"]) for m in runs],
-        "score": [m["score"] for m in runs],
-    }
-    return {k: (statistics.fmean(v), statistics.stdev(v)) for k, v in keys.items()}
-
-
-def _runs(delay_ms: float, people: tuple[PersonParams, ...], n_seeds: int) -> list[Any]:
-    return [
-        run_trial(
-            TrialConfig(
-                Condition.HAPTIC,
-                users=3,
-                resistance_n=10.0,
-                predictor="ilmp",
-                link=parse_profile(f"{delay_ms:.1f}ms"),
-                seconds=SECONDS,
-                seed=s,
-                trajectory_seed=1,
-                people=people,
-            )
-        ).metrics
-        for s in range(1, n_seeds + 1)
-    ]
 
 
 @contextmanager
@@ -267,21 +219,3 @@ async def test_a_trial_on_three_serial_boards_is_recorded_with_their_ids(
     ]
     for u in recorded["users"]:
         assert 29.0 <= u["link_delay_ms"] <= 30.0 + 3e3 * max(up_s) + 3.0, (u, up_s)
-
-    # The metrics beside the same room on --device sim, at the partner delay the agents
-    # measured: printed for the record, not asserted (see the module's docstring: they do not
-    # agree on this machine; the figures and why are in the issue's report).
-    measured_ms = statistics.fmean(u["link_delay_ms"] for u in recorded["users"])
-    band = _band(measured_ms)
-    room_m = recorded["room"]
-    got = {
-        "tracking_mae_cm": room_m["tracking_mae_cm"],
-        "resultant_force_n": room_m["resultant_force_n"],
-        "total_applied_force_n": sum(u["applied_force_n"] for u in recorded["users"]),
-        "score": room_m["score"],
-    }
-    print(f"serial trial at {measured_ms:.1f} ms measured partner delay:", file=sys.stderr)
-    for key, value in got.items():
-        mean, sd = band[key]
-        lim = max(4 * sd, FLOORS[key])
-        print(f"  {key}: {value:.3f}, --device sim {mean:.3f} ± {lim:.3f}", file=sys.stderr)

@@ -1,0 +1,75 @@
+"""A networked trial against the same room in the headless runner (``--device sim``'s terminal
+and robots): the figures compared, the band they are compared with, and its floors."""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Sequence
+from typing import Any
+
+from devices.headless import TrialConfig, run_trial
+from devices.people.params import PersonParams
+from game.conditions import Condition
+from game.latency import parse_profile
+
+#: Per metric, the least half-width of the band, for when the headless runner's seed-to-seed
+#: spread happens to be tiny.
+FLOORS: dict[str, float] = {
+    "tracking_mae_cm": 0.3,
+    "resultant_force_n": 0.8,
+    "total_applied_force_n": 1.5,
+    "score": 20.0,
+}
+
+
+def headless_band(
+    people: Sequence[PersonParams], delay_ms: float, seconds: float, n_seeds: int = 4
+) -> dict[str, tuple[float, float]]:
+    """The 3-user haptic ILMP room (R = 10 N, trajectory seed 1) with ``people`` in the
+    headless runner at a constant one-way partner delay of ``delay_ms``: mean and SD per metric
+    over noise seeds 1..n_seeds."""
+    runs = [
+        run_trial(
+            TrialConfig(
+                Condition.HAPTIC,
+                users=len(people),
+                resistance_n=10.0,
+                predictor="ilmp",
+                link=parse_profile(f"{delay_ms:.1f}ms"),
+                seconds=seconds,
+                seed=s,
+                trajectory_seed=1,
+                people=tuple(people),
+            )
+        ).metrics
+        for s in range(1, n_seeds + 1)
+    ]
+    figures = [
+        {
+            "tracking_mae_cm": m["tracking_mae_cm"],
+            "resultant_force_n": m["resultant_force_n"],
+            "total_applied_force_n": sum(m["applied_force_n"]),
+            "score": m["score"],
+        }
+        for m in runs
+    ]
+    return {
+        k: (statistics.fmean(f[k] for f in figures), statistics.stdev(f[k] for f in figures))
+        for k in FLOORS
+    }
+
+
+def recorded_figures(recorded: dict[str, Any]) -> dict[str, float]:
+    """The same figures of a recorded trial (``Store.trial_metrics``)."""
+    room = recorded["room"]
+    return {
+        "tracking_mae_cm": room["tracking_mae_cm"],
+        "resultant_force_n": room["resultant_force_n"],
+        "total_applied_force_n": sum(u["applied_force_n"] for u in recorded["users"]),
+        "score": room["score"],
+    }
+
+
+def band_limit(key: str, sd: float) -> float:
+    """How far from the band's mean a figure may be: 4 SD, or the metric's floor."""
+    return max(4 * sd, FLOORS[key])
