@@ -30,6 +30,9 @@ is jumped or slewed in :mod:`devices.agent.loop_clock`, the once-a-second report
 :mod:`devices.agent.loop_report`, the warm-up's throwaway trial is
 :mod:`devices.agent.loop_warm_up`. The tick stays here, in one function: it is the 1 kHz path,
 and a call per part would cost on every tick.
+
+Why one module of ~410 lines: :class:`HapticLoop` is one state machine whose message handlers
+are each a few lines around one transition of its table; the parts above are modules already.
 """
 
 from __future__ import annotations

@@ -10,6 +10,11 @@ firmware: zero force, unconfigured. A scheduled ``--unplug`` closes the pty alto
 host's reads fail, as when a cable is pulled) and opens a new one when it ends; with ``--link``
 the symlink is moved to it, so a host that reopens the same path finds the board again.
 
+Why one module of ~410 lines: it is one process's I/O shell (the pty, the link's bandwidth, the
+real-time loop) and its command line, whose ~90 lines of options are the emulator's manual;
+the board itself is :mod:`devices.serial.board`, what its person sees
+:mod:`devices.serial.screen_watch`.
+
 ``--watch`` gives the ``--person`` the patient page to look at (:mod:`devices.serial.screen_watch`).
 
 This is an I/O shell only: everything the board does is in the sans-IO

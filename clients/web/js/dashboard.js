@@ -1,5 +1,8 @@
 // HaptiNet therapist dashboard: login, patients, rooms, the room page (dash_room.js) and the
 // read-only token views. Hash routes: #/ · #/room/<id> · #/patient/<code>.
+// Why one module of ~470 lines: it is the router and the three list pages it routes to (rooms,
+// the room form, patients with their history), each a few small render functions over one API
+// call; the room page, its results and the session panel are modules of their own.
 
 import { api, useToken, urls, ApiError } from "./api.js";
 import { lineChart } from "./charts.js";

@@ -1,4 +1,6 @@
 // The live game renderer shared by the patient page and the therapist dashboard.
+// (~460 lines on purpose: one class that buffers, interpolates and draws one frame format;
+// splitting the drawing from the interpolation would put one frame's handling in two files.)
 //
 //   const gc = new GameCanvas(canvasElement, {ownSlot: 0});   // patient: own slot's replica
 //   const gc = new GameCanvas(canvasElement, {ownSlot: null}); // therapist: the shared box(es)
