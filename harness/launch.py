@@ -141,8 +141,9 @@ def start_agent(
     exit_after_trials: int | None = None,
     quiet: bool = True,
     stderr: int | IO[bytes] | None = subprocess.DEVNULL,
+    cpu: int | None = None,
 ) -> subprocess.Popen[bytes]:
-    """``haptinet agent`` as a child process."""
+    """``haptinet agent`` as a child process (``cpu``: pin its loop to that core)."""
     cmd = [
         sys.executable,
         "-m",
@@ -162,4 +163,6 @@ def start_agent(
         cmd += ["--exit-after-trials", str(exit_after_trials)]
     if quiet:
         cmd.append("--quiet")
+    if cpu is not None:
+        cmd += ["--cpu", str(cpu)]
     return subprocess.Popen(cmd, stderr=stderr, env=dict(os.environ, PYTHONUNBUFFERED="1"))

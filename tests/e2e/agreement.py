@@ -22,6 +22,23 @@ FLOORS: dict[str, float] = {
 }
 
 
+def agreement_room(seconds: float) -> dict[str, Any]:
+    """The room (``POST /api/rooms``) that :func:`headless_band` runs headless: 3 users, haptic,
+    R = 10 N, ILMP, 30 ms, one autostarted trial of target seed 1."""
+    return {
+        "users": 3,
+        "condition": "haptic",
+        "resistance_n": 10,
+        "predictor": "ilmp",
+        "latency": "30ms",
+        "seconds": seconds,
+        "countdown_s": 1.0,
+        "trials": 1,
+        "autostart": True,
+        "seed": 1,
+    }
+
+
 def headless_band(
     people: Sequence[PersonParams], delay_ms: float, seconds: float, n_seeds: int = 4
 ) -> dict[str, tuple[float, float]]:

@@ -13,7 +13,7 @@ import pytest
 
 from devices.people.population import sample_group
 from server.records import Store
-from tests.e2e.agreement import band_limit, headless_band, recorded_figures
+from tests.e2e.agreement import agreement_room, band_limit, headless_band, recorded_figures
 from tests.e2e.cluster import agent_output, agents, cluster, load_log, stop_all, wait_exit
 
 SEED = 3  # the simulated people: sample_group(3, 3), one per agent (sim:seed=3,member=i)
@@ -25,21 +25,7 @@ async def test_networked_trial_is_recorded_and_agrees_with_the_headless_runner(
     tmp_path: Path,
 ) -> None:
     async with cluster(tmp_path) as (srv, s):
-        r = await s.post(
-            "/api/rooms",
-            json={
-                "users": 3,
-                "condition": "haptic",
-                "resistance_n": 10,
-                "predictor": "ilmp",
-                "latency": "30ms",
-                "seconds": SECONDS,
-                "countdown_s": 1.0,
-                "trials": 1,
-                "autostart": True,
-                "seed": 1,
-            },
-        )
+        r = await s.post("/api/rooms", json=agreement_room(SECONDS))
         room = await r.json()
         rid = room["room"]["id"]
         procs = agents(srv, room["tokens"]["terminals"], tmp_path, seed=SEED)

@@ -39,8 +39,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from harness.launch import start_agent
 from server.records import Store
 from tests.devices.serial.driver_kit import calibration, home, save_calibration_dir
+from tests.e2e.agreement import agreement_room
 from tests.e2e.cluster import cluster, load_log, stop_all, wait_exit
 
 SECONDS = 20.0
@@ -109,26 +111,15 @@ def _agent(ws_base: str, token: str, path: str, tmp: Path, i: int) -> subprocess
     three on one test machine would then share that one core."""
     cores = sorted(os.sched_getaffinity(0))
     with open(tmp / f"agent{i}.err", "wb") as err:
-        return subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "haptinet",
-                "agent",
-                "--server",
-                ws_base,
-                f"--token={token}",
-                "--device",
-                f"serial:{path}",
-                "--log-dir",
-                str(tmp / f"agent{i}"),
-                "--exit-after-trials",
-                "1",
-                "--cpu",
-                str(cores[i % len(cores)]),
-            ],
+        return start_agent(
+            ws_base,
+            token,
+            f"serial:{path}",
+            tmp / f"agent{i}",
+            exit_after_trials=1,
+            quiet=False,
             stderr=err,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+            cpu=cores[i % len(cores)],
         )
 
 
@@ -144,21 +135,7 @@ async def test_a_trial_on_three_serial_boards_is_recorded_with_their_ids(
     cal_dir = save_calibration_dir(tmp_path / "calibration", *(calibration(n) for n in SERIALS))
     monkeypatch.setenv("HAPTINET_CALIBRATION_DIR", str(cal_dir))
     async with cluster(tmp_path) as (srv, s):
-        r = await s.post(
-            "/api/rooms",
-            json={
-                "users": 3,
-                "condition": "haptic",
-                "resistance_n": 10,
-                "predictor": "ilmp",
-                "latency": "30ms",
-                "seconds": SECONDS,
-                "countdown_s": 1.0,
-                "trials": 1,
-                "autostart": True,
-                "seed": 1,
-            },
-        )
+        r = await s.post("/api/rooms", json=agreement_room(SECONDS))
         room = await r.json()
         rid = room["room"]["id"]
         with ExitStack() as stack:
