@@ -133,7 +133,8 @@ def _rig(users: int, predictor: str, ticks: int, pipe_out: Callable[[Any], None]
         condition="haptic" if users > 1 else "solo", users=users, slot=0, resistance_n=10.0,
         predictor=predictor, trajectory="multisine", trajectory_seed=3, x0=0.0,
     )  # fmt: skip
-    core.handle((m.START, *(getattr(s, f.name) for f in fields(s))), t)
+    start: Any = (m.START, *(getattr(s, f.name) for f in fields(s)))  # each revision's own Start
+    core.handle(start, t)
     # The partners follow the trial's target.
     try:
         from game import trial_plan

@@ -68,7 +68,8 @@ def steady_mask(
     n = max(1, round(window_s / dt_s))
     accel = np.gradient(box_v, dt_s) if len(box_v) > 1 else np.zeros_like(box_v)
     accel = np.convolve(accel, np.ones(n) / n, mode="same")
-    return (np.abs(box_v) >= speed_m_s) & (np.abs(accel) <= accel_m_s2)
+    mask: NDArray[np.bool_] = (np.abs(box_v) >= speed_m_s) & (np.abs(accel) <= accel_m_s2)
+    return mask
 
 
 def force_error_pct(measured_n: float, reference_n: float) -> float:

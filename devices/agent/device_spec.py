@@ -6,8 +6,10 @@ Two kinds:
   ``member`` of the seeded population group ``sample_group(seed, size=group, kind=population)``,
   so agents started with the same seed in one room hold different members of one triad, like the
   headless runner's people.
-* ``serial:PATH[,baud=N][,uncalibrated][,clear_faults][,home]``, a real robot board on a serial
-  port (``docs/device-protocol.md``). ``uncalibrated`` runs a board that has no calibration file
+* ``serial:PATH[,baud=N][,friction=C][,uncalibrated][,clear_faults][,home]``, a real robot
+  board on a serial port (``docs/device-protocol.md``). ``friction``: the share of the
+  calibrated belt friction the host compensates in trials (0..1, default 0.9; 0 = none;
+  ``devices.serial.friction``). ``uncalibrated`` runs a board that has no calibration file
   with its motor kept off (states are read, nothing moves: for bring-up and tests);
   ``clear_faults`` is a person's decision, at start, to clear the board's latched faults once;
   ``home``: the carriage rests on its −x end stop at start, home the encoder there (an
@@ -23,6 +25,7 @@ Two kinds:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Final
 
@@ -30,10 +33,13 @@ from devices.people.params import KINDS
 
 DEVICE_KINDS: Final = ("sim", "serial")
 SIM_KEYS: Final = ("seed", "member", "group", "population")
-SERIAL_KEYS: Final = ("baud",)
+SERIAL_KEYS: Final = ("baud", "friction")
 SERIAL_FLAGS: Final = ("uncalibrated", "clear_faults", "home")
 #: The boards' usual USB-serial speed (a CDC-ACM port ignores it).
 DEFAULT_BAUD: Final = 921600
+#: The host compensates this share of a board's calibrated belt friction (under, on purpose:
+#: an over-estimated friction would push a hand-off handle along; ``devices.serial.friction``).
+DEFAULT_FRICTION: Final = 0.9
 #: Standard rates a USB-serial bridge can be set to; 1 kHz states need ≥ 390 000 baud (8N1).
 MIN_BAUD: Final = 9600
 
@@ -56,11 +62,15 @@ class DeviceSpec:
     clear_faults: bool = False
     #: The carriage rests on its −x end stop at start: home the encoder there (after power-up).
     home: bool = False
+    #: Share of the calibrated belt friction compensated in trials (``devices.serial.friction``).
+    friction: float = DEFAULT_FRICTION
 
     def describe(self) -> str:
         """The canonical spec text (sent to the server as ``hello.device``)."""
         if self.kind == "serial":
             baud = "" if self.baud == DEFAULT_BAUD else f",baud={self.baud}"
+            if self.friction != DEFAULT_FRICTION:
+                baud += f",friction={self.friction:g}"
             flags = "".join(f",{name}" for name in SERIAL_FLAGS if getattr(self, name))
             return f"serial:{self.path}{baud}{flags}"
         member = "" if self.member is None else f",member={self.member}"
@@ -116,7 +126,7 @@ def parse_device_spec(text: str) -> DeviceSpec:
 
 _KINDS_TEXT: Final = (
     "sim[:key=value,...] (a simulated person on a simulated robot) or "
-    "serial:PATH[,baud=N][,uncalibrated][,clear_faults][,home] (a robot board, e.g. "
+    "serial:PATH[,baud=N][,friction=C][,uncalibrated][,clear_faults][,home] (a robot board, e.g. "
     "serial:/dev/ttyACM0)"
 )
 
@@ -132,9 +142,10 @@ def _parse_serial(rest: str) -> DeviceSpec:
     if "=" in path:
         raise ValueError(f"serial: the port comes first, before {path!r}: serial:/dev/ttyACM0,...")
     baud = DEFAULT_BAUD
+    friction = DEFAULT_FRICTION
     flags: set[str] = set()
     seen: set[str] = set()
-    known = f"known for serial: baud=N, {', '.join(SERIAL_FLAGS)}"
+    known = f"known for serial: baud=N, friction=C, {', '.join(SERIAL_FLAGS)}"
     for item in items:
         item = item.strip()
         if not item:
@@ -153,12 +164,23 @@ def _parse_serial(rest: str) -> DeviceSpec:
                 raise ValueError(f"device option baud must be an integer, got {value!r}") from None
             if baud < MIN_BAUD:
                 raise ValueError(f"device option baud must be ≥ {MIN_BAUD}, got {baud}")
+        elif key == "friction" and eq:
+            try:
+                friction = float(value)
+            except ValueError:
+                friction = math.nan
+            if not 0.0 <= friction <= 1.0:
+                raise ValueError(
+                    "device option friction is the share of the calibrated belt friction to "
+                    f"compensate, 0..1 (0: none), got {value!r}"
+                )
         else:
             raise ValueError(f"unknown device option {item!r}; {known}")
     return DeviceSpec(
         "serial",
         path=path,
         baud=baud,
+        friction=friction,
         uncalibrated="uncalibrated" in flags,
         clear_faults="clear_faults" in flags,
         home="home" in flags,

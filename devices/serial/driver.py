@@ -60,6 +60,7 @@ from devices.serial.board_model import (
     nominal_model,
 )
 from devices.serial.board_model import CalibrationMissing as CalibrationMissing
+from devices.serial.friction import FrictionCompensation
 from devices.serial.host import BoardHost, HostConfig, Phase
 from devices.serial.port import Port, PortGone, SerialPort
 
@@ -141,6 +142,8 @@ class SerialDriver:
         #: Why this board is never driven (protocol, calibration, another board), once known.
         self.refusal: str | None = None
         self.calibration: CalibrationLike | None = None
+        #: The belt friction the host adds back to trial commands (from the calibration).
+        self.friction: FrictionCompensation | None = None
         self._calibration_for: int | None = None
         self._uncalibrated_said = False
         self.limits = DeviceLimits()
@@ -237,6 +240,10 @@ class SerialDriver:
 
     def read(self) -> DeviceReading:
         self._service()
+        return self._latest()
+
+    def _latest(self) -> DeviceReading:
+        """The reading of the newest state the host holds (no I/O)."""
         st = self.host.state
         reader = self._reader
         if st is not None and st is not self._last_state and reader is not None:
@@ -245,6 +252,9 @@ class SerialDriver:
         return self._reading
 
     def command_force(self, force_n: float) -> None:
+        """The terminal's command (after its safety layer), with the belt friction added back
+        (:mod:`devices.serial.friction`), as a drive's firmware would: whenever the motor
+        renders, so zero force feels like a free handle."""
         if not self.armed or self.port is None or not self.host.ready:
             return
         now = self._clock()
@@ -262,6 +272,11 @@ class SerialDriver:
         self._gain_u = u
         if not math.isfinite(force_n):
             force_n = 0.0
+        friction = self.friction
+        if friction is not None:
+            # Before the fade and the clip: a stale board fades it too, and the sum stays
+            # within the board's limit.
+            force_n += friction.force_n(self._latest().velocity_m_s)
         fmax = self.limits.max_force_n
         force_n = max(-fmax, min(fmax, force_n))
         if u < 1.0:
@@ -409,7 +424,12 @@ class SerialDriver:
             self.host.requests.append(p.Home(got.home_count))
             self._home_pending = False  # once: a reconnect must not re-home wherever it is
         model = got.model or nominal_model(info)
-        self.calibration = got.calibration
+        self.calibration = cal = got.calibration
+        self.friction = (
+            FrictionCompensation(cal.coulomb_n, cal.viscous_n_s_m, spec.friction)
+            if cal is not None and spec.friction > 0.0
+            else None
+        )
         self.limits = model.limits
         self._reader = StateReader(model)
 
@@ -417,6 +437,7 @@ class SerialDriver:
         self.refusal = why
         self.armed = False
         self.calibration = None
+        self.friction = None
         self.host.disable_now()
         self._warn(why)
 

@@ -11,18 +11,15 @@ network processes, left what remains, fell behind by hundreds of ms (partner del
 173 ms on an otherwise quiet machine, up to 978 ms beside other work, instead of ~35; links
 lost mid-trial). At normal priority the network keeps time (38–60 ms, no link lost).
 
-What is asserted is what holds here: the trial completes on the three boards, is recorded with
-their device ids and serial numbers slot by slot, the motors rendered the coupling within the
-boards' limit, each person watched the trial on its slot's page, and the link delay the agents
-measured is the emulated 30 ms plus the measured way up and down. The metrics are not compared
-with the same room on ``--device sim`` (tests/e2e/agreement.py's band, as in
-tests/e2e/test_network_trial.py): on this machine they do not agree (tracking error 5–10 cm
-against ~2 cm; the figures are in bench/README.md, "the serial trial"). In virtual time the
-same board, driver and loop are stable, and a person who sees the box through a 30-Hz screen
-tracks within the band;
-in real time, with boards that share the CPU, the coupling breaks into ±60-N oscillations
-within ~2 s, the boards latch over-force / end-stop / sensor-range faults and their motors stay
-off for the rest of the trial. With people who hold still it happens too, more mildly.
+What is asserted: the trial completes on the three boards, is recorded with their device ids
+and serial numbers slot by slot, the motors rendered the coupling within the boards' limit, each
+person watched the trial on its slot's page, the link delay the agents measured is the emulated
+30 ms plus the measured way up and down, and the room's figures agree with the same three people
+in the headless runner at that delay (tests/e2e/agreement.py's band, as
+tests/e2e/test_network_trial.py holds ``--device sim`` to). The boards render exactly what they
+are sent; the host adds back 0.9 of their calibrated belt friction (devices.serial.friction), as
+the simulated robot's firmware does for ``sim`` — without it the resultant force ran ~2.3 N over
+the band. Figures: bench/README.md, "the serial trial".
 """
 
 from __future__ import annotations
@@ -30,6 +27,7 @@ from __future__ import annotations
 import os
 import re
 import signal
+import statistics
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -39,10 +37,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from devices.people.population import sample_group
 from harness.launch import start_agent
 from server.records import Store
 from tests.devices.serial.driver_kit import calibration, home, save_calibration_dir
-from tests.e2e.agreement import agreement_room
+from tests.e2e.agreement import agreement_room, band_limit, headless_band, recorded_figures
 from tests.e2e.cluster import cluster, load_log, stop_all, wait_exit
 
 SECONDS = 20.0
@@ -196,3 +195,13 @@ async def test_a_trial_on_three_serial_boards_is_recorded_with_their_ids(
     ]
     for u in recorded["users"]:
         assert 29.0 <= u["link_delay_ms"] <= 30.0 + 3e3 * max(up_s) + 3.0, (u, up_s)
+
+    # Agreement with the same three people in the headless runner (the simulated terminal and
+    # robots, whose firmware compensates the belt), at the partner delay the agents measured:
+    # within tests/e2e/agreement.py's band, as the networked trial on ``--device sim`` is.
+    measured_ms = statistics.fmean(u["link_delay_ms"] for u in recorded["users"])
+    people = [sample_group(seed, size=1, kind="healthy")[0] for seed in SEEDS]
+    band = headless_band(people, measured_ms, SECONDS)
+    for key, value in recorded_figures(recorded).items():
+        mean, sd = band[key]
+        assert abs(value - mean) <= band_limit(key, sd), (key, value, mean, sd, _output(tmp_path))

@@ -25,6 +25,7 @@ from devices.serial.driver import SerialDriver
 from devices.serial.firmware import BoardIdentity
 from devices.serial.port import Port
 from devices.serial.virtual_port import VirtualClock, VirtualPort
+from devices.simulated_robot import RobotParams
 
 PATIENCE_S = 20.0
 _TYPE_CODE = {cls: code for code, (cls, _size) in p.MESSAGE_TYPES.items()}
@@ -47,8 +48,8 @@ def calibration(serial: int = 1, device_id: str = IDENT.device_id) -> Calibratio
         counts_per_m=IDENT.encoder_counts_per_m,
         force_offset_n=1.5,
         force_gain=1.03,
-        coulomb_n=1.0,
-        viscous_n_s_m=2.0,
+        coulomb_n=RobotParams().belt_coulomb_n,
+        viscous_n_s_m=RobotParams().belt_viscous_n_s_per_m,
     )
 
 

@@ -47,10 +47,14 @@ def calibrated(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path
 
 
 class Run:
-    """One driver on one port, with what it wrote, said and sent, tick by tick."""
+    """One driver on one port, with what it wrote, said and sent, tick by tick.
+
+    The board renders exactly what the host sends; these tests check that the commanded force
+    arrives, so the host's friction compensation is off (``friction=0``; it adds a
+    velocity-dependent term, tested in ``test_friction.py`` and in the serial trial)."""
 
     def __init__(self, path: str, options: str = "") -> None:
-        spec = parse_device_spec(f"serial:{path}{options}")
+        spec = parse_device_spec(f"serial:{path},friction=0{options}")
         self.ports: list[RecordingPort] = []
         self.warnings: list[str] = []
         self.sent: list[tuple[int, float]] = []  # (tick, force) as the host queued it

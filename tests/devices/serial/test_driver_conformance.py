@@ -45,7 +45,11 @@ class BenchDriver:
 
 
 def test_the_serial_driver_passes_every_check_on_the_emulated_board() -> None:
-    rig = VirtualRig()
+    # The check holds the command path to the loop's promises (``hold()`` once is zero force;
+    # a disabled device moves as if no command came); the host's friction compensation is a
+    # velocity-dependent term on top that needs a command every tick, so it is off here and
+    # tested on its own (test_friction.py).
+    rig = VirtualRig(spec="serial:/dev/virtual,friction=0")
     bench = BenchDriver(rig)
     check_driver(bench)
     # It was the board that was driven: states came back and commands went out, every session.
