@@ -11,7 +11,7 @@ from aiohttp import web
 
 from server.api_base import fail, json_response, read_body, room_token, therapist
 from server.keys import HUB
-from server.records import RecordsError
+from server.records import MOVEMENT_METRICS, RecordsError
 from server.records.model import RecordsConflict
 from server.trial_run import QuestionnaireRefused
 
@@ -92,9 +92,46 @@ async def add_patient(request: web.Request) -> web.Response:
     return json_response({"code": p.code, "notes": p.notes}, status=201)
 
 
+#: The per-session means of a patient's history (:func:`session_trend`).
+TREND_METRICS: tuple[str, ...] = ("score", "tracking_mae_cm", "applied_force_n", *MOVEMENT_METRICS)
+
+
+def session_trend(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A patient's trend over sessions: per room (a session), oldest first, the means over its
+    complete trials of the patient's own metrics (score: the user's, else the room's; MAE: the
+    user's in a solo game, else the room's) — None where no trial has a value (e.g. movement
+    metrics of trials recorded before schema v4)."""
+    sessions: dict[str, list[dict[str, Any]]] = {}
+    for t in trials:  # oldest first, so sessions come in the order they began
+        sessions.setdefault(t["room_id"], []).append(t)
+    out = []
+    for room_id, own in sessions.items():
+        done = [t for t in own if t["status"] == "complete"]
+        rows = []
+        for t in done:
+            user, room = t["metrics"]["user"], t["metrics"]["room"]
+            row = {k: user.get(k) for k in TREND_METRICS}
+            if row["score"] is None:
+                row["score"] = room.get("score")
+            if row["tracking_mae_cm"] is None:
+                row["tracking_mae_cm"] = room.get("tracking_mae_cm")
+            rows.append(row)
+        out.append(
+            {
+                "room_id": room_id,
+                "started_s": own[0]["started_s"],
+                "trials": len(own),
+                "complete_trials": len(done),
+                **{k: _mean([r[k] for r in rows]) for k in TREND_METRICS},
+            }
+        )
+    return out
+
+
 async def patient_trials(request: web.Request) -> web.Response:
     """The patient's history: each trial with its room metrics, the patient's own slot's
-    metrics and their questionnaire answers for that trial."""
+    metrics and their questionnaire answers for that trial; and the trend over sessions
+    (:func:`session_trend`)."""
     await therapist(request)
     hub = request.app[HUB]
     code = request.match_info["code"]
@@ -119,7 +156,7 @@ async def patient_trials(request: web.Request) -> web.Response:
                 ),
             }
         )
-    return json_response({"trials": out})
+    return json_response({"trials": out, "sessions": session_trend(out)})
 
 
 async def patient_csv(request: web.Request) -> web.Response:
@@ -158,6 +195,7 @@ def _results(
                     "score": _mean([u.get("score") for u in rows]),
                     "applied_force_n": _mean([u.get("applied_force_n") for u in rows]),
                     "tracking_mae_cm": _mean([u.get("tracking_mae_cm") for u in rows]),
+                    **{k: _mean([u.get(k) for u in rows]) for k in MOVEMENT_METRICS},
                 }
             )
         room_rows = [metrics[t.id]["room"] for t in done]

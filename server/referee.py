@@ -5,6 +5,9 @@ received at, and :meth:`Referee.advance` steps the pymunk catch field at a fixed
 game time. The referee's box is the mean of the latest replica from each terminal — what the
 shared score is defined on — and its metrics are the headless runner's
 (:func:`game.trial_metrics.trial_metrics`), sampled at the referee's 100 Hz instead of 1 kHz.
+Each user's movement quality (SPARC, LDLJ, ...: :mod:`game.movement`) comes from the hand
+positions of that terminal's state packets (:meth:`Referee.observe_hand`), put on the 100 Hz grid
+of game time by :func:`game.trial_metrics.resampled_track`.
 """
 
 from __future__ import annotations
@@ -16,7 +19,19 @@ import numpy as np
 from game.catching import CatchField, CatchSpec
 from game.params import T_NET_S, WorldParams
 from game.trajectory import Trajectory
-from game.trial_metrics import trial_metrics
+from game.trial_metrics import HandTrack, resampled_track, trial_metrics
+
+#: The per-user movement metrics the referee reports (:class:`game.movement.MovementMetrics`'s
+#: fields but its ``duration_s``, which the room's ``analysed_s`` already says).
+MOVEMENT_KEYS: tuple[str, ...] = (
+    "sparc",
+    "ldlj",
+    "movement_time_s",
+    "peaks_per_s",
+    "path_length_ratio",
+    "peak_speed_m_s",
+    "n_movements",
+)
 
 
 class RefereeEvent(NamedTuple):
@@ -61,6 +76,9 @@ class Referee:
         self._replica_v = [0.0] * users
         self._force = [0.0] * users
         self._seen = [False] * users
+        #: Per slot: the game times and hand positions of its state packets, as received.
+        self._hand_t: list[list[float]] = [[] for _ in range(users)]
+        self._hand_x: list[list[float]] = [[] for _ in range(users)]
         self._t = 0.0  # game time the field has been stepped to
         self.frames: list[Frame] = []
         self._unsaved = 0
@@ -83,6 +101,24 @@ class Referee:
         self._replica_v[slot] = box_v_m_s
         self._force[slot] = force_n
         self._seen[slot] = True
+
+    def observe_hand(self, slot: int, game_t_s: float, x_m: float) -> None:
+        """A terminal's hand (proxy) position ``x_m`` at game time ``game_t_s`` (its packet's
+        send time), kept for the movement metrics."""
+        self._hand_t[slot].append(game_t_s)
+        self._hand_x[slot].append(x_m)
+
+    def hand_tracks(self) -> list[HandTrack]:
+        """Each slot's hand on the 100 Hz grid of game time, within the trial."""
+        return [
+            resampled_track(
+                np.asarray(self._hand_t[i]),
+                np.asarray(self._hand_x[i]),
+                self.target.sequence,
+                end_s=self.seconds,
+            )
+            for i in range(self.users)
+        ]
 
     def box(self) -> tuple[float, float]:
         """Mean of the terminals' latest replicas (the shared box the score is defined on)."""
@@ -148,6 +184,7 @@ class Referee:
                 self.tick_s,
                 self.resistance_n,
                 steady_sees_warmup=False,
+                hands=self.hand_tracks(),
             )
             if frames
             else None
@@ -163,9 +200,13 @@ class Referee:
             force_error_vs_target_pct=m.force_error_vs_target_pct,
         )
         effort = m.normalised_effort
+        movement = m.movement or []
         for i in range(self.users):
             users[i] = {
                 "applied_force_n": m.applied_force_n[i],
                 "normalised_effort": effort[i] if effort is not None else None,
             }
+            if i < len(movement):
+                mj = movement[i].to_json()
+                users[i].update({k: mj[k] for k in MOVEMENT_KEYS})
         return room, users

@@ -221,6 +221,7 @@ class Trial:
         game_t = msg.t - self.t0_s
         referee, index = self.game_of(slot)
         referee.observe(index, msg.bx, msg.bv, msg.f)
+        referee.observe_hand(index, game_t, msg.x)
         self.hands[slot] = msg.x
         self.log.append(
             LogRow(

@@ -36,6 +36,7 @@ from server.records.export import (
 from server.records.migrations import MIGRATIONS, SCHEMA_VERSION, Migration
 from server.records.model import (
     FINISHED_STATUSES,
+    MOVEMENT_METRICS,
     QUESTIONNAIRE_ITEMS,
     TRIAL_STATUSES,
     FrameRow,
@@ -53,6 +54,7 @@ from server.records.store import Store
 __all__ = [
     "FINISHED_STATUSES",
     "MIGRATIONS",
+    "MOVEMENT_METRICS",
     "PATIENT_CSV_KNOWN_METRICS",
     "PATIENT_CSV_TRIAL_COLUMNS",
     "QUESTIONNAIRE_ITEMS",

@@ -13,7 +13,7 @@ from typing import Any
 from server.records.backend import Tx
 from server.records.core import StoreCore
 from server.records.devices import DEVICE_CSV_COLUMNS, device_cells
-from server.records.model import QUESTIONNAIRE_ITEMS, RecordsError, TrialDevice
+from server.records.model import MOVEMENT_METRICS, QUESTIONNAIRE_ITEMS, RecordsError, TrialDevice
 from server.records.trials import LOG_COLUMNS
 
 TRIAL_CSV_COLUMNS: tuple[str, ...] = (
@@ -57,6 +57,8 @@ PATIENT_CSV_KNOWN_METRICS: tuple[str, ...] = (
     "room_resultant_force_n",
     "user_applied_force_n",
     "user_normalised_effort",
+    # The slot's movement quality (schema v4): empty for trials recorded before it.
+    *(f"user_{name}" for name in MOVEMENT_METRICS),
 )
 
 

@@ -18,10 +18,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from server.records.backend import Backend, upsert
-from server.records.model import RecordsError
+from server.records.model import MOVEMENT_METRICS, RecordsError
 from server.records.schema import TABLES, Column, Index, Table
 
-SCHEMA_VERSION: int = 3
+SCHEMA_VERSION: int = 4
 
 # The bookkeeping table, in SQL both dialects take as it is (its INTEGERs are PostgreSQL's 4-byte
 # ones, as every database created so far has them).
@@ -88,6 +88,29 @@ _KEEP_FIRST_ANSWERS = (
     " (SELECT MIN(id) FROM questionnaires GROUP BY room_id, phase, slot)"
 )
 
+
+def _movement_nulls(names: Sequence[str]) -> str:
+    """Version 4's data step: a NULL row for each movement metric of each slot of each trial
+    that has results (any metrics row) but not that metric. One script for both dialects:
+    recursive CTEs ahead of INSERT ... SELECT, and a typed NULL (PostgreSQL would read a bare
+    one as text)."""
+    values = ", ".join(f"('{n}')" for n in names)
+    return (
+        "WITH RECURSIVE slots(n) AS ("
+        " SELECT 0 UNION ALL SELECT n + 1 FROM slots"
+        " WHERE n + 1 < (SELECT MAX(users) FROM trials)),"
+        f" names(name) AS (VALUES {values})"
+        " INSERT INTO metrics (trial_id, slot, name, value)"
+        " SELECT t.id, s.n, nm.name, CAST(NULL AS DOUBLE PRECISION)"
+        " FROM trials t JOIN slots s ON s.n < t.users CROSS JOIN names nm"
+        " WHERE EXISTS (SELECT 1 FROM metrics r WHERE r.trial_id = t.id)"
+        " AND NOT EXISTS (SELECT 1 FROM metrics m"
+        " WHERE m.trial_id = t.id AND m.slot = s.n AND m.name = nm.name)"
+    )
+
+
+_MOVEMENT_NULLS = _movement_nulls(MOVEMENT_METRICS)
+
 MIGRATIONS: list[Migration] = [
     Migration(1, schema_steps(1)),
     # Version 2 (the browser clients): the session plan's phase of each trial, and the paper's
@@ -98,6 +121,13 @@ MIGRATIONS: list[Migration] = [
     # could be stored (issue 11, bug 2); the first one is what the patient meant (the server now
     # keeps the first and refuses the rest), so later ones go.
     Migration(3, (Sql(_KEEP_FIRST_ANSWERS, _KEEP_FIRST_ANSWERS), *schema_steps(3))),
+    # Version 4: per-user movement metrics (SPARC, LDLJ, movement time, peaks per second, path
+    # length ratio, ...: model.MOVEMENT_METRICS), which the server records with a trial's other
+    # results from now on. The metrics table takes new names without a schema change; the step
+    # is the records' side: trials finished before version 4 were never analysed for them (their
+    # hand positions are in trial_log, but a migration does not re-analyse records), so each of
+    # their slots gets them as explicit NULLs ("not available", read back as None).
+    Migration(4, (Sql(_MOVEMENT_NULLS, _MOVEMENT_NULLS), *schema_steps(4))),
 ]
 
 

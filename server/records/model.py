@@ -21,6 +21,21 @@ QUESTIONNAIRE_ITEMS: tuple[str, ...] = (
 )
 
 
+#: The per-user movement metrics (schema v4; issue 14 item 5), by their metric names: the median
+#: SPARC and LDLJ over the trial's movements, movement time (s), speed peaks per second, hand over
+#: target path length, peak speed (m/s) and the number of movements the medians are over
+#: (game.movement.MovementMetrics). Trials recorded before version 4 have them as NULL.
+MOVEMENT_METRICS: tuple[str, ...] = (
+    "sparc",
+    "ldlj",
+    "movement_time_s",
+    "peaks_per_s",
+    "path_length_ratio",
+    "peak_speed_m_s",
+    "n_movements",
+)
+
+
 class RecordsError(Exception):
     """Something the caller asked for cannot be recorded or found; the message says why."""
 

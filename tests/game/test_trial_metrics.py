@@ -72,3 +72,26 @@ def test_the_steady_window_sees_the_warm_up_only_when_asked() -> None:
     alone = trial_metrics(**s, dt_s=DT, resistance_n=8.0, steady_sees_warmup=False)
     assert with_context is not None and alone is not None
     assert with_context.steady_fraction < alone.steady_fraction
+
+
+def test_hand_tracks_give_each_user_movement_metrics_after_the_warm_up() -> None:
+    from game.trial_metrics import HandTrack
+
+    s = series(seconds=4.0)  # the box/target grid: 1 kHz-style callers pass their own
+    t = np.round(np.arange(0, 401) / 100.0, 10)  # 0.00 … 4.00 s at 100 Hz
+    target = 0.1 * np.sin(np.pi * t)  # 0.5 Hz, 10 cm
+    # User 0 tracks at double amplitude; before the warm-up it jumps about by 0.5 m.
+    hand0 = 2.0 * target
+    hand0[t < WARMUP_S] = np.where(np.arange(np.count_nonzero(t < WARMUP_S)) % 2, 0.5, -0.5)
+    hand1 = np.full_like(t, 0.03)  # at rest
+    tracks = [HandTrack(t, hand0, target), HandTrack(t, hand1, target)]
+    m = trial_metrics(**s, dt_s=DT, resistance_n=8.0, hands=tracks)
+    assert m is not None and m.movement is not None and len(m.movement) == 2
+    # Analysed 1.00 … 4.00 s: 301 samples; Σ|Δ(2x)| = 2 Σ|Δx|, exactly.
+    assert m.movement[0].duration_s == pytest.approx(3.01)
+    assert m.movement[0].path_length_ratio == pytest.approx(2.0, rel=1e-12)
+    assert m.movement[1].path_length_ratio == 0.0 and m.movement[1].sparc is None
+    # Without tracks, as before.
+    plain = trial_metrics(**s, dt_s=DT, resistance_n=8.0)
+    assert plain is not None and plain.movement is None
+    assert plain.tracking_mae_cm == m.tracking_mae_cm

@@ -632,6 +632,8 @@ def test_patient_csv_one_row_per_trial_sat_in(store: Store) -> None:
         "device_id", "device_serial", "device_firmware", "device_calibrated",
         "room_score", "room_caught", "room_dropped", "room_tracking_mae_cm",
         "room_resultant_force_n", "user_applied_force_n", "user_normalised_effort",
+        "user_sparc", "user_ldlj", "user_movement_time_s", "user_peaks_per_s",
+        "user_path_length_ratio", "user_peak_speed_m_s", "user_n_movements",
         "room_zeta", "user_alpha",
         "q_engagement", "q_haptic_realism", "q_cooperation_difficulty", "q_cooperation_realism",
     ]  # fmt: skip
@@ -771,9 +773,102 @@ def test_a_version_2_database_keeps_the_first_answer_and_the_database_then_refus
     raw.close()
     monkeypatch.undo()
     with Store(path) as s:
-        assert s.schema_version == 3
+        assert s.schema_version == 4
         kept = [(q["slot"], q["engagement"], q["created_s"]) for q in s.questionnaires("r1")]
         assert kept == [(0, 4, 3.0), (1, 2, 5.0)]
         with pytest.raises(RecordsConflict, match="UNIQUE"), s._tx(write=True) as c:
             c.execute(insert.replace("?", "{}").format(1, 5, 7.0))
         assert len(s.questionnaires("r1")) == 2
+
+
+# --- movement metrics (schema v4) -------------------------------------------------------------
+
+MOVEMENT = ("sparc", "ldlj", "movement_time_s", "peaks_per_s", "path_length_ratio")
+MOVEMENT_ALL = (*MOVEMENT, "peak_speed_m_s", "n_movements")
+
+
+def test_movement_metrics_are_the_ones_recorded_and_exported() -> None:
+    assert records.MOVEMENT_METRICS == MOVEMENT_ALL
+    known = records.PATIENT_CSV_KNOWN_METRICS
+    assert [f"user_{n}" for n in MOVEMENT_ALL] == [k for k in known if k[5:] in MOVEMENT_ALL]
+
+
+def test_movement_metrics_round_trip_per_user_and_in_the_patient_csv(store: Store) -> None:
+    _room(store)
+    store.add_patient("P01", None, "", 1.0)
+    trial = _start(store, patients=[None, "P01"], users=2)
+    slot1 = {
+        "applied_force_n": 2.5,
+        "sparc": -1.5481234567,
+        "ldlj": -4.125,
+        "movement_time_s": 17.25,
+        "peaks_per_s": 0.7,
+        "path_length_ratio": 1.0625,
+        "peak_speed_m_s": 0.3,
+        "n_movements": 14,
+    }
+    slot0 = {**dict.fromkeys(MOVEMENT_ALL), "n_movements": 0}  # a motionless hand: None
+    store.finish_trial(trial.id, 30.0, "complete", {"score": 50.0}, [slot0, slot1])
+    users = store.trial_metrics(trial.id)["users"]
+    assert users[1] == {"slot": 1, "patient": "P01", **slot1, "n_movements": 14.0}
+    assert users[0] == {
+        "slot": 0,
+        "patient": None,
+        **dict.fromkeys(MOVEMENT_ALL),
+        "n_movements": 0.0,
+    }
+    (row,) = csv.DictReader(io.StringIO(store.patient_csv("P01")))
+    assert row["user_sparc"] == "-1.5481234567" and row["user_ldlj"] == "-4.125"
+    assert row["user_movement_time_s"] == "17.25" and row["user_peaks_per_s"] == "0.7"
+    assert row["user_path_length_ratio"] == "1.0625" and row["user_n_movements"] == "14.0"
+
+
+def _v3_trials(s: Store) -> tuple[int, int, int]:
+    """Trials as a version-3 server left them: finished with metrics (2 users), still running
+    (no metrics), and finished with one movement name already there (a metric by that name was
+    always allowed)."""
+    _room(s)
+    s.add_patient("P01", None, "", 1.0)
+    done = _start(s, patients=["P01"], users=2, number=1)
+    s.finish_trial(done.id, 30.0, "complete", {"score": 40.0}, [{"applied_force_n": 3.0}, {}])
+    running = _start(s, users=1, number=2)
+    named = _start(s, users=1, number=3)
+    s.finish_trial(named.id, 60.0, "stopped", {"score": 1.0}, [{"sparc": -2.0}])
+    return done.id, running.id, named.id
+
+
+def _check_v4_upgrade(s: Store, ids: tuple[int, int, int]) -> None:
+    done, running, named = ids
+    nulls = dict.fromkeys(MOVEMENT_ALL)
+    assert s.trial_metrics(done)["users"] == [
+        {"slot": 0, "patient": "P01", "applied_force_n": 3.0, **nulls},
+        {"slot": 1, "patient": None, **nulls},
+    ]
+    assert s.trial_metrics(done)["room"] == {"score": 40.0}
+    # No results, nothing added (it can still be finished, or marked aborted).
+    assert s.trial_metrics(running)["users"] == [{"slot": 0, "patient": None}]
+    assert s.trial_metrics(named)["users"] == [{"slot": 0, "patient": None, **nulls, "sparc": -2.0}]
+    (row,) = csv.DictReader(io.StringIO(s.patient_csv("P01")))
+    assert [row[f"user_{n}"] for n in MOVEMENT_ALL] == [""] * 7
+    assert row["user_applied_force_n"] == "3.0"
+
+
+def test_a_version_3_database_gets_null_movement_metrics(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "v3.db"
+    monkeypatch.setattr(migrations, "MIGRATIONS", migrations.MIGRATIONS[:3])
+    with Store(path) as s:
+        assert s.schema_version == 3
+        ids = _v3_trials(s)
+    monkeypatch.undo()
+    with Store(path) as s:
+        assert s.schema_version == 4
+        _check_v4_upgrade(s, ids)
+        # A trial finished after the upgrade records its own values.
+        s.finish_trial(ids[1], 90.0, "complete", {}, [{"sparc": -1.75, "n_movements": 3}])
+        assert s.trial_metrics(ids[1])["users"][0]["sparc"] == -1.75
+    raw = sqlite3.connect(path)
+    (count,) = raw.execute("SELECT COUNT(*) FROM metrics WHERE value IS NULL").fetchone()
+    raw.close()
+    assert count == 2 * 7 + 6  # trial 1's two slots, trial 3's slot but its sparc

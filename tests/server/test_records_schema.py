@@ -91,7 +91,7 @@ def test_a_version_1_file_is_upgraded_as_before(tmp_path: Path) -> None:
     raw.commit()
     raw.close()
     with Store(path) as s:
-        assert s.schema_version == 3
+        assert s.schema_version == 4
         trial = s.trial(1)
         assert trial is not None and trial.phase == "training"  # the v2 column's default
         upgraded = _store_structure(s)
@@ -134,7 +134,7 @@ def test_a_history_out_of_order_is_refused(monkeypatch: pytest.MonkeyPatch) -> N
     gap = Migration(len(migrations.MIGRATIONS) + 2, (Sql(sqlite="", postgresql=""),))
     monkeypatch.setattr(migrations, "MIGRATIONS", [*migrations.MIGRATIONS, gap])
     with pytest.raises(
-        RecordsError, match=r"numbered 1, 2, 3, \.\.\. in order, got \[1, 2, 3, 5\]"
+        RecordsError, match=r"numbered 1, 2, 3, \.\.\. in order, got \[1, 2, 3, 4, 6\]"
     ):
         Store(":memory:")
 

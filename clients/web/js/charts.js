@@ -48,11 +48,11 @@ function tickCount(yMax) {
   return 4;
 }
 
-function yAxis(svg, box, yMax, label) {
+function yAxis(svg, box, yMax, label, yMin = 0) {
   const { x0, y0, w, h } = box;
-  const ticks = tickCount(yMax);
+  const ticks = tickCount(yMax - yMin);
   for (let i = 0; i <= ticks; i++) {
-    const v = (yMax * i) / ticks;
+    const v = yMin + ((yMax - yMin) * i) / ticks;
     const y = y0 + h - (h * i) / ticks;
     svg.append(el("line", { x1: x0, x2: x0 + w, y1: y, y2: y, stroke: i ? "#d0d4d9" : "#4a4f55" }));
     svg.append(el("text", { x: x0 - 6, y: y + 4, "text-anchor": "end", class: "chart-tick", fill: "#1a1a1a" },
@@ -119,20 +119,24 @@ export function groupedBars({ title, yLabel, groups, series, colors = PALETTE, r
   return svg;
 }
 
-/** Line with markers: points [{x, y, label}], e.g. score over a patient's trials. */
-export function lineChart({ title, xLabel, yLabel, points, yMax = null, width = 520, height = 220, digits = 0 }) {
+/**
+ * Line with markers: points [{x, y, label}], e.g. score over a patient's trials. Values ≥ 0 by
+ * default (the axis from 0 up); ``negative: true`` for values ≤ 0 such as SPARC (axis up to 0).
+ */
+export function lineChart({ title, xLabel, yLabel, points, yMax = null, width = 520, height = 220, digits = 0, negative = false }) {
   const ys = points.map((p) => p.y).filter((v) => Number.isFinite(v));
-  const top = yMax ?? niceMax(Math.max(...ys, 1));
+  const bottom = negative ? -niceMax(Math.max(...ys.map((v) => -v), 1)) : 0;
+  const top = negative ? 0 : yMax ?? niceMax(Math.max(...ys, 1));
   const desc = points.length
     ? points.map((p) => `${p.label}: ${fmt(p.y, digits)}`).join("; ") + "."
     : "No trials yet.";
   const svg = frame(title, desc, width, height);
   const box = { x0: 56, y0: 34, w: width - 76, h: height - 34 - 40 };
-  yAxis(svg, box, top, yLabel);
+  yAxis(svg, box, top, yLabel, bottom);
   svg.append(el("text", { x: box.x0 + box.w / 2, y: height - 6, "text-anchor": "middle", class: "chart-axis", fill: "#1a1a1a" }, xLabel));
   const n = points.length;
   const px = (i) => box.x0 + (n <= 1 ? box.w / 2 : (box.w * i) / (n - 1));
-  const py = (v) => box.y0 + box.h - (box.h * v) / top;
+  const py = (v) => box.y0 + box.h - (box.h * (v - bottom)) / (top - bottom);
   const valid = points.map((p, i) => [i, p]).filter(([, p]) => Number.isFinite(p.y));
   if (valid.length > 1) {
     svg.append(el("polyline", {

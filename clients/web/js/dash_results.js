@@ -66,6 +66,11 @@ export function renderResults(box, res, cfg) {
   const answers = answersTable(res.phases || [], patients);
   if (answers) nodes.push(h("h3", {}, "Questionnaire answers"), answers);
   nodes.push(h("h3", {}, "Per trial"), trialTable(all, patients, charts));
+  nodes.push(h("h3", {}, "Movement quality per trial and user"), movementTable(all, patients),
+    h("p.muted.small", {}, "SPARC and LDLJ: smoothness, median over the trial's movements (negative; closer to 0 is smoother). "
+      + "Movement time: time moving faster than 1 cm/s. Peaks/s: speed peaks (sub-movements) per second. "
+      + "Path ratio: the hand's path over the target's (1 = no excess motion). "
+      + "– : not available (e.g. trials recorded before movement metrics were)."));
   box.replaceChildren(...nodes);
 }
 
@@ -134,3 +139,26 @@ function trialTable(trials, patients, charts) {
     }))));
 }
 
+
+/** The movement metrics (game/movement.py) per trial and user, beside score, MAE and force. */
+export const MOVEMENT_COLUMNS = [
+  ["sparc", "SPARC", 2, ""], ["ldlj", "LDLJ", 2, ""], ["movement_time_s", "Movement time", 1, "s"],
+  ["peaks_per_s", "Peaks/s", 2, ""], ["path_length_ratio", "Path ratio", 2, ""],
+];
+
+function movementTable(trials, patients) {
+  const rows = trials.flatMap((t) => (t.metrics?.users || []).map((u, i) => ({ t, u, slot: u.slot ?? i })));
+  return h("div.table-wrap", {}, h("table#movement-table", {},
+    h("caption.sr-only", {}, "Movement quality per trial and user"),
+    h("thead", {}, h("tr", {}, ["Trial", "User", "Score", "Tracking MAE", "Force", ...MOVEMENT_COLUMNS.map((c) => c[1])]
+      .map((c) => h("th", { scope: "col" }, c)))),
+    h("tbody", {}, rows.map(({ t, u, slot }) => {
+      const room = t.metrics?.room || {};
+      return h("tr", { dataset: { trialId: t.id, slot } },
+        h("th", { scope: "row" }, t.number), h("td", {}, userLabel(slot, patients)),
+        h("td.num", {}, fmt(u.score ?? room.score, 0, "%")),
+        h("td.num", {}, fmt(u.tracking_mae_cm ?? room.tracking_mae_cm, 2, "cm")),
+        h("td.num", {}, fmt(u.applied_force_n, 2, "N")),
+        MOVEMENT_COLUMNS.map(([k, , digits, unit]) => h("td.num", { dataset: { metric: k } }, fmt(u[k], digits, unit))));
+    }))));
+}

@@ -9,6 +9,7 @@ import { lineChart } from "./charts.js";
 import { $, $$, h, fmt, showError, announce, dateTime } from "./dash_util.js";
 import { RoomPage } from "./dash_room.js";
 import { ANSWER_ITEMS } from "./dash_session.js";
+import { MOVEMENT_COLUMNS } from "./dash_results.js";
 
 const state = { user: null, token: null, role: null, tokenRoom: null, room: null, patients: [] };
 const VIEWS = ["login-view", "home-view", "room-view", "patient-view", "token-view"];
@@ -278,6 +279,20 @@ function answersText(q) {
   return ANSWER_ITEMS.filter(([k]) => q[k] != null).map(([k, label]) => `${label} ${q[k]}`).join(" · ");
 }
 
+/** The session means behind the trend charts, as a table (the charts' numbers in text). */
+function sessionTable(sessions) {
+  return h("div.table-wrap", {}, h("table#patient-sessions", {},
+    h("caption", {}, "Per session (means over its complete trials)"),
+    h("thead", {}, h("tr", {}, ["Session", "Date", "Complete trials", "Score", "MAE", ...MOVEMENT_COLUMNS.map((c) => c[1])]
+      .map((c) => h("th", { scope: "col" }, c)))),
+    h("tbody", {}, sessions.map((s) => h("tr", {},
+      h("th", { scope: "row" }, h("a", { href: `#/room/${encodeURIComponent(s.room_id)}` }, s.room_id)),
+      h("td.small", {}, dateTime(s.started_s)),
+      h("td.num", {}, `${s.complete_trials} of ${s.trials}`),
+      h("td.num", {}, fmt(s.score, 0, "%")), h("td.num", {}, fmt(s.tracking_mae_cm, 2, "cm")),
+      MOVEMENT_COLUMNS.map(([k, , digits, unit]) => h("td.num", { dataset: { metric: k } }, fmt(s[k], digits, unit))))))));
+}
+
 async function openPatient(code) {
   show("patient-view");
   document.title = `HaptiNet — patient ${code}`;
@@ -296,7 +311,7 @@ async function openPatient(code) {
   chart.replaceChildren();
   table.replaceChildren(h("p.muted", {}, "Loading trials…"));
   try {
-    const { trials } = await api.patientTrials(code);
+    const { trials, sessions } = await api.patientTrials(code);
     // Without per-trial metrics in the list, fetch them (older servers).
     await Promise.all(trials.slice(-60).map(async (t) => {
       if (t.metrics === undefined) {
@@ -308,16 +323,32 @@ async function openPatient(code) {
       const m = t.metrics || {};
       const user = m.user || (m.users || []).find((u) => u.slot === slot) || (m.users || [])[slot] || {};
       const room = m.room || {};
-      return { t, slot, score: user.score ?? room.score, mae: room.tracking_mae_cm, force: user.applied_force_n };
+      return { t, slot, user, score: user.score ?? room.score, mae: room.tracking_mae_cm, force: user.applied_force_n };
     });
     chart.replaceChildren(lineChart({
       title: `Score over trials — ${code}`, xLabel: "trial (oldest first)", yLabel: "score (%)", yMax: 100,
       points: rows.map((r) => ({ y: r.score, label: `trial ${r.t.id} (${r.t.condition}, ${dateTime(r.t.started_s)})` })),
     }));
+    // The trend over sessions (rooms): means over each session's complete trials.
+    if (sessions && sessions.length) {
+      const label = (s) => `session ${s.room_id} (${dateTime(s.started_s)}, ${s.complete_trials} complete)`;
+      const trendScore = lineChart({
+        title: `Session-mean score — ${code}`, xLabel: "session (oldest first)", yLabel: "score (%)", yMax: 100,
+        points: sessions.map((s) => ({ y: s.score, label: label(s) })),
+      });
+      trendScore.id = "chart-trend-score";
+      const trendSparc = lineChart({
+        title: `Session-mean SPARC — ${code} (closer to 0 is smoother)`, xLabel: "session (oldest first)", yLabel: "SPARC",
+        points: sessions.map((s) => ({ y: s.sparc, label: label(s) })), digits: 2, negative: true,
+      });
+      trendSparc.id = "chart-trend-sparc";
+      chart.append(h("div.charts", {}, trendScore, trendSparc), sessionTable(sessions));
+    }
     if (!rows.length) { table.replaceChildren(h("p.muted", {}, "No trials yet.")); return; }
     table.replaceChildren(h("div.table-wrap", {}, h("table", {},
       h("caption.sr-only", {}, `Trials of ${code}`),
-      h("thead", {}, h("tr", {}, ["Date", "Room", "Phase", "Condition", "R", "Predictor", "Latency", "Status", "Score", "MAE", "Own force", "Answers", "CSV"]
+      h("thead", {}, h("tr", {}, ["Date", "Room", "Phase", "Condition", "R", "Predictor", "Latency", "Status", "Score", "MAE", "Own force",
+        ...MOVEMENT_COLUMNS.map((c) => c[1]), "Answers", "CSV"]
         .map((c) => h("th", { scope: "col" }, c)))),
       h("tbody", {}, rows.map((r) => h("tr", {},
         h("td.small", {}, dateTime(r.t.started_s)),
@@ -331,6 +362,7 @@ async function openPatient(code) {
         h("td.num", {}, fmt(r.score, 0, "%")),
         h("td.num", {}, fmt(r.mae, 2, "cm")),
         h("td.num", {}, fmt(r.force, 2, "N")),
+        MOVEMENT_COLUMNS.map(([k, , digits, unit]) => h("td.num", { dataset: { metric: k } }, fmt(r.user[k], digits, unit))),
         h("td.small.answers", {}, answersText(r.t.questionnaire)),
         h("td", {}, h("a", { href: urls.trialCsv(r.t.id), download: `haptinet-trial-${r.t.id}.csv` }, "CSV"))))))));
   } catch (e) {

@@ -338,3 +338,20 @@ def test_same_records_and_identical_csv_as_sqlite(store: Store) -> None:
     assert [type(v) for v in vars(got["trials"][0]).values()] == [
         type(v) for v in vars(expected["trials"][0]).values()
     ]
+
+
+def test_a_version_3_database_gets_null_movement_metrics(
+    pg: PostgresService, schema: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The SQLite test's upgrade (tests/server/test_records.py), on PostgreSQL."""
+    monkeypatch.setattr(migrations, "MIGRATIONS", migrations.MIGRATIONS[:3])
+    with PgStore(pg.dsn, schema=schema) as s:
+        assert s.schema_version == 3
+        ids = contract._v3_trials(s)
+    monkeypatch.undo()
+    with PgStore(pg.dsn, schema=schema) as s:
+        assert s.schema_version == 4
+        contract._check_v4_upgrade(s, ids)
+    with _raw(pg, schema) as raw:
+        row = raw.execute("SELECT COUNT(*) FROM metrics WHERE value IS NULL").fetchone()
+    assert row is not None and row[0] == 2 * 7 + 6

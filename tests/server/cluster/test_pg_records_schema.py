@@ -190,7 +190,7 @@ def test_a_version_1_database_is_upgraded_as_before(pg: PostgresService, schema:
             " 'multisine', 7, 2.0, NULL, 'running')"
         )
     with PgStore(pg.dsn, schema=schema) as s:
-        assert s.schema_version == 3
+        assert s.schema_version == 4
         trial = s.trial(1)
         assert trial is not None and trial.phase == "training"
     released = f"{schema}_released"
