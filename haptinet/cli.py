@@ -26,6 +26,7 @@ examples:
   haptinet user add NAME            # the first therapist account
   haptinet agent --token TOKEN      # one terminal (simulated by default)
   haptinet doctor                   # is this PC ready to drive a real robot terminal?
+  haptinet replay TRIAL_ID --records DIR/haptinet.sqlite   # every predictor on a recorded trial
 """
 
 
@@ -212,6 +213,17 @@ def build_parser() -> argparse.ArgumentParser:
     add_bench_parser(sub)
     add_loadtest_parser(sub)
     add_training_parsers(sub)
+    sub.choices["dataset"].add_argument(
+        "--from-records",
+        type=Path,
+        metavar="PATH",
+        help="instead: recorded networked trials of the records file PATH (with --trials IDS, "
+        "a comma list of trial ids; default every complete trial) and --out",
+    )
+
+    from haptinet.replay import add_parser as add_replay_parser
+
+    add_replay_parser(sub)
 
     from server.cli import cmd_serve, cmd_user, configure_serve, configure_user
 
@@ -331,6 +343,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         from devices.serial.emulator import main as emulate
 
         return emulate(args_list[2:], prog="haptinet device emulate")
+    if args_list[:1] == ["dataset"] and any(
+        a == "--from-records" or a.startswith("--from-records=") for a in args_list[1:]
+    ):
+        # From records, --trials names trial ids (simulated recording counts them): its own parser.
+        from haptinet.recording import records_dataset_main
+
+        return records_dataset_main(args_list[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

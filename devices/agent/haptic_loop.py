@@ -381,6 +381,7 @@ class HapticLoop:
                 safety.stopped,
                 int(safety.flags),
                 term.copy_weight,
+                term.copy_proxy_x,
             )
 
     def skipped(self, n_ticks: int) -> None:

@@ -55,6 +55,7 @@ def warm_up(period_s: float, record: bool) -> LoopTrial:
             rec.add(
                 t, t, 0.0, guard.sent_n, r.handle_force_n, r.position_m, r.velocity_m_s,
                 term.world.x_m, True, False, int(term.safety.flags), term.copy_weight,
+                term.copy_proxy_x,
             )  # fmt: skip
     if rec is not None:
         rec.arrays()

@@ -22,7 +22,9 @@ link_ok           uint8      1 while the server link (and the network process) i
 stopped           uint8      1 after a STOP
 flags             int32      safety flags (``devices.safety.Flag``)
 copy_weight       float64    (n, users − 1): weight of each partner's remote terms (0 = faded)
-partner_slots     int32      (users − 1,): the partner slot of each copy_weight column
+copy_x_m          float64    (n, users − 1): each partner's compensated proxy copy as rendered
+                             (the predictor's x̂ of P_ji; what ``haptinet replay`` checks against)
+partner_slots     int32      (users − 1,): the partner slot of each copy_weight / copy_x_m column
 ================  =========  =====================================================================
 
 Scalars: room, trial, slot, users, condition, predictor, trajectory, device (str); t0_s,
@@ -52,7 +54,8 @@ def log_name(room: str, trial: int, slot: int) -> str:
     return f"trial-{safe_room}-{trial}-slot{slot}.npz"
 
 
-#: Columns of a row, in the order :meth:`TrialRecorder.add` takes them (copy_weight follows).
+#: Columns of a row, in the order :meth:`TrialRecorder.add` takes them (copy_weight, then copy_x_m
+#: follow, one per partner each).
 _COLUMNS = (
     "t_game_s",
     "t_server_s",
@@ -81,7 +84,7 @@ class TrialRecorder:
     def __init__(self, n_partners: int, meta: dict[str, Any]) -> None:
         self.n_partners = n_partners
         self.meta = dict(meta)
-        self._width = _WEIGHTS_AT + n_partners
+        self._width = _WEIGHTS_AT + 2 * n_partners
         self._rows = array("d")
 
     def __len__(self) -> int:
@@ -101,6 +104,7 @@ class TrialRecorder:
         stopped: bool,
         flags: int,
         copy_weight: list[float],
+        copy_x_m: list[float],
     ) -> None:
         self._rows.fromlist(
             [
@@ -116,6 +120,7 @@ class TrialRecorder:
                 stopped,
                 flags,
                 *copy_weight,
+                *copy_x_m,
             ]
         )
 
@@ -130,7 +135,9 @@ class TrialRecorder:
         out["link_ok"] = rows[:, 8].astype(np.uint8)
         out["stopped"] = rows[:, 9].astype(np.uint8)
         out["flags"] = rows[:, 10].astype(np.int32)
-        out["copy_weight"] = rows[:, _WEIGHTS_AT:].copy()
+        k = self.n_partners
+        out["copy_weight"] = rows[:, _WEIGHTS_AT : _WEIGHTS_AT + k].copy()
+        out["copy_x_m"] = rows[:, _WEIGHTS_AT + k :].copy()
         for key, value in self.meta.items():
             out[key] = np.asarray(value)
         return out

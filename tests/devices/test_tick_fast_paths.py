@@ -61,7 +61,7 @@ def test_recorder_rows_come_back_as_the_documented_columns():
     rng = np.random.default_rng(1)
     for k in range(50):
         v = [float(x) for x in rng.normal(size=8)]
-        row = (*v, k % 2 == 0, k > 40, (k * 7) % 64, [float(k), 0.5])
+        row = (*v, k % 2 == 0, k > 40, (k * 7) % 64, [float(k), 0.5], [0.01 * k, -0.2])
         rec.add(*row)  # type: ignore[arg-type]
         rows.append(row)
     assert len(rec) == 50
@@ -75,6 +75,7 @@ def test_recorder_rows_come_back_as_the_documented_columns():
     assert a["flags"].dtype == np.int32 and a["flags"].tolist() == [r[10] for r in rows]
     assert a["copy_weight"].shape == (50, 2)
     assert a["copy_weight"].tolist() == [r[11] for r in rows]
+    assert a["copy_x_m"].shape == (50, 2) and a["copy_x_m"].tolist() == [r[12] for r in rows]
     assert str(a["room"]) == "R" and int(a["trial"]) == 3
     # What np.savez writes and np.load reads back, without pickles.
     buf = io.BytesIO()
@@ -87,6 +88,7 @@ def test_recorder_rows_come_back_as_the_documented_columns():
 def test_a_solo_recorder_has_an_empty_weight_column_and_an_empty_one_has_no_rows():
     rec = TrialRecorder(0, {})
     assert len(rec) == 0 and rec.arrays()["t_game_s"].shape == (0,)
-    rec.add(0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, False, 0, [])
+    rec.add(0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, False, 0, [], [])
     a = rec.arrays()
-    assert a["copy_weight"].shape == (1, 0) and a["t_server_s"].tolist() == [1.0]
+    assert a["copy_weight"].shape == (1, 0) and a["copy_x_m"].shape == (1, 0)
+    assert a["t_server_s"].tolist() == [1.0]
