@@ -34,7 +34,14 @@ from game.params import T_LOC_S, WorldParams
 from game.seeds import SeedLayout
 from game.state import TerminalState
 from game.trajectory import Trajectory
-from game.trial_metrics import WARMUP_S, analysed, trial_metrics
+from game.trial_metrics import (
+    MOVEMENT_FS_HZ,
+    MOVEMENT_KEYS,
+    WARMUP_S,
+    HandTrack,
+    analysed,
+    trial_metrics,
+)
 from game.trial_plan import TrialPlan
 from predictors.registry import load_bundle
 
@@ -308,6 +315,13 @@ def analyse(
     max_command_n: float,
 ) -> dict[str, Any]:
     """The metrics of one trial, as the ``--json`` output documents them."""
+    # Each user's hand at the networked trials' 100 Hz (the packets carry the same encoder
+    # reading), so the movement metrics are the referee's, computed the same way.
+    every = max(1, round(1.0 / (MOVEMENT_FS_HZ * log.dt_s)))
+    hands = [
+        HandTrack(log.t_s[::every], log.hand_x[::every, j], log.target_x[::every])
+        for j in range(config.users)
+    ]
     m = trial_metrics(
         log.t_s,
         log.box_x,
@@ -316,6 +330,7 @@ def analyse(
         log.handle_force,
         log.dt_s,
         config.resistance_n,
+        hands=hands,
     )
     if m is None:  # TrialConfig refuses trials that end within the warm-up
         raise ValueError(f"a {config.seconds:g}-s trial has no samples after the warm-up")
@@ -344,6 +359,11 @@ def analyse(
         "steady_fraction": m.steady_fraction,
         "force_error_vs_target_pct": m.force_error_vs_target_pct,
         "normalised_effort": m.normalised_effort,
+        # Per user, in slot order (game.movement; null where a measure cannot be computed).
+        "movement": [
+            {k: v for k, v in mv.to_json().items() if k in MOVEMENT_KEYS}
+            for mv in (m.movement or [])
+        ],
         "position_error_mm": float(np.mean(pos_err)) if pos_err else None,
         "reversal_overshoot_mm": float(np.mean(overshoot)) if overshoot else None,
         "replica_spread_mm": replica_spread,

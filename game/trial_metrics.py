@@ -38,6 +38,19 @@ from game.movement import MovementMetrics, movement_metrics
 
 #: Samples before this game time (s) are not analysed.
 WARMUP_S: Final = 1.0
+#: The per-user movement metrics a trial reports, headless and networked alike
+#: (:class:`game.movement.MovementMetrics`'s fields but its ``duration_s``, which the trial's
+#: ``analysed_s`` already says).
+MOVEMENT_KEYS: tuple[str, ...] = (
+    "sparc",
+    "ldlj",
+    "movement_time_s",
+    "peaks_per_s",
+    "path_length_ratio",
+    "peak_speed_m_s",
+    "n_movements",
+)
+
 #: The rate movement metrics are computed at (Hz): the networked trials' packet rate.
 MOVEMENT_FS_HZ: Final = 100.0
 

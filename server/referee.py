@@ -19,19 +19,7 @@ import numpy as np
 from game.catching import CatchField, CatchSpec
 from game.params import T_NET_S, WorldParams
 from game.trajectory import Trajectory
-from game.trial_metrics import HandTrack, resampled_track, trial_metrics
-
-#: The per-user movement metrics the referee reports (:class:`game.movement.MovementMetrics`'s
-#: fields but its ``duration_s``, which the room's ``analysed_s`` already says).
-MOVEMENT_KEYS: tuple[str, ...] = (
-    "sparc",
-    "ldlj",
-    "movement_time_s",
-    "peaks_per_s",
-    "path_length_ratio",
-    "peak_speed_m_s",
-    "n_movements",
-)
+from game.trial_metrics import MOVEMENT_KEYS, HandTrack, resampled_track, trial_metrics
 
 
 class RefereeEvent(NamedTuple):

@@ -126,3 +126,30 @@ def test_a_perturbed_room_settles_instead_of_oscillating(users, predictor, delay
     late = max(speeds[-2000:])
     assert early > 0.01  # the perturbation did move things
     assert late < 0.05 * early
+
+
+def test_movement_metrics_are_the_servers_on_the_same_hands():
+    # The referee resamples each slot's 100-Hz packets (irregular game times) onto the 100-Hz
+    # grid; the headless runner decimates its 1-kHz log. The same hands through the server's
+    # path (packets every 10 ms, 3 ms off the grid) give the same movement metrics.
+    from game.trial_metrics import MOVEMENT_KEYS, resampled_track, user_movement
+    from game.trial_plan import trial_trajectory
+
+    config = TrialConfig(Condition.HAPTIC, users=3, seconds=8.0, seed=2, trajectory_seed=5)
+    result = run_trial(config, keep_log=True)
+    log = result.log
+    assert log is not None
+    movement = result.metrics["movement"]
+    assert len(movement) == 3 and set(movement[0]) == set(MOVEMENT_KEYS)
+    target = trial_trajectory("multisine", 5, 8.0)
+    for j in range(3):
+        packets = slice(3, None, 10)  # what a terminal sends: one state per 10 ms
+        track = resampled_track(
+            log.t_s[packets], log.hand_x[packets, j], target.sequence, end_s=8.0
+        )
+        server = user_movement(track).to_json()
+        assert movement[j]["n_movements"] == server["n_movements"], j
+        for key in ("sparc", "path_length_ratio", "movement_time_s"):
+            assert movement[j][key] == pytest.approx(server[key], rel=0.05), (j, key)
+        # A hand that tracks a moving target moves, and not without excess.
+        assert movement[j]["movement_time_s"] > 3.0 and movement[j]["path_length_ratio"] > 1.0
