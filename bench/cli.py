@@ -3,10 +3,28 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from harness.parallel import default_workers
+
+#: ``haptinet bench NAME`` → ``bench/NAME.py`` (its ``add_arguments`` and ``run``).
+COHORT_STUDIES: dict[str, str] = {
+    "conditions": "Fig. 1C-E: Solo / Visual co-op / Haptic co-op, with statistics",
+    "intercity": "Fig. 4D-F: baseline → training → post-test over the three intercity links",
+    "clinical": "Fig. 5: patients in Solo and Co-op groups, baseline → training",
+}
+
+
+class _Study(Protocol):
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None: ...
+    def run(self, args: argparse.Namespace) -> int: ...
+
+
+def _study(name: str) -> _Study:
+    module: _Study = importlib.import_module(f"bench.{name}")
+    return module
 
 
 def add_bench_parser(sub: Any) -> None:
@@ -41,6 +59,14 @@ def add_bench_parser(sub: Any) -> None:
         "alone lags partners by 5 ms on average, which shows up as extra force)",
     )
     c.set_defaults(func=_run_consistency)
+
+    # The cohort studies (Fig. 1C-E, 4D-F, 5): each module adds its own options
+    # (``add_arguments``) to the common ones and runs with ``run(args)``.
+    for name, text in COHORT_STUDIES.items():
+        q = bsub.add_parser(name, help=text)
+        common(q)
+        _study(name).add_arguments(q)
+        q.set_defaults(func=lambda a, n=name: _study(n).run(a))
 
     lat = bsub.add_parser("latency", help="Fig. 3D-F: predictors vs delay")
     common(lat)
