@@ -6,6 +6,10 @@ exactly these arguments. The cuts claim to change no number, so the output must 
 byte what it was: every condition, every predictor, lossy and jittery links, the strokes
 trajectory and the patient population.
 
+Keys added to the output after the recording (``ADDED_SINCE``) are taken out before the
+comparison, which is then number for number (JSON floats read back exactly); everything that
+was there must be there unchanged, and nothing else may have appeared.
+
 The files pin the numerics of this platform's libm and BLAS (pymunk, numpy's OpenBLAS): a
 machine whose libraries round differently may need them recorded anew from that baseline — never
 from the code under test.
@@ -14,6 +18,7 @@ from the code under test.
 from __future__ import annotations
 
 import io
+import json
 from contextlib import redirect_stdout
 from pathlib import Path
 
@@ -22,6 +27,8 @@ import pytest
 from haptinet.cli import main
 
 GOLDEN = Path(__file__).parent / "sim_golden"
+#: Output keys the recorded baseline did not have: each user's movement metrics (issue 14).
+ADDED_SINCE = ("movement",)
 
 CASES = {
     "haptic3_ilmp_d30_s1": "--condition haptic --users 3 --predictor ilmp --delay-ms 30 "
@@ -48,5 +55,10 @@ def test_sim_json_is_byte_identical_to_the_recorded_output(name):
     buf = io.StringIO()
     with redirect_stdout(buf):
         assert main(["sim", *CASES[name].split(), "--json"]) == 0
-    expected = (GOLDEN / f"{name}.json").read_text()
-    assert buf.getvalue() == expected
+    expected = json.loads((GOLDEN / f"{name}.json").read_text())
+    got = json.loads(buf.getvalue())
+    for key in ADDED_SINCE:
+        assert key in got and key not in expected, key
+        del got[key]
+    assert list(got) == list(expected)  # the same keys, in the same order
+    assert got == expected
