@@ -14,6 +14,7 @@ COHORT_STUDIES: dict[str, str] = {
     "conditions": "Fig. 1C-E: Solo / Visual co-op / Haptic co-op, with statistics",
     "intercity": "Fig. 4D-F: baseline → training → post-test over the three intercity links",
     "clinical": "Fig. 5: patients in Solo and Co-op groups, baseline → training",
+    "ablation": "the ILMP as the paper built it beside ours, and each of our additions removed",
 }
 
 

@@ -43,7 +43,8 @@ from game.trial_metrics import (
     trial_metrics,
 )
 from game.trial_plan import TrialPlan
-from predictors.registry import load_bundle
+from predictors.ilmp import ILMPOptions
+from predictors.registry import load_bundle, with_options
 
 
 @dataclass(frozen=True)
@@ -74,6 +75,8 @@ class TrialConfig:
     robot: RobotParams = field(default_factory=RobotParams)
     #: ILMP model file (default: the shipped model); a path so configs stay picklable.
     model_path: str | None = None
+    #: ILMP runtime switches for ablations (guard off, damper velocity lag); None = as shipped.
+    ilmp_options: ILMPOptions | None = None
     #: The game's side of this trial (derived from the fields above).
     plan: TrialPlan = field(init=False, repr=False, compare=False)
 
@@ -121,6 +124,8 @@ class TrialConfig:
         }
         if self.predictor == "ilmp":
             d["model"] = self.model_path or "default"
+            if self.ilmp_options is not None:
+                d["ilmp_options"] = asdict(self.ilmp_options)
         return d
 
 
@@ -183,6 +188,8 @@ def build_rig(config: TrialConfig, seed: int | None = None) -> HeadlessRig:
     ]
     humans = [SimulatedHuman(people[i], seeds.human[i], target, dt_s=dt) for i in range(n)]
     model = load_bundle(config.model_path) if plan.predictor == "ilmp" else None
+    if model is not None and config.ilmp_options is not None:
+        model = with_options(model, config.ilmp_options)
     terminals = [
         Terminal(
             i,

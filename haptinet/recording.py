@@ -33,7 +33,7 @@ from predictors.features import SERIES
 
 #: Cohort seeds the benchmarks draw their triads from (and their targets from seed·100 + g):
 #: training data must never contain them.
-RESERVED_POPULATION_SEEDS = frozenset({2026, 4242})
+RESERVED_POPULATION_SEEDS = frozenset({2026, 4242, 7171})  # 7171: bench ablation
 RESERVED_TRAJECTORY_SEEDS = frozenset(
     s * 100 + g for s in RESERVED_POPULATION_SEEDS for g in range(100)
 )

@@ -25,6 +25,11 @@ added ≈ 2 % to the resultant force at 10 ms).
 - when a packet's prediction would need more than that (the model is out of its depth), the
   predictor falls back to CVMP: a trust weight ramps from 1 to 0 over ``fallback_packets``
   packets, and back when the model agrees with physics again. Fallbacks are counted.
+
+For the ablation study only (``bench/ablation.py``: the ILMP as the paper built it), two runtime
+switches, :class:`ILMPOptions`: the guard off (the network's rollout used as it is — no human
+limits, no soft clip, no fallback) and the damper's velocity lag. Their defaults are the shipped
+behaviour, operation for operation.
 """
 
 from __future__ import annotations
@@ -50,6 +55,35 @@ assert TerminalState._fields[3:8] == SERIES, "the history buffer reads packet fi
 #: Lag of a terminal's velocity estimate behind the motion: its 80-Hz low-pass (2 ms) and half a
 #: sample of the backward difference (``devices.simulated_robot.RobotParams``).
 VELOCITY_LAG_S = 0.0025
+
+
+@dataclass(frozen=True)
+class ILMPOptions:
+    """Runtime switches of the ILMP for ablations (defaults: the shipped predictor).
+
+    ``guard=False`` is the paper's online predictor (Methods, "Online motion prediction"): the
+    rolled-out state is used as the network gives it. ``velocity_lag_s`` is how late the
+    damper's velocity is read (:data:`VELOCITY_LAG_S`; 0 = the rollout's own velocity).
+    They travel in a model bundle's ``guard`` dict (:meth:`to_guard_json`) so the terminals,
+    which build predictors from a bundle, need no other path.
+    """
+
+    guard: bool = True
+    velocity_lag_s: float = VELOCITY_LAG_S
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.velocity_lag_s) and self.velocity_lag_s >= 0.0):
+            raise ValueError(f"velocity_lag_s must be finite and ≥ 0, not {self.velocity_lag_s}")
+
+    def to_guard_json(self) -> dict[str, float]:
+        return {"enabled": 1.0 if self.guard else 0.0, "velocity_lag_s": self.velocity_lag_s}
+
+    @classmethod
+    def from_guard_json(cls, d: dict[str, float]) -> ILMPOptions:
+        return cls(
+            guard=float(d.get("enabled", 1.0)) != 0.0,
+            velocity_lag_s=float(d.get("velocity_lag_s", VELOCITY_LAG_S)),
+        )
 
 
 class TargetWindow(Protocol):
@@ -121,6 +155,9 @@ class ILMPredictor:
         target: TargetWindow,
         guard: GuardParams | None = None,
         t_loc_s: float = T_LOC_S,
+        *,
+        velocity_lag_s: float = VELOCITY_LAG_S,
+        guard_enabled: bool = True,
     ) -> None:
         if model.features.channel != channel.value:
             raise ValueError(
@@ -132,6 +169,10 @@ class ILMPredictor:
         self.target = target
         self.guard = guard or GuardParams()
         self.t_loc_s = t_loc_s
+        # Ablation switches (ILMPOptions); the defaults are the shipped predictor.
+        self.options = ILMPOptions(guard=guard_enabled, velocity_lag_s=velocity_lag_s)
+        self._lag = velocity_lag_s
+        self._guarded = guard_enabled
         spec = self.spec
         self._per = max(1, round(spec.t_net_s / t_loc_s))
         h = spec.history
@@ -258,7 +299,9 @@ class ILMPredictor:
         d = abs(self._position(age) - (self._x0 + self._v0 * age))
         r = self._radius(age)
         if d > r:
-            self.saturated += 1
+            self.saturated += 1  # with the guard off: the packets it would have clipped
+        if not self._guarded:
+            return  # no guard: never falls back (the trust stays 1)
         if d > self.guard.fallback_radii * r:
             if self._trust_target == 1.0:
                 self.fallbacks += 1
@@ -287,6 +330,16 @@ class ILMPredictor:
         x = self._x0
         xs = [x]
         vs = []
+        if not self._guarded:
+            # The paper's rollout: the network's velocities as they are.
+            for u in v_pred:
+                v = u + v0 if residual else u
+                x += v * t_net
+                xs.append(x)
+                vs.append(v)
+            self._knots_x = xs
+            self._knots_v = vs
+            return
         for u in v_pred:
             v = u + v0 if residual else u
             # Human limits: speed, then the change between successive knots.
@@ -378,7 +431,7 @@ class ILMPredictor:
         # The copy stands for the partner's proxy as their terminal measures it (P_ji copies
         # P_jj): its velocity is a filtered estimate that lags the motion, so read it that late
         # (_velocity: linear through the interval mid-points).
-        age_v = age - VELOCITY_LAG_S
+        age_v = age - self._lag
         if age_v <= 0.0:
             v_il = v0
         else:
@@ -388,6 +441,9 @@ class ILMPredictor:
             else:
                 k = int(u)
                 v_il = vs[-1] if k >= m - 1 else vs[k] + (vs[k + 1] - vs[k]) * (u - k)
+        if not self._guarded:
+            # No guard (ablation): the rollout as it is. r·tanh(d/r) with r = ∞ would be NaN.
+            return x_il, v_il
         # The guard's soft clip around CVMP, radius r(age) = r₀ + ½·a_g·age² (_radius).
         r = self._r0 + self._half_accel * age * age
         x = x_cv + w * r * math.tanh((x_il - x_cv) / r)

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
 
 from predictors.base import Channel, MotionPredictor
 from predictors.cvmp import ConstantVelocityPredictor
-from predictors.ilmp import GuardParams, ILMPredictor, TargetWindow
+from predictors.ilmp import GuardParams, ILMPOptions, ILMPredictor, TargetWindow
 from predictors.model_file import ModelBundle, load_model
 from predictors.nmp import NoPredictor
 
@@ -24,6 +25,12 @@ def _cached(path: str) -> ModelBundle:
 def load_bundle(path: Path | str | None = None) -> ModelBundle:
     """The ILMP model at ``path`` (default: the shipped one), loaded once per process."""
     return _cached(str(Path(path) if path is not None else DEFAULT_MODEL))
+
+
+def with_options(bundle: ModelBundle, options: ILMPOptions) -> ModelBundle:
+    """``bundle`` whose predictors run with the ablation switches ``options`` (the same weights;
+    the switches ride in the bundle's guard dict, which :func:`make_predictor` reads)."""
+    return replace(bundle, guard={**bundle.guard, **options.to_guard_json()})
 
 
 def check_predictor(name: str) -> str:
@@ -49,4 +56,12 @@ def make_predictor(
         raise ValueError("the ILMP needs the target trajectory (it predicts from it)")
     bundle = model or load_bundle()
     guard = GuardParams.from_json(bundle.guard) if bundle.guard else GuardParams()
-    return ILMPredictor(channel, bundle.channel(channel.value), target, guard)
+    options = ILMPOptions.from_guard_json(bundle.guard)
+    return ILMPredictor(
+        channel,
+        bundle.channel(channel.value),
+        target,
+        guard,
+        velocity_lag_s=options.velocity_lag_s,
+        guard_enabled=options.guard,
+    )
