@@ -50,6 +50,10 @@ bench: setup
 	$(BIN)/haptinet bench latency
 	$(BIN)/haptinet bench latency --predictors cvmp,ilmp --extra none \
 	    --population-seed 4242 --trajectory-seed 4242 --out bench/results/unseen
+	$(BIN)/haptinet bench conditions
+	$(BIN)/haptinet bench intercity
+	$(BIN)/haptinet bench clinical --groups 18
+	$(BIN)/haptinet bench ablation
 
 # The shipped ILMP (predictors/models/ilmp_default.npz), reproduced from seeds: single-user
 # and CVMP co-op trials, a first model, co-op trials recorded with that model in the loop (so
