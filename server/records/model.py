@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+from game.trial_metrics import MOVEMENT_KEYS
+
 TRIAL_STATUSES: tuple[str, ...] = ("running", "complete", "stopped", "paused", "aborted")
 FINISHED_STATUSES: tuple[str, ...] = tuple(s for s in TRIAL_STATUSES if s != "running")
 
@@ -25,15 +27,7 @@ QUESTIONNAIRE_ITEMS: tuple[str, ...] = (
 #: SPARC and LDLJ over the trial's movements, movement time (s), speed peaks per second, hand over
 #: target path length, peak speed (m/s) and the number of movements the medians are over
 #: (game.movement.MovementMetrics). Trials recorded before version 4 have them as NULL.
-MOVEMENT_METRICS: tuple[str, ...] = (
-    "sparc",
-    "ldlj",
-    "movement_time_s",
-    "peaks_per_s",
-    "path_length_ratio",
-    "peak_speed_m_s",
-    "n_movements",
-)
+MOVEMENT_METRICS: tuple[str, ...] = MOVEMENT_KEYS
 
 
 class RecordsError(Exception):
