@@ -97,6 +97,17 @@ class BoardConfig:
     person: PersonParams | None = None
     target: TargetLike | None = None
     knobs: FaultKnobs = field(default_factory=FaultKnobs)
+    #: A technician's hand for ``calibrate``'s gain step on a pty (no person can hang a weight
+    #: on an emulator): once the carriage has rested on the +x stop with the motor off for
+    #: ``HANG_AFTER_S``, this load (N, toward +x) hangs on the handle for ``HANG_FOR_S``, then
+    #: comes off; not again until the carriage has left the stop. 0: never.
+    hang_load_n: float = 0.0
+
+
+#: The technician's timing (``BoardConfig.hang_load_n``): how long the carriage rests on the +x
+#: stop before the load goes on, and how long it stays (within calibrate's 0.5 + 1 s reading).
+HANG_AFTER_S = 1.0
+HANG_FOR_S = 3.0
 
 
 def _seed(seed: int, stream: int) -> np.random.Generator:
@@ -135,6 +146,10 @@ class EmulatedBoard:
         #: A known load on the handle (N, + toward +x): the weight or spring scale a technician
         #: applies when calibrating the force sensor's gain; the shell or a test sets it.
         self.known_load_n = 0.0
+        #: ``hang_load_n``'s hand: when the rest on the +x stop began, and whether this rest
+        #: has had its load already.
+        self._rest_since_s: float | None = None
+        self._rest_loaded = False
         self._rng_bytes = _seed(cfg.seed, 3)
         self._rng_frames = _seed(cfg.seed, 4)
         self._rate = 1.0 + knobs.clock_drift_ppm * 1e-6
@@ -266,7 +281,29 @@ class EmulatedBoard:
                 arm += f
         if self.known_load_n:
             arm += self.known_load_n
+        if cfg.hang_load_n:
+            arm += self._hung_load(t)
         robot.physics_step(arm)
+
+    def _hung_load(self, t: float) -> float:
+        """``BoardConfig.hang_load_n``'s technician: the load now (N), from where the carriage
+        is and whether the motor is off."""
+        lim = self.robot.limits.travel_half_m
+        x = self.robot.x_m
+        if x < lim - 2 * STOP_SWITCH_M:
+            self._rest_loaded = False  # it left the stop: the next rest gets a load again
+        if x < lim - STOP_SWITCH_M or self.firmware.lifecycle is Lifecycle.ACTIVE:
+            self._rest_since_s = None
+            return 0.0
+        if self._rest_since_s is None:
+            self._rest_since_s = t
+        on = self._rest_since_s + HANG_AFTER_S
+        if self._rest_loaded or t < on:
+            return 0.0
+        if t < on + HANG_FOR_S:
+            return self.config.hang_load_n
+        self._rest_loaded = True  # taken off; this stay on the stop has had its load
+        return 0.0
 
     def _sample(self, t_s: float) -> Sample:
         cfg = self.config

@@ -239,6 +239,10 @@ def build_parser(prog: str = "haptinet device emulate") -> argparse.ArgumentPars
                    help="force sensor reading with the hand off (1.5 N)")  # fmt: skip
     g.add_argument("--sensor-gain", type=float, default=1.03, metavar="X",
                    help="force sensor reading / true force (1.03)")  # fmt: skip
+    g.add_argument("--hang-load", type=float, default=0.0, metavar="N",
+                   help="a technician's hand for calibrate's gain step: once the carriage has "
+                   "rested on the +x stop with the motor off for 1 s, N newtons (e.g. 9.81) hang "
+                   "on the handle for 3 s, then come off (0: never)")  # fmt: skip
     f = ap.add_argument_group("faults")
     f.add_argument("--drift-ppm", type=float, default=0.0, metavar="PPM",
                    help="the board's clock runs this fast (0; negative: slow)")  # fmt: skip
@@ -284,6 +288,7 @@ def config_from_args(args: argparse.Namespace, screen: ScreenModel | None = None
         person=person,
         target=ScreenTarget(screen) if screen is not None else None,
         knobs=knobs,
+        hang_load_n=args.hang_load,
     )
 
 

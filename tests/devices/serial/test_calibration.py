@@ -134,9 +134,14 @@ def test_a_serial_number_cannot_escape_the_directory(tmp_path: Path) -> None:
 
 
 # -- calibrate on the emulated board -------------------------------------------------------------
-def _run(config: BoardConfig, plan: CalibrationPlan) -> tuple[Calibration, EmulatedBoard]:
+def _run(
+    config: BoardConfig, plan: CalibrationPlan, operator_board: bool = True
+) -> tuple[Calibration, EmulatedBoard]:
+    """calibrate in virtual time; the operator hangs the load on the board itself unless
+    ``operator_board`` is False (then only the board's own ``hang_load_n`` can)."""
     board = EmulatedBoard(config)
-    session = Session(VirtualLink(board), EmulatorOperator(board, plan.load_n))
+    operator = EmulatorOperator(board if operator_board else None, plan.load_n)
+    session = Session(VirtualLink(board), operator)
     return calibrate(session, plan, "2026-12-16").calibration, board
 
 
@@ -208,3 +213,22 @@ def test_calibrate_without_confirmation_moves_nothing() -> None:
     assert board.firmware.applied_n == 0.0
     assert board.robot.x_m == 0.05
     assert not {n.__name__ for n in sent} & {"Enable", "ForceCommand"}
+
+
+def test_the_emulators_technician_hangs_the_load_once_per_rest_on_the_stop() -> None:
+    # calibrate on a pty has no person to hang the weight: ``--hang-load`` (hang_load_n) does,
+    # and calibrate's gain comes out as when a person does it (EmulatorOperator with no board:
+    # it only says yes).
+    config = BoardConfig(seed=4, sensor_gain=0.97, hang_load_n=9.81)
+    cal, _ = _run(config, CalibrationPlan(load_n=9.81), operator_board=False)
+    assert cal.force_gain == pytest.approx(0.97, rel=0.002)
+    assert cal.force_offset_n == pytest.approx(1.5, abs=0.01)
+    # The hand itself: nothing while the motor is on or off the stop; on the stop with the
+    # motor off, the load from 1 s to 4 s of the rest, then never again in that stay.
+    lone = EmulatedBoard(BoardConfig(hang_load_n=5.0, x0_m=0.2995))
+    loads = [lone._hung_load(k * 0.001) for k in range(6000)]
+    assert loads[:999] == [0.0] * 999
+    assert set(loads[1001:3999]) == {5.0}
+    assert loads[4001:] == [0.0] * (6000 - 4001)
+    away = EmulatedBoard(BoardConfig(hang_load_n=5.0, x0_m=0.1))
+    assert {away._hung_load(k * 0.001) for k in range(3000)} == {0.0}
