@@ -507,12 +507,6 @@ def slope_of_means(
 
 
 # -- output ------------------------------------------------------------------------------------
-def _mark(p: float | None) -> str:
-    if p is None:
-        return ""
-    return "***" if p < 0.001 else "**" if p < 0.01 else "*" if p < 0.05 else "ns"
-
-
 COLOURS = {
     "paper": "#8d99ae",
     "shipped": "#2a9d8f",
@@ -528,6 +522,8 @@ COLOURS = {
 
 def plot(result: dict[str, Any], path: Path) -> None:
     import matplotlib
+
+    from bench.stats import stars
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -551,7 +547,8 @@ def plot(result: dict[str, Any], path: Path) -> None:
             ax.scatter(k + rng.uniform(-0.18, 0.18, ys.size), ys, s=9, color="k", zorder=3)
             top = max(top, float(ys.max()))
         for k, v in enumerate(names):
-            mark = _mark(cmp.get((m, label, v)))
+            p_v = cmp.get((m, label, v))
+            mark = stars(p_v) if p_v is not None else ""  # shipped: no comparison
             if mark:
                 ax.text(k, top * 1.04, mark, ha="center", fontsize=7)
         ax.set_ylim(0.0, top * 1.12)
@@ -600,6 +597,8 @@ def _mean_of(summary: dict[str, Any], v: str, label: str, key: str) -> float:
 def print_table(result: dict[str, Any], names: list[str]) -> None:
     """Per variant: the means over triads; then every test, with n, test and P; then the
     paper's claims beside ``paper`` vs ``cvmp``."""
+    from bench.stats import stars
+
     s = result["summary"]
     slope = result["slope_per_10ms"]
     print(
@@ -622,7 +621,7 @@ def print_table(result: dict[str, Any], names: list[str]) -> None:
         print(
             f"  {c['measure']:>27} {c['condition']:>6} {c['b']:>15}: n={c['n_a']} "
             f"change {change} %  P={c['p']:.4f}  P_Holm={c['p_adjusted']:.4f} "
-            f"{_mark(c['p_adjusted'])}"
+            f"{stars(c['p_adjusted'])}"
         )
     if result["comparisons"]["like_for_like"]:
         print("\nno_force_input vs shipped_retrained (same data; paired Wilcoxon, unadjusted):")
@@ -630,14 +629,14 @@ def print_table(result: dict[str, Any], names: list[str]) -> None:
         change = "   n/a" if c["change_pct"] is None else f"{c['change_pct']:+6.1f}"
         print(
             f"  {c['measure']:>27} {c['condition']:>6}: n={c['n_a']} change {change} %  "
-            f"P={c['p']:.4f} {_mark(c['p'])}"
+            f"P={c['p']:.4f} {stars(c['p'])}"
         )
     print("\npaper vs cvmp (paired Wilcoxon), beside the paper's claim for its ILMP vs CVMP:")
     for c in result["comparisons"]["paper_vs_cvmp"]:
         claim = PAPER.get(c["measure"].replace("_slope_per_10ms", ""), "")
         print(
             f"  {c['measure']:>27} {c['condition']:>6}: n={c['n_a']} P={c['p']:.4f} "
-            f"{_mark(c['p']):>3}   paper: {claim}"
+            f"{stars(c['p']):>3}   paper: {claim}"
         )
     nan = float("nan")
     print(

@@ -351,12 +351,10 @@ def derived(summary: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def stars(p: float) -> str:
-    return "***" if p < 0.001 else "**" if p < 0.01 else "*" if p < 0.05 else "ns"
-
-
 def plot(result: dict[str, Any], path: Any) -> None:
     import matplotlib
+
+    from bench.stats import stars
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -346,23 +346,12 @@ def between_groups(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return result
 
 
-def stars(p: float | None) -> str:
-    """The paper's marks: ns P ≥ 0.05, * < 0.05, ** < 0.01, *** < 0.001."""
-    if p is None:
-        return "?"
-    if p < 0.001:
-        return "***"
-    if p < 0.01:
-        return "**"
-    if p < 0.05:
-        return "*"
-    return "ns"
-
-
 def plot(
     rows: list[dict[str, Any]], comparisons: dict[str, list[dict[str, Any]]], path: Path
 ) -> None:
     import matplotlib
+
+    from bench.stats import stars
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

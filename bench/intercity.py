@@ -401,12 +401,6 @@ def _posthoc_p(entry: Any, a: str, b: str) -> float | None:
     return None
 
 
-def _stars(p: float | None) -> str:
-    if p is None:
-        return "?"
-    return "***" if p < 0.001 else "**" if p < 0.01 else "*" if p < 0.05 else "ns"
-
-
 PAIRS: tuple[tuple[str, str], ...] = (
     ("Solo", "Co-op 1"),
     ("Solo", "Co-op 2"),
@@ -464,6 +458,8 @@ def print_table(result: Mapping[str, Any]) -> None:
 
 def plot(result: Mapping[str, Any], path: Path) -> None:
     import matplotlib
+
+    from bench.stats import stars
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -525,7 +521,7 @@ def plot(result: Mapping[str, Any], path: Path) -> None:
                     ax.text(
                         (pos[a] + pos[b]) / 2,
                         y,
-                        _stars(_posthoc_p(ph, a, b)),
+                        stars(_posthoc_p(ph, a, b)),
                         ha="center",
                         va="bottom",
                         fontsize=7,

@@ -492,6 +492,14 @@ def posthoc(
 # --------------------------------------------------------------------------- formatting
 
 
+def stars(p: float | None) -> str:
+    """The paper's significance marks: ns for P ≥ 0.05, * < 0.05, ** < 0.01, *** < 0.001
+    ("?" when there is no P)."""
+    if p is None:
+        return "?"
+    return "***" if p < 0.001 else "**" if p < 0.01 else "*" if p < 0.05 else "ns"
+
+
 def format_p(p: float, threshold: float = 0.001) -> str:
     """P the way papers print it: "P < 0.001" below the threshold, else three decimals with
     trailing zeros trimmed to two ("P = 0.032", "P = 0.41", "P = 1.00")."""

@@ -433,3 +433,13 @@ def test_rm_anova_without_any_variation_gives_p_one() -> None:
     assert r.f == 0.0 and r.p == 1.0 and r.p_gg == 1.0
     assert r.note == "no variation between conditions"
     _strict_json(r.to_json())
+
+
+def test_significance_marks_follow_the_papers_thresholds() -> None:
+    from bench.stats import stars
+
+    # The paper's legend: ns P ≥ 0.05; * P < 0.05; ** P < 0.01; *** P < 0.001.
+    assert [stars(p) for p in (0.2, 0.05, 0.0499, 0.01, 0.0099, 0.001, 0.0009)] == [
+        "ns", "ns", "*", "*", "**", "**", "***",
+    ]  # fmt: skip
+    assert stars(None) == "?"
