@@ -44,7 +44,7 @@ from game.trial_metrics import (
 )
 from game.trial_plan import TrialPlan
 from predictors.ilmp import ILMPOptions
-from predictors.registry import load_bundle, with_options
+from predictors.registry import load_bundle
 
 
 @dataclass(frozen=True)
@@ -188,8 +188,6 @@ def build_rig(config: TrialConfig, seed: int | None = None) -> HeadlessRig:
     ]
     humans = [SimulatedHuman(people[i], seeds.human[i], target, dt_s=dt) for i in range(n)]
     model = load_bundle(config.model_path) if plan.predictor == "ilmp" else None
-    if model is not None and config.ilmp_options is not None:
-        model = with_options(model, config.ilmp_options)
     terminals = [
         Terminal(
             i,
@@ -201,6 +199,7 @@ def build_rig(config: TrialConfig, seed: int | None = None) -> HeadlessRig:
             x0_m=x0,
             target=target,
             model=model,
+            ilmp_options=config.ilmp_options,
         )
         for i in range(n)
     ]

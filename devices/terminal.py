@@ -19,7 +19,7 @@ from game.state import TerminalState
 from game.trajectory import Trajectory
 from game.world import LocalEnvironment, RemoteTerm
 from predictors.base import Channel, MotionPredictor
-from predictors.ilmp import TrajectoryWindow
+from predictors.ilmp import ILMPOptions, TrajectoryWindow
 from predictors.model_file import ModelBundle
 from predictors.registry import make_predictor
 
@@ -43,6 +43,7 @@ class Terminal:
         target: Trajectory | None = None,
         model: ModelBundle | None = None,
         world_kernel: str = "fast",
+        ilmp_options: ILMPOptions | None = None,
     ) -> None:
         if not 0 <= index < n_users:
             raise ValueError(f"terminal index {index} outside 0..{n_users - 1}")
@@ -57,11 +58,16 @@ class Terminal:
         # The target is known to every terminal; the ILMP reads its window around each packet.
         window = TrajectoryWindow(target) if target is not None else None
         self.proxy_predictors: list[MotionPredictor] = [
-            make_predictor(predictor, Channel.PROXY, target=window, model=model)
+            make_predictor(
+                predictor, Channel.PROXY, target=window, model=model, ilmp_options=ilmp_options
+            )
             for _ in self.remotes
         ]
         self.box_predictors: list[MotionPredictor] = [
-            make_predictor(predictor, Channel.BOX, target=window, model=model) for _ in self.remotes
+            make_predictor(
+                predictor, Channel.BOX, target=window, model=model, ilmp_options=ilmp_options
+            )
+            for _ in self.remotes
         ]
         self._n_remotes = len(self.remotes)
         self.fades = [RemoteFade(stale_after_s=stale_after_s, dt_s=dt) for _ in self.remotes]

@@ -64,8 +64,9 @@ class ILMPOptions:
     ``guard=False`` is the paper's online predictor (Methods, "Online motion prediction"): the
     rolled-out state is used as the network gives it. ``velocity_lag_s`` is how late the
     damper's velocity is read (:data:`VELOCITY_LAG_S`; 0 = the rollout's own velocity).
-    They travel in a model bundle's ``guard`` dict (:meth:`to_guard_json`) so the terminals,
-    which build predictors from a bundle, need no other path.
+    They are an explicit argument (``make_predictor(..., ilmp_options=)``,
+    ``Terminal(ilmp_options=)``, ``TrialConfig.ilmp_options``), never read from a model file: a
+    file cannot switch the guard off.
     """
 
     guard: bool = True
@@ -74,16 +75,6 @@ class ILMPOptions:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.velocity_lag_s) and self.velocity_lag_s >= 0.0):
             raise ValueError(f"velocity_lag_s must be finite and ≥ 0, not {self.velocity_lag_s}")
-
-    def to_guard_json(self) -> dict[str, float]:
-        return {"enabled": 1.0 if self.guard else 0.0, "velocity_lag_s": self.velocity_lag_s}
-
-    @classmethod
-    def from_guard_json(cls, d: dict[str, float]) -> ILMPOptions:
-        return cls(
-            guard=float(d.get("enabled", 1.0)) != 0.0,
-            velocity_lag_s=float(d.get("velocity_lag_s", VELOCITY_LAG_S)),
-        )
 
 
 class TargetWindow(Protocol):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -27,12 +26,6 @@ def load_bundle(path: Path | str | None = None) -> ModelBundle:
     return _cached(str(Path(path) if path is not None else DEFAULT_MODEL))
 
 
-def with_options(bundle: ModelBundle, options: ILMPOptions) -> ModelBundle:
-    """``bundle`` whose predictors run with the ablation switches ``options`` (the same weights;
-    the switches ride in the bundle's guard dict, which :func:`make_predictor` reads)."""
-    return replace(bundle, guard={**bundle.guard, **options.to_guard_json()})
-
-
 def check_predictor(name: str) -> str:
     key = name.strip().lower()
     if key not in PREDICTORS:
@@ -46,7 +39,9 @@ def make_predictor(
     *,
     target: TargetWindow | None = None,
     model: ModelBundle | None = None,
+    ilmp_options: ILMPOptions | None = None,
 ) -> MotionPredictor:
+    """A predictor by name; ``ilmp_options``: the ILMP's ablation switches (None: as shipped)."""
     key = check_predictor(name)
     if key == "nmp":
         return NoPredictor(channel)
@@ -56,7 +51,7 @@ def make_predictor(
         raise ValueError("the ILMP needs the target trajectory (it predicts from it)")
     bundle = model or load_bundle()
     guard = GuardParams.from_json(bundle.guard) if bundle.guard else GuardParams()
-    options = ILMPOptions.from_guard_json(bundle.guard)
+    options = ilmp_options or ILMPOptions()
     return ILMPredictor(
         channel,
         bundle.channel(channel.value),

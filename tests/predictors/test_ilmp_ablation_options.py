@@ -18,10 +18,10 @@ from devices.headless import TrialConfig, build_rig
 from game.state import TerminalState
 from predictors import Channel
 from predictors.features import user_spec
-from predictors.ilmp import GuardParams, ILMPOptions, ILMPredictor
+from predictors.ilmp import ILMPOptions, ILMPredictor
 from predictors.mlp import NumpyMLP
 from predictors.model_file import ChannelModel
-from predictors.registry import load_bundle, make_predictor, with_options
+from predictors.registry import load_bundle, make_predictor
 
 T_NET = 0.01
 
@@ -61,22 +61,23 @@ def test_defaults_are_the_shipped_predictor() -> None:
     shipped = make_predictor("ilmp", Channel.PROXY, target=FlatTarget(), model=load_bundle())
     assert isinstance(shipped, ILMPredictor)
     assert shipped.options == ILMPOptions()
-    # A bundle without the switches' keys (every trained file) reads as the defaults.
-    assert "enabled" not in load_bundle().guard
-    assert ILMPOptions.from_guard_json({}) == ILMPOptions()
 
 
-def test_options_travel_in_the_bundle_without_touching_the_weights() -> None:
+def test_options_are_an_argument_and_a_model_file_cannot_switch_the_guard_off() -> None:
     bundle = load_bundle()
-    off = with_options(bundle, ILMPOptions(guard=False, velocity_lag_s=0.0))
-    assert off.proxy is bundle.proxy and off.box is bundle.box
-    assert off.guard["enabled"] == 0.0 and off.guard["velocity_lag_s"] == 0.0
-    # The guard's own parameters are kept, and the shipped bundle is left as it was.
-    assert GuardParams.from_json(off.guard) == GuardParams.from_json(bundle.guard)
-    assert "enabled" not in bundle.guard
-    pred = make_predictor("ilmp", Channel.BOX, target=FlatTarget(), model=off)
+    pred = make_predictor(
+        "ilmp",
+        Channel.BOX,
+        target=FlatTarget(),
+        model=bundle,
+        ilmp_options=ILMPOptions(guard=False, velocity_lag_s=0.0),
+    )
     assert isinstance(pred, ILMPredictor)
     assert pred.options == ILMPOptions(guard=False, velocity_lag_s=0.0)
+    # A model file whose guard dict says "off" still gets the guard: only the argument can.
+    doctored = replace(bundle, guard={**bundle.guard, "enabled": 0.0, "velocity_lag_s": 0.0})
+    pred = make_predictor("ilmp", Channel.BOX, target=FlatTarget(), model=doctored)
+    assert isinstance(pred, ILMPredictor) and pred.options == ILMPOptions()
 
 
 def test_negative_or_nan_lag_is_refused() -> None:
