@@ -36,10 +36,10 @@ from game.state import TerminalState
 from game.trajectory import Trajectory
 from game.trial_metrics import (
     MOVEMENT_FS_HZ,
-    MOVEMENT_KEYS,
     WARMUP_S,
     HandTrack,
     analysed,
+    movement_report,
     trial_metrics,
 )
 from game.trial_plan import TrialPlan
@@ -366,10 +366,7 @@ def analyse(
         "force_error_vs_target_pct": m.force_error_vs_target_pct,
         "normalised_effort": m.normalised_effort,
         # Per user, in slot order (game.movement; null where a measure cannot be computed).
-        "movement": [
-            {k: v for k, v in mv.to_json().items() if k in MOVEMENT_KEYS}
-            for mv in (m.movement or [])
-        ],
+        "movement": [movement_report(mv) for mv in (m.movement or [])],
         "position_error_mm": float(np.mean(pos_err)) if pos_err else None,
         "reversal_overshoot_mm": float(np.mean(overshoot)) if overshoot else None,
         "replica_spread_mm": replica_spread,

@@ -105,6 +105,12 @@ def resampled_track(
     return HandTrack(grid, np.interp(grid, t, x), target)
 
 
+def movement_report(m: MovementMetrics) -> dict[str, float | int | None]:
+    """The :data:`MOVEMENT_KEYS` of ``m``, as a trial reports them per user."""
+    j = m.to_json()
+    return {k: j[k] for k in MOVEMENT_KEYS}
+
+
 def user_movement(
     track: HandTrack, warmup_s: float = WARMUP_S, fs: float = MOVEMENT_FS_HZ
 ) -> MovementMetrics:

@@ -19,7 +19,7 @@ import numpy as np
 from game.catching import CatchField, CatchSpec
 from game.params import T_NET_S, WorldParams
 from game.trajectory import Trajectory
-from game.trial_metrics import MOVEMENT_KEYS, HandTrack, resampled_track, trial_metrics
+from game.trial_metrics import HandTrack, movement_report, resampled_track, trial_metrics
 
 
 class RefereeEvent(NamedTuple):
@@ -195,6 +195,5 @@ class Referee:
                 "normalised_effort": effort[i] if effort is not None else None,
             }
             if i < len(movement):
-                mj = movement[i].to_json()
-                users[i].update({k: mj[k] for k in MOVEMENT_KEYS})
+                users[i].update(movement_report(movement[i]))
         return room, users
