@@ -18,10 +18,10 @@ import pytest
 from game import protocol as p
 from game.conditions import Condition
 from game.trajectory import Trajectory
-from game.trial_metrics import resampled_track
+from game.trial_metrics import MOVEMENT_KEYS, resampled_track
 from server.config import Phase
 from server.records import LogRow, Store
-from server.referee import MOVEMENT_KEYS, Referee
+from server.referee import Referee
 from server.trial_run import Trial, aggregate_metrics
 
 A = 0.05  # target amplitude (m)
