@@ -138,12 +138,15 @@ def _table(result: dict[str, Any]) -> None:
     line("sum of parts (instrumented)", [r["current"]["parts_sum_us"] for r in cases])
     line("total (un-instrumented)", [r["current"]["total_us"] for r in cases])
     line("total without the sim", [r["current"]["without_sim_us"] for r in cases])
+    line("ILMP planning (network proc.)", [r["current"]["planning_us"] for r in cases])
+    line("loop + planning", [r["current"]["with_planning_us"] for r in cases])
     if all("baseline" in r for r in cases):
         rev = cpu["sources"]["baseline"]["rev"]
         line(f"baseline {rev}: total", [r["baseline"]["total_us"] for r in cases])
         line(f"baseline {rev}: without sim", [r["baseline"]["without_sim_us"] for r in cases])
         line("ratio now / baseline", [r["ratio"] for r in cases], "13.3f")
         line("ratio without the sim", [r["ratio_without_sim"] for r in cases], "13.3f")
+        line("ratio, loop + planning", [r["ratio_with_planning"] for r in cases], "13.3f")
         print(f"  (target: ratio ≤ {TARGET_CPU_RATIO})")
     lv = result["live"]
     if not lv:

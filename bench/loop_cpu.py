@@ -108,8 +108,12 @@ def _summarise(runs: list[dict[str, Any]], case: str) -> dict[str, Any]:
     }
     total = min(totals)
     sim = parts["sim_person_robot"]
+    # The network process's ILMP planning for these packets (absent in older trees: 0).
+    planning = min(row.get("planning_us", 0.0) for row in rows)
     return {
         "total_us": round(total, 2),
+        "planning_us": round(planning, 2),
+        "with_planning_us": round(total + planning, 2),
         "total_us_runs": [round(t, 2) for t in totals],
         "without_sim_us": round(total - sim, 2),
         "parts_us": parts,
@@ -145,6 +149,10 @@ def tick_cpu(ticks: int, repeats: int, baseline: str | None) -> dict[str, Any]:
             cur, base = row["current"], row["baseline"]
             row["ratio"] = round(cur["total_us"] / base["total_us"], 3)
             row["ratio_without_sim"] = round(cur["without_sim_us"] / base["without_sim_us"], 3)
+            # What the terminal's PC spends per tick, wherever the work runs.
+            row["ratio_with_planning"] = round(
+                cur["with_planning_us"] / base["with_planning_us"], 3
+            )
         cases[case] = row
     return {
         "ticks": ticks,
@@ -155,7 +163,9 @@ def tick_cpu(ticks: int, repeats: int, baseline: str | None) -> dict[str, Any]:
         "wrapped method, less the wrappers' overhead (measured in place: the instrumented run's "
         "extra CPU per wrapped call), mean of each part's calls "
         "without their slowest 1 % times calls per tick, each part's best repeat; "
-        "without_sim: total minus the simulated person + robot part (a real robot has none)",
+        "without_sim: total minus the simulated person + robot part (a real robot has none); "
+        "planning: the ILMP's per-packet MLP step, which the agent's network process makes "
+        "for the loop (devices.agent.partner_plans), CPU per tick; with_planning: total + it",
         "cases": cases,
     }
 

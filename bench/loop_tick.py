@@ -84,6 +84,8 @@ class _Rig:
     msgs: list[list[tuple[Any, ...]]]
     t_start: float
     ticks: int
+    #: CPU µs per tick of the ILMP planning the network process does for these packets.
+    planning_us: float = 0.0
 
 
 def _partner_messages(users: int, t0: float, n: int, m: Any, target: Any) -> list[list[Any]]:
@@ -150,7 +152,35 @@ def _rig(users: int, predictor: str, ticks: int, pipe_out: Callable[[Any], None]
         [(x[0], x[1], x[2], x[3] + t, *x[4:]) if x[0] == m.PARTNER else x for x in batch]
         for batch in msgs
     ]
-    return _Rig(core, shifted, t, ticks)
+    planning_us = _plan(shifted, s, t, m) / len(shifted)
+    return _Rig(core, shifted, t, ticks, planning_us)
+
+
+def _plan(batches: list[list[Any]], s: Any, t: float, m: Any) -> float:
+    """Attach to each partner message what this tree's network process would: the ILMP's
+    plans (a tree with ``devices.agent.partner_plans``), None for another predictor, nothing
+    for a tree whose partner message has no such field. Returns the planning's CPU (µs), which
+    is the network process's, not the loop's: ``planning_us`` in the result."""
+    if "plans" not in getattr(getattr(m, "Partner", None), "_fields", ()):
+        return 0.0
+    from devices.agent.partner_plans import PartnerPlans
+    from game.state import TerminalState
+
+    planner = PartnerPlans(s) if PartnerPlans.wanted(s) else None
+    cpu = 0.0
+    for k, batch in enumerate(batches):
+        t_k = t + (k + 1) * 1e-3  # when _drive hands this batch over
+        for i, x in enumerate(batch):
+            if x[0] != m.PARTNER:
+                continue
+            plans = None
+            if planner is not None:
+                packet = TerminalState(*x[1:10])
+                c0 = time.process_time()
+                plans = planner.plans(packet, t_k, 0.0)
+                cpu += time.process_time() - c0
+            batch[i] = (*x, plans)
+    return cpu * 1e6
 
 
 def _drive(rig: _Rig, first: int, last: int, handle: Callable[..., None] | None = None,
@@ -176,8 +206,9 @@ def _settle() -> None:
 
 def total_us(
     case: str, ticks: int, pipe_out: Callable[[Any], None], log_dir: str
-) -> tuple[float, float]:
-    """(CPU µs per tick of the loop, CPU µs per tick of the harness's own driving loop)."""
+) -> tuple[float, float, float]:
+    """CPU µs per tick of (the loop, the harness's own driving loop, the network process's
+    ILMP planning for the loop's partner packets)."""
     users, predictor = CASES[case]
     rig = _rig(users, predictor, ticks, pipe_out, log_dir)
     _drive(rig, 0, WARM_TICKS)
@@ -192,7 +223,7 @@ def total_us(
     c2 = time.process_time()
     _drive(rig, WARM_TICKS, WARM_TICKS + ticks, nothing, nothing)
     c3 = time.process_time()
-    return ((c1 - c0) - (c3 - c2)) / ticks * 1e6, (c3 - c2) / ticks * 1e6
+    return ((c1 - c0) - (c3 - c2)) / ticks * 1e6, (c3 - c2) / ticks * 1e6, rig.planning_us
 
 
 class _Timers:
@@ -344,7 +375,7 @@ def _instrument(core: Any, timers: _Timers) -> tuple[list[Callable[[], None]], l
 
 
 def parts_us(case: str, ticks: int, pipe_out: Callable[[Any], None], log_dir: str,
-             total: tuple[float, float], timers: _Timers) -> dict[str, Any]:  # fmt: skip
+             total: tuple[float, float, float], timers: _Timers) -> dict[str, Any]:  # fmt: skip
     """The instrumented run. The wrappers' overhead is measured in place: the CPU this run
     took beyond the un-instrumented ``total`` (same harness), per wrapped call; a no-op
     calibration gives the share of it inside a wrapper's own reading."""
@@ -364,7 +395,7 @@ def parts_us(case: str, ticks: int, pipe_out: Callable[[Any], None], log_dir: st
         _drive(rig, WARM_TICKS, WARM_TICKS + ticks)
         cpu_us = (time.process_time() - c0) / ticks * 1e6
         n_calls = timers.calls()
-        loop_us, harness_us = total
+        loop_us, harness_us, _planning = total
         overhead_ns = max(0.0, (cpu_us - harness_us - loop_us) * 1e3 * ticks / n_calls)
         outer = max(0.0, overhead_ns - inner)
         per_tick, plain = timers.per_tick_us(ticks, outer, inner)
@@ -415,7 +446,11 @@ def main(argv: list[str]) -> int:
     with tempfile.TemporaryDirectory(prefix="haptinet-bench-loop-tick-") as log_dir:
         for case in cases:
             total = total_us(case, ticks, pipe_out, log_dir)
-            row: dict[str, Any] = {"total_us": total[0], "harness_us": total[1]}
+            row: dict[str, Any] = {
+                "total_us": total[0],
+                "harness_us": total[1],
+                "planning_us": total[2],
+            }
             if with_parts:
                 row.update(parts_us(case, ticks, pipe_out, log_dir, total, timers))
             result["cases"][case] = row

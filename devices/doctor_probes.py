@@ -104,7 +104,10 @@ def measure_loop_cost(
     from devices.agent import messages as m
     from devices.agent.device_spec import DeviceSpec
     from devices.agent.haptic_loop import HapticLoop
+    from devices.agent.loop_trial import start_from_wire
+    from devices.agent.partner_plans import PartnerPlans
     from devices.agent.sim_driver import SimDriver
+    from game.state import TerminalState
 
     delay_s = 0.030
     t_base = 100.0
@@ -114,14 +117,23 @@ def measure_loop_cost(
 
     clock = [t_base]
 
+    planners: list[PartnerPlans | None] = [None] * users
+
     def relay_from(slot: int) -> Callable[[m.FromLoop], None]:
         def relay(msg: m.FromLoop) -> None:
             if msg[0] != m.STATE:
                 return
-            part: m.PartnerWire = (m.PARTNER, slot, *msg[1:])
+            _tag, seq, t, x, v, bx, bv, f, flags = msg
+            packet = TerminalState(slot, seq, t, x, v, bx, bv, f, flags)
+            t_rx = clock[0] + delay_s
             for j in range(users):
                 if j != slot:
-                    inbox[j].append((clock[0] + delay_s, part))
+                    # As each agent's network process does: the ILMP's MLP step is made on
+                    # arrival (same thread here, so its CPU is in the figure: one PC runs both).
+                    planner = planners[j]
+                    plans = planner.plans(packet, t_rx, 0.0) if planner is not None else None
+                    part: m.PartnerWire = (m.PARTNER, slot, *msg[1:], plans)
+                    inbox[j].append((t_rx, part))
 
         return relay
 
@@ -132,8 +144,14 @@ def measure_loop_cost(
         core.handle((m.WELCOME, "doctor", slot, users), t_base)
         core.handle((m.OFFSET, 0.0), t_base)
         core.handle((m.LINK, True), t_base)
-        start = (1, t_base + T_LOC_S, seconds, "haptic", users, slot, 10.0, predictor)
-        core.handle((m.START, *start, "multisine", 3, 0.0), t_base)
+        start: m.StartWire = (
+            m.START, 1, t_base + T_LOC_S, seconds, "haptic", users, slot, 10.0, predictor,
+            "multisine", 3, 0.0,
+        )  # fmt: skip
+        core.handle(start, t_base)
+        game_start = start_from_wire(start)
+        if PartnerPlans.wanted(game_start):
+            planners[slot] = PartnerPlans(game_start)
         loops.append(core)
 
     def run(k0: int, n: int) -> None:

@@ -19,13 +19,15 @@ from game.state import TerminalState
 from game.trajectory import Trajectory
 from game.world import LocalEnvironment, RemoteTerm
 from predictors.base import Channel, MotionPredictor
-from predictors.ilmp import ILMPOptions, TrajectoryWindow
+from predictors.ilmp import ILMPOptions, ILMPredictor, PlanWire, TrajectoryWindow
 from predictors.model_file import ModelBundle
 from predictors.registry import make_predictor
 
 # The STALE_REMOTE bit as plain ints: ``IntFlag`` arithmetic costs µs on every 1 ms tick.
 _STALE: Final = int(Flag.STALE_REMOTE)
 _NOT_STALE: Final = ~_STALE
+#: A partner packet's ILMP plans: (proxy channel, box channel).
+PlanPair = tuple[PlanWire, PlanWire]
 
 
 class Terminal:
@@ -70,6 +72,12 @@ class Terminal:
             for _ in self.remotes
         ]
         self._n_remotes = len(self.remotes)
+        # The same predictors, typed for plans made elsewhere (ILMP only; empty otherwise).
+        proxy_ilmp = [p for p in self.proxy_predictors if isinstance(p, ILMPredictor)]
+        box_ilmp = [p for p in self.box_predictors if isinstance(p, ILMPredictor)]
+        self._ilmp: tuple[list[ILMPredictor], list[ILMPredictor]] | None = (
+            (proxy_ilmp, box_ilmp) if proxy_ilmp and len(proxy_ilmp) == self._n_remotes else None
+        )
         self.fades = [RemoteFade(stale_after_s=stale_after_s, dt_s=dt) for _ in self.remotes]
         self.safety = SafetyLayer(device.limits, dt_s=dt)
         self._send_every = max(1, round(t_net_s / dt))
@@ -87,15 +95,25 @@ class Terminal:
         self.last_reading = device.read()
         self.rejected_packets = 0
 
-    def receive(self, packet: TerminalState, t_s: float) -> None:
-        """A partner's state arrived at local time ``t_s``."""
+    def receive(self, packet: TerminalState, t_s: float, plans: PlanPair | None = None) -> None:
+        """A partner's state arrived at local time ``t_s``.
+
+        ``plans``: the ILMP's (proxy, box) plans for this packet, made in the device agent's
+        network process (``devices.agent.partner_plans``); the predictors then follow them
+        instead of running their MLPs in this tick. Without them (headless, or any other
+        predictor) each predictor observes the packet itself.
+        """
         slot = self._slot.get(packet.sender)
         if slot is None:
             # Our own echo or a stranger: never let it act on the box.
             self.rejected_packets += 1
             return
-        self.proxy_predictors[slot].observe(packet, t_s)
-        self.box_predictors[slot].observe(packet, t_s)
+        if plans is not None and self._ilmp:
+            self._ilmp[0][slot].apply(plans[0])
+            self._ilmp[1][slot].apply(plans[1])
+        else:
+            self.proxy_predictors[slot].observe(packet, t_s)
+            self.box_predictors[slot].observe(packet, t_s)
         self.fades[slot].mark_received(t_s)
         age = t_s - packet.t_sent_s
         if self._have_delay[slot]:

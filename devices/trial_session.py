@@ -25,7 +25,7 @@ from typing import Generic, Protocol, TypeVar
 
 from devices.people.human import SimulatedHuman
 from devices.simulated_robot import SimulatedRobot
-from devices.terminal import Terminal
+from devices.terminal import PlanPair, Terminal
 from game.latency import Link
 from game.state import TerminalState
 
@@ -114,9 +114,15 @@ class TrialSession(Generic[R]):
         self.published = [None] * n
         return rig
 
-    def deliver(self, index: int, packet: TerminalState, t_s: float) -> None:
-        """A partner's packet reached terminal ``index`` at game time ``t_s`` (from outside)."""
-        self.rig.terminals[index].receive(packet, t_s)
+    def deliver(
+        self, index: int, packet: TerminalState, t_s: float, plans: PlanPair | None = None
+    ) -> None:
+        """A partner's packet reached terminal ``index`` at game time ``t_s`` (from outside),
+        with its ILMP plans if they were made elsewhere (:meth:`Terminal.receive`)."""
+        if plans is None:
+            self.rig.terminals[index].receive(packet, t_s)
+        else:
+            self.rig.terminals[index].receive(packet, t_s, plans)
 
     def step(self, t_s: float) -> list[TerminalState | None]:
         """One tick at game time ``t_s``; returns each terminal's published state (or None)."""

@@ -140,22 +140,25 @@ def measure(ticks: int = 1500, warmup_ticks: int = 200, seed: int = 1) -> Capaci
 
     Everything a tick of the real loop does is here except the pipe to the network process
     (messages go to a list): partners' packets every 10 ticks from two partners 34.5/40.1 ms away,
-    a heartbeat every 25 ticks, the ILMP, the safety layer, the simulated person and robot.
+    a heartbeat every 25 ticks, the ILMP (its per-packet MLP step too, which an agent's
+    network process makes), the safety layer, the simulated person and robot.
     """
     from devices.agent import messages as m
+    from devices.agent.loop_trial import start_from_wire
+    from devices.agent.partner_plans import PartnerPlans
+    from game.state import TerminalState
 
     core, out = _demo_loop(seed)
     period = 1.0 / RATE_HZ
     total = warmup_ticks + ticks
     t_start = 1.0
     t0 = t_start + 0.01  # a short countdown, then the trial renders for every measured tick
-    core.handle(
-        (
-            m.START, 1, t0, (total + 100) * period, "haptic", 3, 0, 10.0, "ilmp", "multisine",
-            seed, 0.0,
-        ),
-        t_start,
+    start: m.StartWire = (
+        m.START, 1, t0, (total + 100) * period, "haptic", 3, 0, 10.0, "ilmp", "multisine",
+        seed, 0.0,
     )  # fmt: skip
+    core.handle(start, t_start)
+    planner = PartnerPlans(start_from_wire(start))
     ages = {1: 0.0345, 2: 0.0401}
     cores = available_cores()
     cpu_a = wall_a = 0.0
@@ -169,7 +172,11 @@ def measure(ticks: int = 1500, warmup_ticks: int = 200, seed: int = 1) -> Capaci
             core.handle((m.HB,), t)
         if k % 10 == 0:
             for slot, age in ages.items():
-                core.handle((m.PARTNER, slot, k, t - age, 0.0, 0.0, 0.0, 0.0, 0.0, 0), t)
+                # The ILMP's MLP step, as the network process makes it on arrival (in this
+                # thread, so its CPU counts: the demo's agents share this machine).
+                packet = TerminalState(slot, k, t - age, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
+                plans = planner.plans(packet, t, 0.0)
+                core.handle((m.PARTNER, *packet, plans), t)
         core.tick(t, 0.0)
         if len(out) > 4096:
             out.clear()

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -55,6 +55,24 @@ assert TerminalState._fields[3:8] == SERIES, "the history buffer reads packet fi
 #: Lag of a terminal's velocity estimate behind the motion: its 80-Hz low-pass (2 ms) and half a
 #: sample of the backward difference (``devices.simulated_robot.RobotParams``).
 VELOCITY_LAG_S = 0.0025
+
+
+class ILMPPlan(NamedTuple):
+    """What one packet's MLP step leaves for the 1 kHz reads (:meth:`ILMPredictor.plan`):
+    the packet's send time and channel state (the CVMP anchor), the rolled-out 10-ms knots
+    (empty until the history is full: CVMP then) and the guard's trust. Plain floats and
+    lists, so it crosses a process pipe as cheaply as a packet."""
+
+    t0_s: float
+    x0_m: float
+    v0_m_s: float
+    knots_x: list[float]
+    knots_v: list[float]
+    trust: float
+
+
+#: An :class:`ILMPPlan` as a plain tuple (how it crosses the agent's pipe).
+PlanWire = tuple[float, float, float, list[float], list[float], float]
 
 
 @dataclass(frozen=True)
@@ -242,8 +260,37 @@ class ILMPredictor:
 
     # -- packets --------------------------------------------------------------------------
     def observe(self, packet: TerminalState, t_received_s: float) -> None:
+        self._observe(packet, t_received_s)
+
+    def plan(self, packet: TerminalState, t_received_s: float) -> ILMPPlan | None:
+        """The per-packet step (history, MLP, rollout, guard's trust); returns what a reader
+        needs to follow it (:meth:`apply`), or None for an old or duplicate packet.
+
+        The device agent runs this in its network process and only :meth:`apply` in the 1 kHz
+        loop (``devices.agent.partner_plans``, docs/design.md "Where the ILMP's network runs"):
+        the MLP is most of a 3-user ILMP tick's cost and is needed once per packet, not per tick.
+        """
+        if not self._observe(packet, t_received_s):
+            return None
+        return ILMPPlan(self._t0, self._x0, self._v0, self._knots_x, self._knots_v, self._trust)
+
+    def apply(self, plan: PlanWire) -> None:
+        """Follow a plan made by another instance's :meth:`plan` for the same channel (the same
+        state as if this instance had planned it; the history and the MLP are not touched)."""
+        t0, x0, v0, knots_x, knots_v, trust = plan
+        if t0 <= self._t0:
+            return  # an older plan (reordered): never move back
+        self._t0 = t0
+        self._x0 = x0
+        self._v0 = v0
+        self._have = True
+        self._knots_x = knots_x
+        self._knots_v = knots_v
+        self._trust = trust
+
+    def _observe(self, packet: TerminalState, t_received_s: float) -> bool:
         if packet.t_sent_s <= self._t0:
-            return  # old or duplicate: a reordered link must not move us back
+            return False  # old or duplicate: a reordered link must not move us back
         gap = packet.t_sent_s - self._t0
         self._t0 = packet.t_sent_s
         self._x0, self._v0 = channel_state(packet, self.channel)
@@ -261,7 +308,7 @@ class ILMPredictor:
         self._count += 1
         if self._count < spec.history:
             self._knots_x = []
-            return
+            return True
         flat = self._flat
         flat[self._targets_at :] = self.target.window(self._t0, spec)
         # The latest own position, as the history holds it (a float64 of the packet's field).
@@ -292,7 +339,7 @@ class ILMPredictor:
         if d > r:
             self.saturated += 1  # with the guard off: the packets it would have clipped
         if not self._guarded:
-            return  # no guard: never falls back (the trust stays 1)
+            return True  # no guard: never falls back (the trust stays 1)
         if d > self.guard.fallback_radii * r:
             if self._trust_target == 1.0:
                 self.fallbacks += 1
@@ -304,6 +351,7 @@ class ILMPredictor:
             self._trust = min(self._trust_target, self._trust + step)
         elif self._trust > self._trust_target:
             self._trust = max(self._trust_target, self._trust - step)
+        return True
 
     def _rollout(self, v_pred: list[float]) -> None:
         """Guard the predicted velocities, then integrate them to the 10-ms knots.

@@ -159,7 +159,7 @@ class HapticLoop:
             case m.PARTNER:
                 tr = self._trial
                 if tr is not None:
-                    tr.pending.append((now_s, partner_state(msg, tr.start.t0)))
+                    tr.pending.append((now_s, partner_state(msg, tr.start.t0), msg[10]))
             case m.STOP:
                 self._on_stop(str(msg[1]), now_s)
             case m.START:
@@ -334,10 +334,10 @@ class HapticLoop:
         # at the substep of its reading.
         horizon = t_local_s + self.period_s
         while pending:
-            t_rx, pkt = pending[0]
+            t_rx, pkt, plans = pending[0]
             if pkt.t_sent_s <= g or t_rx <= horizon:
                 pending.popleft()
-                session.deliver(0, pkt, g)
+                session.deliver(0, pkt, g, plans)
             else:
                 break
         if g < 0.0:

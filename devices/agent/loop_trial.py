@@ -21,7 +21,7 @@ from devices.agent import messages as m
 from devices.agent.driver import DeviceDriver, TrialSetup
 from devices.agent.trial_log import TrialRecorder
 from devices.safety import WallClockSlew
-from devices.terminal import Terminal
+from devices.terminal import PlanPair, Terminal
 from devices.trial_session import Rig, TrialSession
 from game.protocol import Start
 from game.state import TerminalState
@@ -50,7 +50,8 @@ class LoopTrial:
     link_ok: bool = True
     #: True while game time is in [0, seconds): the terminal is rendering.
     stepping: bool = False
-    pending: deque[tuple[float, TerminalState]] = field(
+    #: (local time read, packet on game time, its ILMP plans if the network process made them).
+    pending: deque[tuple[float, TerminalState, PlanPair | None]] = field(
         default_factory=lambda: deque(maxlen=PENDING_MAX)
     )
 
@@ -67,7 +68,7 @@ def partner_state(msg: m.PartnerWire, t0_s: float) -> TerminalState:
     (an integer where a float is meant made a float) by ``game.protocol.decode`` in the network
     process, and the message's shape holds them (no per-field conversion in the 1 kHz loop).
     """
-    _tag, slot, seq, t, x, v, bx, bv, f, flags = msg  # by position: off the pipe, a plain tuple
+    _tag, slot, seq, t, x, v, bx, bv, f, flags, _plans = msg  # by position: a plain tuple
     return TerminalState(slot, seq, t - t0_s, x, v, bx, bv, f, flags)
 
 

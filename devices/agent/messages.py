@@ -26,6 +26,8 @@ from __future__ import annotations
 
 from typing import Final, Literal, NamedTuple, Never
 
+from predictors.ilmp import PlanWire
+
 HB: Final = "hb"
 WELCOME: Final = "welcome"
 OFFSET: Final = "offset"
@@ -107,6 +109,9 @@ class Partner(NamedTuple):
     bv: float
     f: float
     flags: int
+    #: The ILMP's (proxy, box) plans for this packet, made in the network process
+    #: (:mod:`devices.agent.partner_plans`); None when the trial's predictor is not the ILMP.
+    plans: tuple[PlanWire, PlanWire] | None
 
 
 class End(NamedTuple):
@@ -233,7 +238,10 @@ LinkWire = tuple[Literal["link"], bool]
 StartWire = tuple[
     Literal["start"], int, float, float, str, int, int, float, str, str, int, float
 ]  # fmt: skip
-PartnerWire = tuple[Literal["partner"], int, int, float, float, float, float, float, float, int]
+PartnerWire = tuple[
+    Literal["partner"], int, int, float, float, float, float, float, float, int,
+    tuple[PlanWire, PlanWire] | None,
+]  # fmt: skip
 EndWire = tuple[Literal["end"], int, str]
 StopWire = tuple[Literal["stop"], str]
 QuitWire = tuple[Literal["quit"]]

@@ -39,6 +39,7 @@ from websockets.exceptions import ConnectionClosed
 
 from devices.agent import messages as m
 from devices.agent.config import AgentConfig, agent_version
+from devices.agent.partner_plans import PartnerPlans
 from game.clock_sync import ClockSync
 from game.protocol import (
     PROTOCOL_VERSION,
@@ -134,6 +135,8 @@ class NetworkAgent:
         self._last_rx = 0.0
         self._last_ping = 0.0
         self._trial_running = False
+        #: The ILMP's per-packet step for the running trial's partners (partner_plans), if any.
+        self._plans: PartnerPlans | None = None
         self.trials_ended = 0
         self.summary: m.SummaryWire | None = None
         self.loop_pid: int | None = None
@@ -461,6 +464,13 @@ class NetworkAgent:
                     self._error(f"ignoring a bad frame from the server ({self.bad_frames}): {exc}")
                 continue
             if isinstance(msg, Partner):
+                planner = self._plans
+                plans = None
+                if planner is not None:
+                    packet = TerminalState(
+                        msg.slot, msg.seq, msg.t, msg.x, msg.v, msg.bx, msg.bv, msg.f, msg.flags
+                    )
+                    plans = planner.plans(packet, now, self._sent_offset)
                 self._to_loop(
                     m.Partner(
                         m.PARTNER,
@@ -473,6 +483,7 @@ class NetworkAgent:
                         bv=msg.bv,
                         f=msg.f,
                         flags=msg.flags,
+                        plans=plans,
                     )
                 )
             elif isinstance(msg, Pong):
@@ -500,11 +511,28 @@ class NetworkAgent:
                     )
                 )
                 self._trial_running = True
+                self._plan_for(msg)
             elif isinstance(msg, End):
                 self._to_loop(m.End(m.END, msg.trial, msg.reason))
                 self._trial_running = False
+                if self._plans is not None and self._plans.trial == msg.trial:
+                    self._plans = None
             elif isinstance(msg, Error):
                 self._server_error(msg)  # the server closes next; recv() then ends the session
+
+    def _plan_for(self, start: Start) -> None:
+        """The ILMP planners of a new trial (kept for a re-sent start of the same trial: their
+        histories go on). Any other predictor: none, the loop's predictors observe the packets."""
+        if not PartnerPlans.wanted(start):
+            self._plans = None
+            return
+        if self._plans is not None and self._plans.same_trial(start):
+            return
+        try:
+            self._plans = PartnerPlans(start)
+        except Exception as exc:  # the loop plans for itself then; say why once
+            self._plans = None
+            self._error(f"ILMP planning stays in the loop for trial {start.trial}: {exc}")
 
     async def _sender(self, ws: ClientConnection, q: asyncio.Queue[bytes]) -> None:
         while True:

@@ -66,7 +66,10 @@ def test_messages_that_carry_a_wire_message_keep_its_field_order() -> None:
     # The loop rebuilds game.protocol.Start from m.Start, and bench/loop_tick.py (which also runs
     # against older trees) sends a start as the protocol's fields in order.
     assert m.Start._fields[1:] == tuple(f.name for f in fields(protocol.Start))
-    assert m.Partner._fields[1:] == tuple(f.name for f in fields(protocol.Partner))[:-1]
+    # The partner message: the protocol's fields without the server's receive time, then the
+    # plans the network process made for it (devices.agent.partner_plans).
+    assert m.Partner._fields[1:-1] == tuple(f.name for f in fields(protocol.Partner))[:-1]
+    assert m.Partner._fields[-1] == "plans"
     assert m.State._fields[1:] == tuple(f.name for f in fields(protocol.State))
     report = tuple(f.name for f in fields(protocol.Report))
     assert m.Report._fields[1:] == tuple(n for n in report if n != "rtt_ms")
@@ -147,7 +150,7 @@ def test_the_network_process_passes_the_servers_messages_on_field_by_field() -> 
     assert all(type(x) is tuple for x in got)
     assert got == [
         ("start", 4, 110.5, 3.0, "haptic", 3, 1, 20.0, "nmp", "strokes", 11, 0.01),
-        ("partner", 2, 17, 110.75, 0.2, 0.3, 0.4, 0.5, 0.6, 16),
+        ("partner", 2, 17, 110.75, 0.2, 0.3, 0.4, 0.5, 0.6, 16, None),  # NMP: nothing to plan
         ("stop", "therapist"),
         ("end", 4, "aborted"),
     ]
@@ -232,13 +235,15 @@ def test_the_loop_reads_each_field_of_the_network_processs_messages() -> None:
         predictor="nmp", trajectory="strokes", trajectory_seed=11, x0=0.01,
     )  # fmt: skip
     partner = m.Partner(
-        m.PARTNER, slot=2, seq=17, t=110.75, x=0.2, v=0.3, bx=0.4, bv=0.5, f=0.6, flags=16
-    )
+        m.PARTNER, slot=2, seq=17, t=110.75, x=0.2, v=0.3, bx=0.4, bv=0.5, f=0.6, flags=16,
+        plans=((0.25, 0.2, 0.3, [0.2, 0.203], [0.31], 1.0), (0.25, 0.4, 0.5, [0.4], [], 0.9)),
+    )  # fmt: skip
     core.handle(off_the_pipe(partner), 10.1)
     tr = core._trial
     assert tr is not None
-    (t_rx, pkt), *_rest = tr.pending
+    (t_rx, pkt, plans), *_rest = tr.pending
     assert t_rx == 10.1
+    assert plans == ((0.25, 0.2, 0.3, [0.2, 0.203], [0.31], 1.0), (0.25, 0.4, 0.5, [0.4], [], 0.9))
     assert (pkt.sender, pkt.seq, pkt.proxy_x_m, pkt.proxy_v_m_s) == (2, 17, 0.2, 0.3)
     assert (pkt.box_x_m, pkt.box_v_m_s, pkt.handle_force_n, pkt.flags) == (0.4, 0.5, 0.6, 16)
     assert pkt.t_sent_s == pytest.approx(0.25)  # server time 110.75 on game time (t0 110.5)
