@@ -35,6 +35,7 @@ behaviour, operation for operation.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import asdict, dataclass
 from typing import NamedTuple, Protocol
 
@@ -70,6 +71,12 @@ class ILMPPlan(NamedTuple):
     knots_v: list[float]
     trust: float
 
+
+#: The longest gap between received packets the history is interpolated across (a lost packet
+#: or two, a perceptual deadband's quiet stretch); a longer one starts the history again.
+MAX_BRIDGED_GAP_S = 0.06
+#: Received packets kept for rebuilding the history (it spans 100 ms; packets come ≤ every 1 ms).
+RECENT_MAX = 256
 
 #: An :class:`ILMPPlan` as a plain tuple (how it crosses the agent's pipe).
 PlanWire = tuple[float, float, float, list[float], list[float], float]
@@ -249,6 +256,9 @@ class ILMPredictor:
     def reset(self) -> None:
         self._flat[:] = 0.0
         self._count = 0
+        #: The last packets received (t_sent, the input series' values), for rebuilding the
+        #: history when packets are lost or irregular (_rebuild_history).
+        self._recent: deque[tuple[float, list[float]]] = deque(maxlen=RECENT_MAX)
         self._t0 = -1.0e300
         self._x0 = 0.0
         self._v0 = 0.0
@@ -296,16 +306,21 @@ class ILMPredictor:
         self._x0, self._v0 = channel_state(packet, self.channel)
         self._have = True
         spec = self.spec
+        recent = self._recent
+        recent.append((packet.t_sent_s, [packet[f] for f in self._packet_fields]))
         if abs(gap - spec.t_net_s) > 0.5 * self.t_loc_s:
-            # A lost (or the first) packet: the history no longer sits on the 10-ms grid.
-            # Start it again rather than feed the model a time-warped past; CVMP bridges.
-            self._count = 0
-        cells = self._cells
-        n = self._n_hist
-        cells[0 : n - 1] = cells[1:n]
-        for i, field in self._newest_at:
-            cells[i] = packet[field]
-        self._count += 1
+            # Off the 10-ms grid: a lost, dropped-as-late or (deadband) unsent packet, or the
+            # first. The history is rebuilt on the grid ending at this packet from what arrived,
+            # not started again: a single lost packet must not leave the ILMP on CVMP for a
+            # whole history length (100 ms).
+            self._rebuild_history()
+        else:
+            cells = self._cells
+            n = self._n_hist
+            cells[0 : n - 1] = cells[1:n]
+            for i, field in self._newest_at:
+                cells[i] = packet[field]
+            self._count += 1
         if self._count < spec.history:
             self._knots_x = []
             return True
@@ -352,6 +367,46 @@ class ILMPredictor:
         elif self._trust > self._trust_target:
             self._trust = max(self._trust_target, self._trust - step)
         return True
+
+    def _rebuild_history(self) -> None:
+        """The 100-Hz history at t0 − k·T_net (k = H−1 … 0) from the packets received, linear
+        between neighbours; a grid point older than the oldest packet kept, or across a gap of
+        more than :data:`MAX_BRIDGED_GAP_S`, is not history: the count starts after it."""
+        spec = self.spec
+        h = spec.history
+        t_net = spec.t_net_s
+        tol = 0.5 * self.t_loc_s
+        recent = self._recent
+        samples = list(recent)
+        cells = self._cells
+        n_series = len(self._packet_fields)
+        j = len(samples) - 1
+        count = 0
+        # Newest grid point first, walking back through the received samples.
+        for back in range(h):
+            t_k = self._t0 - back * t_net
+            while j > 0 and samples[j - 1][0] > t_k - tol and samples[j][0] > t_k + tol:
+                j -= 1
+            t_hi, hi = samples[j]
+            if abs(t_hi - t_k) <= tol:
+                values = hi
+            elif j > 0 and t_hi > t_k:
+                t_lo, lo = samples[j - 1]
+                if t_hi - t_lo > MAX_BRIDGED_GAP_S:
+                    break
+                u = (t_k - t_lo) / (t_hi - t_lo)
+                values = [a + (b - a) * u for a, b in zip(lo, hi, strict=True)]
+            else:
+                break  # older than anything kept
+            col = h - 1 - back
+            for r in range(n_series):
+                cells[r * h + col] = values[r]
+            count += 1
+        self._count = count
+        # Keep what the next rebuild can use (the history window and one sample before it).
+        horizon = self._t0 - (h - 1) * t_net - MAX_BRIDGED_GAP_S
+        while len(recent) > 2 and recent[1][0] < horizon:
+            recent.popleft()
 
     def _rollout(self, v_pred: list[float]) -> None:
         """Guard the predicted velocities, then integrate them to the 10-ms knots.

@@ -41,8 +41,11 @@ CASES = {
     "haptic3_cvmp_strokes_patient_s5": "--condition haptic --users 3 --predictor cvmp "
     "--link intercity-ab --trajectory strokes --population patient --resistance 20 "
     "--seconds 3 --seed 5",
+    # Without loss since the ILMP bridges lost packets (issue 15), a change of behaviour the
+    # recording cannot pin; recorded anew from 4cf697e with these arguments. The bridge itself
+    # is held to a plain reference in tests/predictors/test_ilmp_fast_paths.py.
     "haptic3_ilmp_patient_jit_s6": "--condition haptic --users 3 --predictor ilmp --delay-ms 40 "
-    "--jitter-ms 2 --loss 0.01 --population patient --resistance 4 --seconds 3 --seed 6",
+    "--jitter-ms 2 --population patient --resistance 4 --seconds 3 --seed 6",
 }
 
 

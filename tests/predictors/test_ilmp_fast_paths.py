@@ -4,12 +4,14 @@
 reference position read from the packet, the residual added inside the rollout, the guard's
 helpers written out in ``predict``). :class:`PlainILMP` below is the predictor as it read before
 (``_position``, ``_velocity`` and ``_radius`` called, the history shifted row by row); both are
-fed the same packets and must agree exactly, through lost packets, the guard's fallback and
-recovery, and ages beyond the extrapolation limit.
+fed the same packets and must agree exactly, through lost packets (the history rebuilt from what
+arrived: a bisection over every packet here, a walk over a bounded window there), the guard's
+fallback and recovery, and ages beyond the extrapolation limit.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 import struct
 from dataclasses import replace
@@ -23,7 +25,13 @@ from predictors import Channel
 from predictors.base import channel_state
 from predictors.cvmp import ConstantVelocityPredictor, extrapolation_age
 from predictors.features import user_spec
-from predictors.ilmp import VELOCITY_LAG_S, GuardParams, ILMPredictor, TrajectoryWindow
+from predictors.ilmp import (
+    MAX_BRIDGED_GAP_S,
+    VELOCITY_LAG_S,
+    GuardParams,
+    ILMPredictor,
+    TrajectoryWindow,
+)
 from predictors.mlp import NumpyMLP
 from predictors.model_file import ChannelModel
 from predictors.registry import load_bundle
@@ -40,12 +48,15 @@ class PlainILMP(ILMPredictor):
         self._x0, self._v0 = channel_state(packet, self.channel)
         self._have = True
         spec = self.spec
-        if abs(gap - spec.t_net_s) > 0.5 * self.t_loc_s:
-            self._count = 0
         hist = self._hist
-        hist[:, :-1] = hist[:, 1:]
-        hist[:, -1] = [packet[i] for i in self._packet_fields]
-        self._count += 1
+        received = self.__dict__.setdefault("received", [])
+        received.append((packet.t_sent_s, [packet[i] for i in self._packet_fields]))
+        if abs(gap - spec.t_net_s) > 0.5 * self.t_loc_s:
+            self._plain_rebuild(received)
+        else:
+            hist[:, :-1] = hist[:, 1:]
+            hist[:, -1] = received[-1][1]
+            self._count += 1
         if self._count < spec.history:
             self._knots_x = []
             return
@@ -86,6 +97,33 @@ class PlainILMP(ILMPredictor):
             self._trust = min(self._trust_target, self._trust + step)
         elif self._trust > self._trust_target:
             self._trust = max(self._trust_target, self._trust - step)
+
+    def _plain_rebuild(self, received: list[tuple[float, list[float]]]) -> None:
+        """The history on the 10-ms grid ending at the newest packet, each point found by
+        bisection among every packet received (the fast path walks a bounded window)."""
+        h = self.spec.history
+        tol = 0.5 * self.t_loc_s
+        times = [t for t, _ in received]
+        count = 0
+        for back in range(h):
+            t_k = self._t0 - back * self.spec.t_net_s
+            i = bisect.bisect_left(times, t_k - tol)  # first packet at or after t_k (± tol)
+            if i == len(times):
+                break
+            t_hi, hi = received[i]
+            if abs(t_hi - t_k) <= tol:
+                values = hi
+            elif i > 0:
+                t_lo, lo = received[i - 1]
+                if t_hi - t_lo > MAX_BRIDGED_GAP_S:
+                    break
+                u = (t_k - t_lo) / (t_hi - t_lo)
+                values = [a + (b - a) * u for a, b in zip(lo, hi, strict=True)]
+            else:
+                break
+            self._hist[:, h - 1 - back] = values
+            count += 1
+        self._count = count
 
     def _plain_rollout(self, v_pred: list[float]) -> None:
         g = self.guard
@@ -139,8 +177,8 @@ def packets(seed: int, n: int) -> list[tuple[TerminalState, float]]:
     target = make_trajectory("multisine", seed, n * 0.01 + 5.0)
     out = []
     for k in range(n):
-        if k % 37 == 20 or rng.random() < 0.03:
-            continue  # lost: the history restarts
+        if k % 37 == 20 or rng.random() < 0.03 or 300 <= k < 308:
+            continue  # lost: bridged, or (80 ms from k = 300) the history starts again
         t = k * 0.01
         x = target.position(t) + float(rng.normal(0, 0.002))
         v = target.velocity(t) + float(rng.normal(0, 0.02))
