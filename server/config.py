@@ -15,7 +15,8 @@ from game.latency import LinkProfile, parse_profile
 from predictors.registry import PREDICTORS
 
 DropPolicy = Literal["continue", "pause"]
-MAX_USERS = 4
+#: Up to six terminals share a box (eq. 2–3 normalise by n − 1; bench/README.md, n = 6).
+MAX_USERS = 6
 
 
 class ConfigError(ValueError):

@@ -135,6 +135,33 @@ def test_stop_reaches_every_terminal_at_once_and_ends_the_autostart_loop() -> No
     assert room.state is RoomState.RESULTS  # a timer must not undo a therapist's STOP
 
 
+def test_a_room_of_six_relays_each_state_to_the_five_partners_and_scores_them_all() -> None:
+    room = _room(users=6, seconds=2.0)
+    _join_all(room)
+    assert room.state is RoomState.READY
+    room.start_trial(1000.0)
+    starts = [m for _, m in _sent(room) if m["type"] == "start"]
+    assert sorted(m["slot"] for m in starts) == list(range(6))
+    assert {m["users"] for m in starts} == {6}
+    t = 1000.0
+    for k in range(1, 220):
+        t = 1000.0 + k * 0.01
+        for i in range(6):
+            room.on_state(i, p.State(k, t, 0.0, 0.0, 0.0, 0.0, 1.0 + i, 0), t)
+        room.poll(t)
+        if k == 1:
+            got = _sent(room)
+            partners = sorted((k_, m["slot"]) for k_, m in got if m["type"] == "partner")
+            # Every terminal hears the five others, never itself.
+            assert partners == sorted((100 + j, i) for i in range(6) for j in range(6) if j != i)
+        room.tick(t)
+        if room.state is RoomState.RESULTS:
+            break
+    end = _last_end(room)
+    assert [u["applied_force_n"] for u in end.user_metrics] == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    assert end.room_metrics["resultant_force_n"] == pytest.approx(21.0)
+
+
 def test_trial_completes_with_metrics_and_the_loop_starts_the_next_after_rest() -> None:
     room = _room(autostart=True, rest_s=1.0, seconds=2.0)
     _join_all(room)
@@ -218,6 +245,7 @@ def test_closed_room_refuses_everything() -> None:
     ("field", "value", "needle"),
     [
         ("users", 0, "users"),
+        ("users", 7, "users"),
         ("users", 2.0, "users"),
         ("latency", "fast", "latency"),
         ("predictor", "magic", "predictor"),

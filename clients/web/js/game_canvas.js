@@ -36,7 +36,7 @@ const PALETTE = {
   },
 };
 /** Distinct, high-contrast slot colours (on the dark lane) for people's hands. */
-export const SLOT_COLOURS = ["#ff6fb5", "#7dff5a", "#c8a2ff", "#ffffff"];
+export const SLOT_COLOURS = ["#ff6fb5", "#7dff5a", "#c8a2ff", "#ffffff", "#ff5c5c", "#9db4ff"];
 
 const lerp = (a, b, u) => a + (b - a) * u;
 const isNum = (v) => typeof v === "number" && Number.isFinite(v);
@@ -436,9 +436,12 @@ export class GameCanvas {
         marks.push({ i, px: X(hx), label, offline, w: ctx.measureText(label).width });
       }
       marks.sort((a, b) => a.px - b.px);
-      const rowEnd = [-Infinity, -Infinity];
+      // Partners follow one target, so their labels crowd: up to three rows (rooms of six),
+      // each label in the first row where it fits, else in the row that ends first.
+      const rowEnd = [-Infinity, -Infinity, -Infinity];
       for (const m of marks) {
-        const row = m.px - m.w / 2 > rowEnd[0] + 8 ? 0 : m.px - m.w / 2 > rowEnd[1] + 8 ? 1 : 0;
+        let row = rowEnd.findIndex((end) => m.px - m.w / 2 > end + 8);
+        if (row < 0) row = rowEnd.indexOf(Math.min(...rowEnd));
         rowEnd[row] = m.px + m.w / 2;
         const yTop = railY + 26;
         ctx.globalAlpha = m.offline ? 0.55 : 1;
