@@ -40,6 +40,19 @@ from game.protocol import (
 )
 
 
+class ScriptedFrames:
+    """A server connection for ``NetworkAgent._receiver`` without sockets: it hands out the
+    frames given, then breaks (``OSError``)."""
+
+    def __init__(self, frames: list[bytes]) -> None:
+        self.frames = frames
+
+    async def recv(self, decode: bool = True) -> bytes:
+        if not self.frames:
+            raise OSError("no more frames")
+        return self.frames.pop(0)
+
+
 class FakeServer:
     def __init__(
         self,

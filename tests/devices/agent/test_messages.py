@@ -22,6 +22,7 @@ from devices.agent.loop_process import _PipeOut
 from devices.agent.network import NetworkAgent
 from devices.agent.sim_driver import SimDriver
 from game import protocol
+from tests.devices.agent.fake_server import ScriptedFrames
 
 TO_LOOP = (m.Hb, m.Welcome, m.Offset, m.Link, m.Start, m.Partner, m.End, m.Stop, m.Quit)
 FROM_LOOP = (m.Ready, m.State, m.Stopped, m.Report, m.Ended, m.Summary, m.Status, m.Hardware)
@@ -118,18 +119,6 @@ def test_the_network_process_sends_plain_tuples_to_the_loop() -> None:
     tx.close()
 
 
-class _Frames:
-    """A server connection that hands out the frames given, then breaks."""
-
-    def __init__(self, frames: list[bytes]) -> None:
-        self.frames = frames
-
-    async def recv(self, decode: bool = True) -> bytes:
-        if not self.frames:
-            raise OSError("no more frames")
-        return self.frames.pop(0)
-
-
 def test_the_network_process_passes_the_servers_messages_on_field_by_field() -> None:
     rx, tx = _pipe()
     agent = _agent(tx)
@@ -143,7 +132,7 @@ def test_the_network_process_passes_the_servers_messages_on_field_by_field() -> 
     frames = [protocol.encode(x) for x in (start, partner)]
     frames += [protocol.encode(protocol.Stop(reason="therapist"))]
     frames += [protocol.encode(protocol.End(trial=4, reason="aborted"))]
-    ws: Any = _Frames(frames)
+    ws: Any = ScriptedFrames(frames)
     with pytest.raises(OSError, match="no more frames"):
         asyncio.run(agent._receiver(ws))
     got = [rx.recv() for _ in range(4)]

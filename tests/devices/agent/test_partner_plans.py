@@ -26,6 +26,7 @@ from game.trial_plan import TrialPlan
 from predictors.base import Channel
 from predictors.ilmp import ILMPredictor, TrajectoryWindow
 from predictors.registry import make_predictor
+from tests.devices.agent.fake_server import ScriptedFrames
 
 MS = 0.001
 
@@ -165,16 +166,6 @@ def test_planners_are_made_for_ilmp_rooms_with_partners_only() -> None:
     assert plans.same_trial(_start(slot=1)) and not plans.same_trial(_start(slot=1, t0=25.0))
 
 
-class _Frames:
-    def __init__(self, frames: list[bytes]) -> None:
-        self.frames = frames
-
-    async def recv(self, decode: bool = True) -> bytes:
-        if not self.frames:
-            raise OSError("no more frames")
-        return self.frames.pop(0)
-
-
 def test_the_network_process_plans_each_partner_packet_of_an_ilmp_trial() -> None:
     import multiprocessing
 
@@ -194,7 +185,7 @@ def test_the_network_process_plans_each_partner_packet_of_an_ilmp_trial() -> Non
     late = protocol.Partner(slot=2, seq=99, t=21.5, x=0, v=0, bx=0, bv=0, f=0, flags=0, ts=0)
     frames.append(protocol.encode(late))
     n_frames = len(frames)
-    ws: Any = _Frames(frames)
+    ws: Any = ScriptedFrames(frames)
     with pytest.raises(OSError, match="no more frames"):
         asyncio.run(agent._receiver(ws))
     got = [rx.recv() for _ in range(n_frames)]
