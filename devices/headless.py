@@ -24,7 +24,7 @@ from devices.people.human import SimulatedHuman
 from devices.people.params import PersonParams
 from devices.people.population import sample_group
 from devices.simulated_robot import RobotParams, SimulatedRobot
-from devices.terminal import Terminal
+from devices.terminal import CHANNELS, Terminal
 from devices.trial_session import PersonOnRobot, Plant, Rig, TrialSession
 from game import metrics
 from game.catching import CatchField, CatchSpec
@@ -77,6 +77,9 @@ class TrialConfig:
     model_path: str | None = None
     #: ILMP runtime switches for ablations (guard off, damper velocity lag); None = as shipped.
     ilmp_options: ILMPOptions | None = None
+    #: The remote couplings under long delay: "gain" (the delay gain schedule) or "passivity"
+    #: (the paper's gains with the time-domain passivity layer, game.passivity).
+    channel: str = "gain"
     #: The game's side of this trial (derived from the fields above).
     plan: TrialPlan = field(init=False, repr=False, compare=False)
 
@@ -86,6 +89,8 @@ class TrialConfig:
             raise ValueError(f"seconds must exceed the {WARMUP_S:g}-s warm-up")
         if self.people is not None and len(self.people) != self.users:
             raise ValueError("people must have one entry per user")
+        if self.channel not in CHANNELS:
+            raise ValueError(f"channel must be one of {', '.join(CHANNELS)}, not {self.channel!r}")
 
     def plan_for(self, seed: int) -> TrialPlan:
         """This trial's plan with the root seed ``seed`` (pinned population/target seeds stay)."""
@@ -122,6 +127,8 @@ class TrialConfig:
             "population": self.population,
             "trajectory": self.trajectory,
         }
+        if self.channel != "gain":
+            d["channel"] = self.channel
         if self.predictor == "ilmp":
             d["model"] = self.model_path or "default"
             if self.ilmp_options is not None:
@@ -200,6 +207,7 @@ def build_rig(config: TrialConfig, seed: int | None = None) -> HeadlessRig:
             target=target,
             model=model,
             ilmp_options=config.ilmp_options,
+            channel=config.channel,
         )
         for i in range(n)
     ]
@@ -373,6 +381,7 @@ def analyse(
         "max_rendered_force_n": max_command_n,
         "max_energy_j": float(np.max(log.energy_j)),
         "predictor_stats": predictor_stats(terminals),
+        **({"passivity": passivity_stats(terminals, log.dt_s)} if terminals[0].ports else {}),
         "safety": {
             "clipped_ticks": sum(t.safety.clipped_ticks for t in terminals),
             "faults": sum(t.safety.faults for t in terminals),
@@ -381,6 +390,20 @@ def analyse(
     }
     rounded: dict[str, Any] = _rounded(out)
     return rounded
+
+
+def passivity_stats(terminals: list[Terminal], dt_s: float) -> dict[str, Any]:
+    """The passivity layer's books over every partner port of every terminal."""
+    ports = [p for t in terminals for p in t.ports]
+    steps = sum(p.steps for p in ports)
+    return {
+        # The energy margin: the worst a port ever delivered beyond its budget (0: never).
+        "worst_generated_j": max((p.worst_generated_j for p in ports), default=0.0),
+        "dissipated_j": sum(p.e_dissipated for p in ports),
+        "delivered_j": sum(p.e_out for p in ports),
+        "active_fraction": sum(p.active_steps for p in ports) / steps if steps else 0.0,
+        "hand_reported_j": [t.hand.reported_j for t in terminals],
+    }
 
 
 def predictor_stats(terminals: list[Terminal]) -> dict[str, Any]:

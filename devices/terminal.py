@@ -15,6 +15,7 @@ from devices.interface import HapticDevice
 from devices.safety import Flag, RemoteFade, SafetyLayer, delay_gain
 from game.conditions import Condition
 from game.params import T_NET_S, WorldParams
+from game.passivity import HandPort, PassivityPort
 from game.state import TerminalState
 from game.trajectory import Trajectory
 from game.world import LocalEnvironment, RemoteTerm
@@ -26,6 +27,10 @@ from predictors.registry import make_predictor
 # The STALE_REMOTE bit as plain ints: ``IntFlag`` arithmetic costs µs on every 1 ms tick.
 _STALE: Final = int(Flag.STALE_REMOTE)
 _NOT_STALE: Final = ~_STALE
+#: How the remote couplings meet a long delay: "gain" (the delay gain schedule, §3.2),
+#: "passivity" (the paper's gains, held passive by game.passivity, §3.3), or "none" (the paper's
+#: gains unprotected: only for measuring what the other two buy; a room never runs it).
+CHANNELS: Final = ("gain", "passivity", "none")
 #: A partner packet's ILMP plans: (proxy channel, box channel).
 PlanPair = tuple[PlanWire, PlanWire]
 
@@ -46,6 +51,7 @@ class Terminal:
         model: ModelBundle | None = None,
         world_kernel: str = "fast",
         ilmp_options: ILMPOptions | None = None,
+        channel: str = "gain",
     ) -> None:
         if not 0 <= index < n_users:
             raise ValueError(f"terminal index {index} outside 0..{n_users - 1}")
@@ -94,6 +100,18 @@ class Terminal:
         self.last_command_n = 0.0
         self.last_reading = device.read()
         self.rejected_packets = 0
+        # The remote couplings under long delay (docs/design.md §3.2–3.3): "gain" turns them
+        # down by (50 ms/t_d)² beyond 50 ms; "passivity" keeps the paper's gains and holds each
+        # partner's terms passive instead (game.passivity).
+        if channel not in CHANNELS:
+            raise ValueError(f"unknown channel {channel!r}; choose one of: {', '.join(CHANNELS)}")
+        self.channel = channel
+        self.ports: list[PassivityPort] = (
+            [PassivityPort() for _ in self.remotes] if channel == "passivity" else []
+        )
+        #: What this terminal's hand has put into the shared box (sent in its packets).
+        self.hand = HandPort()
+        self._last_handle_x = self.last_reading.position_m
 
     def receive(self, packet: TerminalState, t_s: float, plans: PlanPair | None = None) -> None:
         """A partner's state arrived at local time ``t_s``.
@@ -115,6 +133,8 @@ class Terminal:
             self.proxy_predictors[slot].observe(packet, t_s)
             self.box_predictors[slot].observe(packet, t_s)
         self.fades[slot].mark_received(t_s)
+        if self.ports:
+            self.ports[slot].on_remote_energy(packet.energy_in_j)
         age = t_s - packet.t_sent_s
         if self._have_delay[slot]:
             # Smoothed over ~10 packets: jitter must not make the coupling gain flicker.
@@ -122,7 +142,8 @@ class Terminal:
         else:
             self.delay_s[slot] = age
             self._have_delay[slot] = True
-        self.delay_gain[slot] = delay_gain(self.delay_s[slot])
+        if self.channel != "none":
+            self.delay_gain[slot] = delay_gain(self.delay_s[slot])
 
     def stop(self) -> None:
         """STOP: motors off now (the dashboard's button, or the agent's own watchdog)."""
@@ -134,6 +155,16 @@ class Terminal:
         self.last_reading = reading
         world = self.world
         any_stale = False
+        ports = self.ports
+        if ports:
+            # The hand's work on its coupling over the last step: the force held since the last
+            # tick times the handle's displacement (game.passivity.HandPort).
+            x_h = reading.position_m
+            self.hand.book(world.local_coupling_n, x_h - self._last_handle_x)
+            self._last_handle_x = x_h
+            dx = world.v_m_s * world.params.dt_s  # this step's move: the held forces' work
+            for port in ports:
+                port.book(dx)
         if self._n_remotes:
             proxies: list[RemoteTerm] = []
             boxes: list[RemoteTerm] = []
@@ -147,17 +178,32 @@ class Terminal:
                 b = box_predictors[s].predict(t_s)
                 if p is None or b is None:
                     any_stale = True
+                    if ports:
+                        ports[s].idle()
                     continue
                 if fade < 1.0:
                     any_stale = True
                 w = fade * gains[s]
                 px, pv = p
                 bx, bv = b
+                w_p = w
+                if ports:
+                    # The proxy copy at the paper's gain, cut to what the partner's hand energy
+                    # pays for (prediction first, passivity as the safety net); the replica sync
+                    # (eq. 3) keeps the gain schedule: it must bring replicas together even
+                    # when no hand does work (docs/design.md §3.3).
+                    w_p = fade
+                    if w_p > 0.0:
+                        f, dx_next = world.proxy_force(px, pv, w_p)
+                        w_p *= ports[s].limit(f, dx_next)
+                    else:
+                        ports[s].idle()
                 self.copy_proxy_x[s] = px
                 self.copy_box_x[s] = bx
-                self.copy_weight[s] = w
+                self.copy_weight[s] = w_p
+                if w_p > 0.0:
+                    proxies.append((px, pv, w_p))
                 if w > 0.0:
-                    proxies.append((px, pv, w))
                     boxes.append((bx, bv, w))
             f_local = world.step(reading.position_m, reading.velocity_m_s, proxies, boxes)
         else:
@@ -186,4 +232,5 @@ class Terminal:
             world.v_m_s,
             reading.handle_force_n,
             int(safety.flags),
+            self.hand.reported_j,
         )

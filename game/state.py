@@ -24,3 +24,7 @@ class TerminalState(NamedTuple):
     handle_force_n: float
     #: Safety flags (see ``devices.safety.Flag``).
     flags: int = 0
+    #: Energy the terminal's hand has put into the shared box so far (J, cumulative, only
+    #: grows): the budget of this terminal's terms at its partners under the passivity layer
+    #: (``game.passivity``). 0 from a terminal that does not account it.
+    energy_in_j: float = 0.0

@@ -177,6 +177,21 @@ class LocalEnvironment:
         self.friction_n = friction
         return f_local
 
+    def proxy_force(self, x_p: float, v_p: float, w: float) -> tuple[float, float]:
+        """(force on the box, the displacement it is held over) of one remote proxy copy's
+        term (eq. 1 with weight ``w``) at the point :meth:`step` evaluates it (x + v·dt). For
+        the passivity layer (:mod:`game.passivity`), which needs the force before the step.
+
+        The force set now moves the box in the *next* step, by (v + a·dt)·dt; the term's own
+        share of a is counted (f/M), the other terms' not: at rest the force's own work is then
+        f²·dt²/M > 0, twice the kinetic energy it gives, never zero.
+        """
+        dt = self._dt
+        v_o = self.v_m_s
+        x_o = self.x_m + v_o * dt
+        f = w * (self._k * (x_p - x_o) + self._b * (v_p - v_o))
+        return f, (v_o + f * self._m_inv * dt) * dt
+
     def step_reference(
         self,
         local_x_m: float,

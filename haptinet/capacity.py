@@ -176,7 +176,7 @@ def measure(ticks: int = 1500, warmup_ticks: int = 200, seed: int = 1) -> Capaci
                 # thread, so its CPU counts: the demo's agents share this machine).
                 packet = TerminalState(slot, k, t - age, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
                 plans = planner.plans(packet, t, 0.0)
-                core.handle((m.PARTNER, *packet, plans), t)
+                core.handle((m.PARTNER, *packet[:9], plans), t)
         core.tick(t, 0.0)
         if len(out) > 4096:
             out.clear()

@@ -82,6 +82,14 @@ def add_trial_arguments(p: argparse.ArgumentParser) -> None:
         default="multisine",
         help="target: the game's multi-sine, or steady strokes (the force benchmark's)",
     )
+    g.add_argument(
+        "--channel",
+        choices=("gain", "passivity"),
+        default="gain",
+        help="the remote couplings under long delay: gain = turned down by (50 ms/t_d)² beyond "
+        "50 ms; passivity = the paper's gains held passive by the time-domain passivity layer "
+        "(default: gain)",
+    )
     n = p.add_argument_group("network (emulated, per directed link)")
     n.add_argument("--delay-ms", type=non_negative_float, default=None, help="constant delay")
     n.add_argument("--jitter-ms", type=non_negative_float, default=None, help="delay SD")
@@ -137,6 +145,7 @@ def trial_config_from_args(args: argparse.Namespace) -> Any:
             population=args.population,
             trajectory=args.trajectory,
             model_path=str(args.model) if getattr(args, "model", None) else None,
+            channel=getattr(args, "channel", "gain"),
         )
     except ValueError as exc:
         raise SystemExit(f"haptinet: {exc}") from None

@@ -128,8 +128,8 @@ def test_a_loop_that_follows_plans_renders_what_a_loop_that_observes_renders() -
             wire = pkt._replace(t_sent_s=pkt.t_sent_s + start.t0)  # on the server clock
             # Received at the tick it is handed over: the planner's age is the loop's.
             plans = planners.plans(wire, t, 0.0)
-            planned.handle((m.PARTNER, *wire, plans), t)
-            itself.handle((m.PARTNER, *wire, None), t)
+            planned.handle((m.PARTNER, *wire[:9], plans), t)
+            itself.handle((m.PARTNER, *wire[:9], None), t)
         planned.tick(t, 0.0)
         itself.tick(t, 0.0)
         for core, forces in ((planned, forces_planned), (itself, forces_itself)):
