@@ -54,6 +54,7 @@ bench: setup
 	$(BIN)/haptinet bench intercity
 	$(BIN)/haptinet bench clinical --groups 18
 	$(BIN)/haptinet bench ablation
+	$(BIN)/haptinet bench channel
 
 # The shipped ILMP (predictors/models/ilmp_default.npz), reproduced from seeds: single-user
 # and CVMP co-op trials, a first model, co-op trials recorded with that model in the loop (so

@@ -15,6 +15,7 @@ COHORT_STUDIES: dict[str, str] = {
     "intercity": "Fig. 4D-F: baseline → training → post-test over the three intercity links",
     "clinical": "Fig. 5: patients in Solo and Co-op groups, baseline → training",
     "ablation": "the ILMP as the paper built it beside ours, and each of our additions removed",
+    "channel": "beyond the paper: 0-150 ms with jitter and loss, gain schedule vs passivity, n=3/6",
 }
 
 

@@ -85,3 +85,17 @@ def test_sim_refuses_bad_input_with_a_clear_message(capsys):
         main(["sim", "--predictor", "ilmp", "--model", "/nonexistent/model.npz"])
     with pytest.raises(SystemExit, match="no such model file"):
         main(["bench", "latency", "--model", "/nonexistent/model.npz", "--groups", "1"])
+
+
+def test_channel_rows_and_file(tmp_path: Path):
+    out = run(
+        "bench", "channel", "--json", "--groups", "1", "--seconds", "4", "--delays", "0,100",
+        "--users", "3", "--predictors", "cvmp", "--workers", "1", "--out", str(tmp_path),
+    )  # fmt: skip
+    assert json.loads((tmp_path / "channel.json").read_text()) == out
+    rows = {(r["channel"], r["delay_ms"]): r for r in out["rows"]}
+    assert set(rows) == {("gain", 0.0), ("gain", 100.0), ("passivity", 100.0)}
+    assert rows[("gain", 0.0)]["force_ratio"] == 1.0
+    assert rows[("passivity", 100.0)]["worst_generated_j"] is not None
+    assert rows[("gain", 100.0)]["worst_generated_j"] is None
+    assert len(out["trials"]) == 3

@@ -1,0 +1,199 @@
+"""``haptinet bench channel`` — the haptic channel beyond the paper: long, jittery, lossy links,
+the delay gain schedule against the passivity layer, for each predictor, in rooms of 3 and 6.
+
+Simulated groups (one cohort seed) in haptic co-op at R = 10 N on the game's multi-sine. Per
+(users, channel, predictor, delay): the resultant force and its ratio to the same group's
+0-ms trial with the same predictor (the paper's conditions: the gain schedule, no jitter or
+loss), the remote-copy error, the largest kinetic energy and rendered force (a limit cycle shows
+in both), the passivity layer's worst overdraw and the share of steps it acted, and the score.
+Links beyond 0 ms carry ``--jitter-ms`` of jitter and ``--loss`` loss in each direction.
+
+The perceptual deadband of the issue is not built yet: every row sends 100 state packets a
+second per terminal.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from typing import Any
+
+from bench.common import machine_info, mean, publish, sd
+from devices.headless import TrialConfig, run_trial
+from devices.people.params import PersonParams
+from devices.people.population import sample_cohort
+from game.conditions import Condition
+from game.latency import LinkProfile
+
+#: The device's force limit: a trial that reaches it is rendering a limit cycle, not the task.
+SATURATED_N = 59.9
+
+
+@dataclass(frozen=True)
+class Job:
+    group: int
+    users: int
+    channel: str
+    predictor: str
+    delay_ms: float
+    jitter_ms: float
+    loss: float
+    people: tuple[PersonParams, ...]
+    resistance_n: float
+    seconds: float
+    seed: int
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.set_defaults(groups=6, seed=1515)
+    for action in parser._actions:
+        if "--groups" in action.option_strings:
+            action.help = "simulated groups per room size (default: 6)"
+        if "--seed" in action.option_strings:
+            action.help = "cohort seed (default: 1515, this benchmark's own)"
+    parser.add_argument("--delays", default="0,30,50,100,150", help="one-way ms (default: 0–150)")
+    parser.add_argument("--jitter-ms", type=float, default=10.0, help="beyond 0 ms (default: 10)")
+    parser.add_argument("--loss", type=float, default=0.05, help="beyond 0 ms (default: 0.05)")
+    parser.add_argument("--users", default="3,6", help="room sizes (default: 3,6)")
+    parser.add_argument("--channels", default="gain,passivity", help="(default: gain,passivity)")
+    parser.add_argument("--predictors", default="nmp,cvmp,ilmp", help="(default: all three)")
+    parser.add_argument("--resistance", type=float, default=10.0, help="N (default: 10)")
+
+
+def _floats(text: str) -> list[float]:
+    return [float(x) for x in text.split(",") if x.strip()]
+
+
+def _words(text: str) -> list[str]:
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def jobs(args: argparse.Namespace) -> list[Job]:
+    out: list[Job] = []
+    for users in (int(u) for u in _words(args.users)):
+        cohort = sample_cohort(args.seed * 10 + users, n_groups=args.groups, size=users)
+        for g, group in enumerate(cohort):
+            for predictor in _words(args.predictors):
+                for delay in _floats(args.delays):
+                    for channel in _words(args.channels):
+                        if delay == 0.0 and channel != "gain":
+                            continue  # 0 ms: the reference; both channels are the paper's gains
+                        out.append(
+                            Job(g, users, channel, predictor, delay,
+                                args.jitter_ms if delay > 0 else 0.0,
+                                args.loss if delay > 0 else 0.0, tuple(group),
+                                args.resistance, args.seconds, args.seed * 100 + g)
+                        )  # fmt: skip
+    return out
+
+
+def trial(job: Job) -> dict[str, Any]:
+    config = TrialConfig(
+        condition=Condition.HAPTIC, users=job.users, resistance_n=job.resistance_n,
+        predictor=job.predictor, seconds=job.seconds, seed=job.seed, people=job.people,
+        link=LinkProfile(delay_ms=job.delay_ms, jitter_ms=job.jitter_ms, loss=job.loss),
+        channel=job.channel,
+    )  # fmt: skip
+    m = run_trial(config).metrics
+    p = m.get("passivity") or {}
+    return {
+        "group": job.group,
+        "users": job.users,
+        "channel": job.channel,
+        "predictor": job.predictor,
+        "delay_ms": job.delay_ms,
+        "resultant_force_n": m["resultant_force_n"],
+        "copy_error_mm": m["position_error_mm"],
+        "replica_spread_mm": m["replica_spread_mm"],
+        "max_energy_j": m["max_energy_j"],
+        "max_rendered_force_n": m["max_rendered_force_n"],
+        "worst_generated_j": p.get("worst_generated_j"),
+        "passivity_active": p.get("active_fraction"),
+        "score": m["score"],
+    }
+
+
+def summarise(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    ref = {
+        (t["users"], t["predictor"], t["group"]): t["resultant_force_n"]
+        for t in trials
+        if t["delay_ms"] == 0.0
+    }
+    rows: list[dict[str, Any]] = []
+    keys = sorted({(t["users"], t["channel"], t["predictor"], t["delay_ms"]) for t in trials})
+    for users, channel, predictor, delay in keys:
+        sel = [
+            t
+            for t in trials
+            if (t["users"], t["channel"], t["predictor"], t["delay_ms"])
+            == (users, channel, predictor, delay)
+        ]
+        ratios = [t["resultant_force_n"] / ref[(users, predictor, t["group"])] for t in sel]
+        worst = [t["worst_generated_j"] for t in sel if t["worst_generated_j"] is not None]
+        rows.append(
+            {
+                "users": users,
+                "channel": channel,
+                "predictor": predictor,
+                "delay_ms": delay,
+                "n": len(sel),
+                "force_ratio": mean(ratios),
+                "force_ratio_sd": sd(ratios),
+                "copy_error_mm": mean(t["copy_error_mm"] for t in sel),
+                "replica_spread_mm": mean(t["replica_spread_mm"] for t in sel),
+                "max_energy_j": max(t["max_energy_j"] for t in sel),
+                "saturated_trials": sum(t["max_rendered_force_n"] >= SATURATED_N for t in sel),
+                "worst_generated_j": max(worst) if worst else None,
+                "passivity_active": mean(
+                    t["passivity_active"] for t in sel if t["passivity_active"] is not None
+                )
+                if worst
+                else None,
+                "score": mean(t["score"] for t in sel),
+            }
+        )
+    return rows
+
+
+def print_table(result: dict[str, Any]) -> None:
+    print(
+        f"{'n':>2} {'channel':>9} {'pred':>5} {'ms':>4} {'F/F0':>6} {'±':>5} {'copy mm':>8} "
+        f"{'spread':>7} {'E max J':>8} {'sat':>4} {'gen J':>8} {'act %':>6} {'score':>6}"
+    )
+    for r in result["rows"]:
+        gen = "—" if r["worst_generated_j"] is None else f"{r['worst_generated_j']:.4f}"
+        act = "—" if r["passivity_active"] is None else f"{100 * r['passivity_active']:.1f}"
+        print(
+            f"{r['users']:2d} {r['channel']:>9} {r['predictor']:>5} {r['delay_ms']:4g} "
+            f"{r['force_ratio']:6.3f} {r['force_ratio_sd']:5.2f} {r['copy_error_mm']:8.2f} "
+            f"{r['replica_spread_mm']:7.2f} {r['max_energy_j']:8.2f} {r['saturated_trials']:4d} "
+            f"{gen:>8} {act:>6} {r['score']:6.1f}"
+        )
+
+
+def run(args: argparse.Namespace) -> int:
+    from harness.parallel import run_parallel
+
+    all_jobs = jobs(args)
+    trials = run_parallel(trial, all_jobs, args.workers, "channel", quiet=args.json)
+    result = {
+        "what": __doc__.split("\n\n")[0] if __doc__ else "",
+        "config": {
+            "seed": args.seed,
+            "groups": args.groups,
+            "seconds": args.seconds,
+            "delays_ms": _floats(args.delays),
+            "jitter_ms": args.jitter_ms,
+            "loss": args.loss,
+            "users": [int(u) for u in _words(args.users)],
+            "channels": _words(args.channels),
+            "predictors": _words(args.predictors),
+            "resistance_n": args.resistance,
+            "deadband": "not built: 100 packets/s per terminal in every row",
+        },
+        "machine": machine_info(),
+        "rows": summarise(trials),
+        "trials": trials,
+    }
+    publish("channel", result, args.out, args.json, None, lambda: print_table(result))
+    return 0

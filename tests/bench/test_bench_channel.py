@@ -1,0 +1,57 @@
+"""``haptinet bench channel``'s design and arithmetic (the trials themselves are headless runs)."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from bench.channel import jobs, summarise
+
+
+def _args(**kw: object) -> argparse.Namespace:
+    base = dict(
+        seed=1515, groups=2, seconds=5.0, delays="0,100", jitter_ms=10.0, loss=0.05,
+        users="3,6", channels="gain,passivity", predictors="cvmp,ilmp", resistance=10.0,
+    )  # fmt: skip
+    base.update(kw)
+    return argparse.Namespace(**base)
+
+
+def test_the_reference_is_the_papers_condition_and_only_long_links_are_lossy() -> None:
+    js = jobs(_args())
+    # Per room size, group, predictor: one 0-ms reference (gain, clean) + 2 channels at 100 ms.
+    assert len(js) == 2 * 2 * 2 * (1 + 2)
+    ref = [j for j in js if j.delay_ms == 0.0]
+    assert {j.channel for j in ref} == {"gain"}
+    assert all(j.jitter_ms == 0.0 and j.loss == 0.0 for j in ref)
+    assert all(j.jitter_ms == 10.0 and j.loss == 0.05 for j in js if j.delay_ms > 0)
+    assert {len(j.people) for j in js} == {3, 6}
+    # The same people face every condition of their group.
+    g0 = [j for j in js if j.users == 3 and j.group == 0]
+    assert len({j.people for j in g0}) == 1
+
+
+def _t(group: int, channel: str, delay: float, force: float, max_f: float = 20.0) -> dict:
+    return {
+        "group": group, "users": 3, "channel": channel, "predictor": "cvmp", "delay_ms": delay,
+        "resultant_force_n": force, "copy_error_mm": 1.0, "replica_spread_mm": 0.5,
+        "max_energy_j": 0.4, "max_rendered_force_n": max_f,
+        "worst_generated_j": 0.002 if channel == "passivity" else None,
+        "passivity_active": 0.1 if channel == "passivity" else None, "score": 90.0,
+    }  # fmt: skip
+
+
+def test_force_ratios_are_against_the_same_groups_0_ms_trial() -> None:
+    trials = [
+        _t(0, "gain", 0.0, 10.0), _t(1, "gain", 0.0, 8.0),
+        _t(0, "gain", 100.0, 20.0), _t(1, "gain", 100.0, 12.0),
+        _t(0, "passivity", 100.0, 11.0), _t(1, "passivity", 100.0, 8.8, max_f=60.0),
+    ]  # fmt: skip
+    rows = {(r["channel"], r["delay_ms"]): r for r in summarise(trials)}
+    assert rows[("gain", 0.0)]["force_ratio"] == 1.0
+    assert rows[("gain", 100.0)]["force_ratio"] == pytest.approx((2.0 + 1.5) / 2)
+    assert rows[("passivity", 100.0)]["force_ratio"] == pytest.approx(1.1)
+    assert rows[("passivity", 100.0)]["saturated_trials"] == 1
+    assert rows[("passivity", 100.0)]["worst_generated_j"] == 0.002
+    assert rows[("gain", 100.0)]["worst_generated_j"] is None
