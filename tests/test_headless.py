@@ -11,14 +11,10 @@ import pytest
 
 from devices.headless import TrialConfig, run_trial
 from devices.interface import DeviceLimits
-from devices.simulated_robot import SimulatedRobot
-from devices.terminal import Terminal
-from devices.trial_session import Rig, TrialSession
 from game.conditions import Condition
-from game.latency import Link, LinkProfile
-from game.params import WorldParams
-from game.state import TerminalState
+from game.latency import LinkProfile
 from haptinet.cli import main
+from tests.perturbed_room import perturbed_room
 
 
 def sim_json(*args: str) -> str:
@@ -85,45 +81,12 @@ def test_the_coupled_room_stays_bounded_with_people_in_the_loop(users, predictor
         assert m["replica_spread_mm"] < 15.0
 
 
-class PassiveHand:
-    """A relaxed arm holding its own rest point on a simulated robot: no intent, only impedance
-    (docs/design.md §4). The session's :class:`~devices.trial_session.Plant` for this test."""
-
-    def __init__(self, robot: SimulatedRobot, rest_m: float) -> None:
-        self.robot = robot
-        self.rest_m = rest_m
-
-    def advance(self, t_game_s: float, box_x_m: float) -> None:
-        r = self.robot
-        r.physics_step(-135.0 * (r.x_m - self.rest_m) - 7.0 * r.v_m_s)
-
-
 @pytest.mark.parametrize(
     ("users", "predictor", "delay_ms"), cases([0.0, 10.0, 30.0, 50.0, 75.0, 100.0])
 )
 def test_a_perturbed_room_settles_instead_of_oscillating(users, predictor, delay_ms):
     """Start hands and replicas apart, let go: the delayed couplings must dissipate the energy."""
-    world = WorldParams(resistance_n=4.0)
-    robots = [SimulatedRobot(seed=i, hand_mass_kg=1.0, x0_m=0.04 * (i - 1)) for i in range(users)]
-    condition = Condition.HAPTIC if users > 1 else Condition.SOLO
-    terms = [
-        Terminal(i, users, robots[i], world, condition, predictor, x0_m=-0.05 + 0.05 * i)
-        for i in range(users)
-    ]
-    links = {
-        (i, j): Link[TerminalState](LinkProfile(delay_ms=delay_ms), seed=10 * i + j)
-        for i in range(users)
-        for j in range(users)
-        if i != j
-    }
-    plants = [PassiveHand(robots[i], 0.04 * (i - 1)) for i in range(users)]
-    session = TrialSession.of(Rig(list(terms), list(plants), links))
-    speeds = []
-    for k in range(8000):
-        session.step(k * 0.001)
-        speeds.append(max(abs(r.v_m_s) for r in robots) + max(abs(t.world.v_m_s) for t in terms))
-    early = max(speeds[:2000])
-    late = max(speeds[-2000:])
+    early, late, _ = perturbed_room(users, predictor, LinkProfile(delay_ms=delay_ms))
     assert early > 0.01  # the perturbation did move things
     assert late < 0.05 * early
 
