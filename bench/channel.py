@@ -8,14 +8,15 @@ loss), the remote-copy error, the largest kinetic energy and rendered force (a l
 in both), the passivity layer's worst overdraw and the share of steps it acted, and the score.
 Links beyond 0 ms carry ``--jitter-ms`` of jitter and ``--loss`` loss in each direction.
 
-The perceptual deadband of the issue is not built yet: every row sends 100 state packets a
-second per terminal.
+``--deadbands off,on``: every condition without and with the perceptual deadband on the state
+stream (``game.deadband``, its default thresholds), with the state packets each terminal sent
+per second.
 """
 
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 from bench.common import machine_info, mean, publish, sd
@@ -23,6 +24,7 @@ from devices.headless import TrialConfig, run_trial
 from devices.people.params import PersonParams
 from devices.people.population import sample_cohort
 from game.conditions import Condition
+from game.deadband import DeadbandParams
 from game.latency import LinkProfile
 
 #: The device's force limit: a trial that reaches it is rendering a limit cycle, not the task.
@@ -38,6 +40,7 @@ class Job:
     delay_ms: float
     jitter_ms: float
     loss: float
+    deadband: bool
     people: tuple[PersonParams, ...]
     resistance_n: float
     seconds: float
@@ -58,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--channels", default="gain,passivity", help="(default: gain,passivity)")
     parser.add_argument("--predictors", default="nmp,cvmp,ilmp", help="(default: all three)")
     parser.add_argument("--resistance", type=float, default=10.0, help="N (default: 10)")
+    parser.add_argument(
+        "--deadbands", default="off,on", help="the perceptual deadband off, on (default: both)"
+    )
 
 
 def _floats(text: str) -> list[float]:
@@ -78,12 +84,14 @@ def jobs(args: argparse.Namespace) -> list[Job]:
                     for channel in _words(args.channels):
                         if delay == 0.0 and channel != "gain":
                             continue  # 0 ms: the reference; both channels are the paper's gains
-                        out.append(
-                            Job(g, users, channel, predictor, delay,
-                                args.jitter_ms if delay > 0 else 0.0,
-                                args.loss if delay > 0 else 0.0, tuple(group),
-                                args.resistance, args.seconds, args.seed * 100 + g)
-                        )  # fmt: skip
+                        for deadband in _words(args.deadbands):
+                            out.append(
+                                Job(g, users, channel, predictor, delay,
+                                    args.jitter_ms if delay > 0 else 0.0,
+                                    args.loss if delay > 0 else 0.0, deadband == "on",
+                                    tuple(group), args.resistance, args.seconds,
+                                    args.seed * 100 + g)
+                            )  # fmt: skip
     return out
 
 
@@ -92,16 +100,20 @@ def trial(job: Job) -> dict[str, Any]:
         condition=Condition.HAPTIC, users=job.users, resistance_n=job.resistance_n,
         predictor=job.predictor, seconds=job.seconds, seed=job.seed, people=job.people,
         link=LinkProfile(delay_ms=job.delay_ms, jitter_ms=job.jitter_ms, loss=job.loss),
-        channel=job.channel,
+        channel=job.channel, deadband=DeadbandParams() if job.deadband else None,
     )  # fmt: skip
     m = run_trial(config).metrics
     p = m.get("passivity") or {}
+    db = m.get("deadband") or {}
     return {
         "group": job.group,
         "users": job.users,
         "channel": job.channel,
         "predictor": job.predictor,
         "delay_ms": job.delay_ms,
+        "deadband": job.deadband,
+        # Without the deadband a terminal sends every T_net: 100 a second.
+        "packets_per_s": db.get("packets_per_s", 100.0),
         "resultant_force_n": m["resultant_force_n"],
         "copy_error_mm": m["position_error_mm"],
         "replica_spread_mm": m["replica_spread_mm"],
@@ -114,20 +126,19 @@ def trial(job: Job) -> dict[str, Any]:
 
 
 def summarise(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    # The reference: the group's 0-ms trial with the same predictor, without the deadband.
     ref = {
         (t["users"], t["predictor"], t["group"]): t["resultant_force_n"]
         for t in trials
-        if t["delay_ms"] == 0.0
+        if t["delay_ms"] == 0.0 and not t.get("deadband")
     }
     rows: list[dict[str, Any]] = []
-    keys = sorted({(t["users"], t["channel"], t["predictor"], t["delay_ms"]) for t in trials})
-    for users, channel, predictor, delay in keys:
-        sel = [
-            t
-            for t in trials
-            if (t["users"], t["channel"], t["predictor"], t["delay_ms"])
-            == (users, channel, predictor, delay)
-        ]
+
+    def key(t: dict[str, Any]) -> tuple[Any, ...]:
+        return (t["users"], t["channel"], t["predictor"], t["delay_ms"], bool(t.get("deadband")))
+
+    for users, channel, predictor, delay, deadband in sorted({key(t) for t in trials}):
+        sel = [t for t in trials if key(t) == (users, channel, predictor, delay, deadband)]
         ratios = [t["resultant_force_n"] / ref[(users, predictor, t["group"])] for t in sel]
         worst = [t["worst_generated_j"] for t in sel if t["worst_generated_j"] is not None]
         rows.append(
@@ -136,6 +147,8 @@ def summarise(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "channel": channel,
                 "predictor": predictor,
                 "delay_ms": delay,
+                "deadband": deadband,
+                "packets_per_s": mean(t.get("packets_per_s", 100.0) for t in sel),
                 "n": len(sel),
                 "force_ratio": mean(ratios),
                 "force_ratio_sd": sd(ratios),
@@ -157,14 +170,16 @@ def summarise(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def print_table(result: dict[str, Any]) -> None:
     print(
-        f"{'n':>2} {'channel':>9} {'pred':>5} {'ms':>4} {'F/F0':>6} {'±':>5} {'copy mm':>8} "
-        f"{'spread':>7} {'E max J':>8} {'sat':>4} {'gen J':>8} {'act %':>6} {'score':>6}"
+        f"{'n':>2} {'channel':>9} {'pred':>5} {'ms':>4} {'db':>3} {'pkt/s':>6} {'F/F0':>6} "
+        f"{'±':>5} {'copy mm':>8} {'spread':>7} {'E max J':>8} {'sat':>4} {'gen J':>8} "
+        f"{'act %':>6} {'score':>6}"
     )
     for r in result["rows"]:
         gen = "—" if r["worst_generated_j"] is None else f"{r['worst_generated_j']:.4f}"
         act = "—" if r["passivity_active"] is None else f"{100 * r['passivity_active']:.1f}"
         print(
             f"{r['users']:2d} {r['channel']:>9} {r['predictor']:>5} {r['delay_ms']:4g} "
+            f"{'on' if r['deadband'] else 'off':>3} {r['packets_per_s']:6.1f} "
             f"{r['force_ratio']:6.3f} {r['force_ratio_sd']:5.2f} {r['copy_error_mm']:8.2f} "
             f"{r['replica_spread_mm']:7.2f} {r['max_energy_j']:8.2f} {r['saturated_trials']:4d} "
             f"{gen:>8} {act:>6} {r['score']:6.1f}"
@@ -189,7 +204,8 @@ def run(args: argparse.Namespace) -> int:
             "channels": _words(args.channels),
             "predictors": _words(args.predictors),
             "resistance_n": args.resistance,
-            "deadband": "not built: 100 packets/s per terminal in every row",
+            "deadbands": _words(args.deadbands),
+            "deadband_params": asdict(DeadbandParams()),
         },
         "machine": machine_info(),
         "rows": summarise(trials),

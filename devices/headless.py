@@ -29,6 +29,7 @@ from devices.trial_session import PersonOnRobot, Plant, Rig, TrialSession
 from game import metrics
 from game.catching import CatchField, CatchSpec
 from game.conditions import Condition
+from game.deadband import DeadbandParams
 from game.latency import Link, LinkProfile
 from game.params import T_LOC_S, WorldParams
 from game.seeds import SeedLayout
@@ -80,6 +81,8 @@ class TrialConfig:
     #: The remote couplings under long delay: "gain" (the delay gain schedule) or "passivity"
     #: (the paper's gains with the time-domain passivity layer, game.passivity).
     channel: str = "gain"
+    #: A perceptual deadband on every terminal's state stream (None: a state every T_net).
+    deadband: DeadbandParams | None = None
     #: The game's side of this trial (derived from the fields above).
     plan: TrialPlan = field(init=False, repr=False, compare=False)
 
@@ -129,6 +132,8 @@ class TrialConfig:
         }
         if self.channel != "gain":
             d["channel"] = self.channel
+        if self.deadband is not None:
+            d["deadband"] = asdict(self.deadband)
         if self.predictor == "ilmp":
             d["model"] = self.model_path or "default"
             if self.ilmp_options is not None:
@@ -208,6 +213,7 @@ def build_rig(config: TrialConfig, seed: int | None = None) -> HeadlessRig:
             model=model,
             ilmp_options=config.ilmp_options,
             channel=config.channel,
+            deadband=config.deadband,
         )
         for i in range(n)
     ]
@@ -382,6 +388,7 @@ def analyse(
         "max_energy_j": float(np.max(log.energy_j)),
         "predictor_stats": predictor_stats(terminals),
         **({"passivity": passivity_stats(terminals, log.dt_s)} if terminals[0].ports else {}),
+        **({"deadband": deadband_stats(terminals, config.seconds)} if config.deadband else {}),
         "safety": {
             "clipped_ticks": sum(t.safety.clipped_ticks for t in terminals),
             "faults": sum(t.safety.faults for t in terminals),
@@ -403,6 +410,17 @@ def passivity_stats(terminals: list[Terminal], dt_s: float) -> dict[str, Any]:
         "delivered_j": sum(p.e_out for p in ports),
         "active_fraction": sum(p.active_steps for p in ports) / steps if steps else 0.0,
         "hand_reported_j": [t.hand.reported_j for t in terminals],
+    }
+
+
+def deadband_stats(terminals: list[Terminal], seconds: float) -> dict[str, Any]:
+    """States offered and sent through the deadband, per terminal and second."""
+    bands = [t.deadband for t in terminals if t.deadband is not None]
+    offered = sum(b.offered for b in bands)
+    sent = sum(b.sent for b in bands)
+    return {
+        "packets_per_s": sent / len(bands) / seconds if bands else 0.0,
+        "sent_fraction": sent / offered if offered else 0.0,
     }
 
 

@@ -14,6 +14,7 @@ from typing import Final
 from devices.interface import HapticDevice
 from devices.safety import Flag, RemoteFade, SafetyLayer, delay_gain
 from game.conditions import Condition
+from game.deadband import DeadbandParams, PerceptualDeadband
 from game.params import T_NET_S, WorldParams
 from game.passivity import HandPort, PassivityPort
 from game.state import TerminalState
@@ -52,6 +53,7 @@ class Terminal:
         world_kernel: str = "fast",
         ilmp_options: ILMPOptions | None = None,
         channel: str = "gain",
+        deadband: DeadbandParams | None = None,
     ) -> None:
         if not 0 <= index < n_users:
             raise ValueError(f"terminal index {index} outside 0..{n_users - 1}")
@@ -111,6 +113,8 @@ class Terminal:
         )
         #: What this terminal's hand has put into the shared box (sent in its packets).
         self.hand = HandPort()
+        #: The perceptual deadband on the published states (game.deadband), if the room has one.
+        self.deadband = PerceptualDeadband(deadband, world_params) if deadband is not None else None
         self._last_handle_x = self.last_reading.position_m
 
     def receive(self, packet: TerminalState, t_s: float, plans: PlanPair | None = None) -> None:
@@ -221,10 +225,9 @@ class Terminal:
         self._tick = tick + 1
         if tick % self._send_every:
             return None
-        self.seq += 1
-        return TerminalState(
+        state = TerminalState(
             self.index,
-            self.seq,
+            self.seq + 1,
             t_s,
             reading.position_m,
             reading.velocity_m_s,
@@ -234,3 +237,8 @@ class Terminal:
             int(safety.flags),
             self.hand.reported_j,
         )
+        deadband = self.deadband
+        if deadband is not None and not deadband.decide(state):
+            return None  # nothing a partner could feel: their predictor carries on
+        self.seq += 1
+        return state

@@ -90,6 +90,16 @@ def add_trial_arguments(p: argparse.ArgumentParser) -> None:
         "50 ms; passivity = the paper's gains held passive by the time-domain passivity layer "
         "(default: gain)",
     )
+    g.add_argument(
+        "--deadband",
+        type=float,
+        nargs="?",
+        const=0.1,
+        default=None,
+        metavar="K",
+        help="a perceptual deadband on the state stream: send a state only when a partner could "
+        "feel the change (Weber fraction K, default 0.1 when given; a state at least every 50 ms)",
+    )
     n = p.add_argument_group("network (emulated, per directed link)")
     n.add_argument("--delay-ms", type=non_negative_float, default=None, help="constant delay")
     n.add_argument("--jitter-ms", type=non_negative_float, default=None, help="delay SD")
@@ -108,6 +118,7 @@ def trial_config_from_args(args: argparse.Namespace) -> Any:
     from dataclasses import replace
 
     from devices.headless import TrialConfig
+    from game.deadband import DeadbandParams
     from predictors.model_file import ModelFileError
     from predictors.registry import check_predictor, load_bundle
 
@@ -146,7 +157,11 @@ def trial_config_from_args(args: argparse.Namespace) -> Any:
             trajectory=args.trajectory,
             model_path=str(args.model) if getattr(args, "model", None) else None,
             channel=getattr(args, "channel", "gain"),
-        )
+            deadband=(
+                DeadbandParams(k=args.deadband) if getattr(args, "deadband", None) is not None
+                else None
+            ),
+        )  # fmt: skip
     except ValueError as exc:
         raise SystemExit(f"haptinet: {exc}") from None
 

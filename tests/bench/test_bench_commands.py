@@ -93,9 +93,14 @@ def test_channel_rows_and_file(tmp_path: Path):
         "--users", "3", "--predictors", "cvmp", "--workers", "1", "--out", str(tmp_path),
     )  # fmt: skip
     assert json.loads((tmp_path / "channel.json").read_text()) == out
-    rows = {(r["channel"], r["delay_ms"]): r for r in out["rows"]}
-    assert set(rows) == {("gain", 0.0), ("gain", 100.0), ("passivity", 100.0)}
-    assert rows[("gain", 0.0)]["force_ratio"] == 1.0
-    assert rows[("passivity", 100.0)]["worst_generated_j"] is not None
-    assert rows[("gain", 100.0)]["worst_generated_j"] is None
-    assert len(out["trials"]) == 3
+    rows = {(r["channel"], r["delay_ms"], r["deadband"]): r for r in out["rows"]}
+    assert set(rows) == {
+        (c, d, db) for c, d in (("gain", 0.0), ("gain", 100.0), ("passivity", 100.0))
+        for db in (False, True)
+    }  # fmt: skip
+    assert rows[("gain", 0.0, False)]["force_ratio"] == 1.0
+    assert rows[("passivity", 100.0, False)]["worst_generated_j"] is not None
+    assert rows[("gain", 100.0, False)]["worst_generated_j"] is None
+    assert all(r["packets_per_s"] == 100.0 for k, r in rows.items() if not k[2])
+    assert all(r["packets_per_s"] < 100.0 for k, r in rows.items() if k[2])
+    assert len(out["trials"]) == 6
