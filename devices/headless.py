@@ -387,7 +387,7 @@ def analyse(
         "max_rendered_force_n": max_command_n,
         "max_energy_j": float(np.max(log.energy_j)),
         "predictor_stats": predictor_stats(terminals),
-        **({"passivity": passivity_stats(terminals, log.dt_s)} if terminals[0].ports else {}),
+        **({"passivity": passivity_stats(terminals)} if terminals[0].ports else {}),
         **({"deadband": deadband_stats(terminals, config.seconds)} if config.deadband else {}),
         "safety": {
             "clipped_ticks": sum(t.safety.clipped_ticks for t in terminals),
@@ -399,7 +399,7 @@ def analyse(
     return rounded
 
 
-def passivity_stats(terminals: list[Terminal], dt_s: float) -> dict[str, Any]:
+def passivity_stats(terminals: list[Terminal]) -> dict[str, Any]:
     """The passivity layer's books over every partner port of every terminal."""
     ports = [p for t in terminals for p in t.ports]
     steps = sum(p.steps for p in ports)

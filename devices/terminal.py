@@ -166,7 +166,7 @@ class Terminal:
             x_h = reading.position_m
             self.hand.book(world.local_coupling_n, x_h - self._last_handle_x)
             self._last_handle_x = x_h
-            dx = world.v_m_s * world.params.dt_s  # this step's move: the held forces' work
+            dx = world.v_m_s * self.dt_s  # this step's move: the held forces' work
             for port in ports:
                 port.book(dx)
         if self._n_remotes:

@@ -119,10 +119,7 @@ class TrialSession(Generic[R]):
     ) -> None:
         """A partner's packet reached terminal ``index`` at game time ``t_s`` (from outside),
         with its ILMP plans if they were made elsewhere (:meth:`Terminal.receive`)."""
-        if plans is None:
-            self.rig.terminals[index].receive(packet, t_s)
-        else:
-            self.rig.terminals[index].receive(packet, t_s, plans)
+        self.rig.terminals[index].receive(packet, t_s, plans)
 
     def step(self, t_s: float) -> list[TerminalState | None]:
         """One tick at game time ``t_s``; returns each terminal's published state (or None)."""

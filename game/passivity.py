@@ -5,8 +5,8 @@ A partner j reaches terminal i's box replica O_i only through the network: its p
 not passive: it can hand the box more energy than the partner's hand ever put in, and with
 relaxed arms that shows as a limit cycle. This module keeps each partner's proxy term passive.
 (The replica sync, eq. 3, stays on the delay gain schedule: its job is to remove disagreement
-between replicas that no hand pays for, and under a budget of hand energy it would leave the
-replicas of relaxed arms apart.)
+between replicas that no hand pays for; under a budget of hand energy it left the replicas of
+relaxed arms 95 mm apart, docs/design.md §3.3.)
 
 * **Observer** (Ryu & Hannaford 2002): per partner, the energy its term has delivered to O_i
   (``e_out``) and the energy O_i has pushed back into it (``e_reflected``), each booked as the
@@ -68,7 +68,7 @@ class PassivityPort:
         w = self._held_n * dx_m
         if w > 0.0:
             self.e_out += w
-            over = self.e_out - self.e_remote - self.e_reflected
+            over = -self.budget_j
             if over > self.worst_generated_j:
                 self.worst_generated_j = over
         elif w < 0.0:
@@ -81,7 +81,7 @@ class PassivityPort:
         w = force_n * dx_next_m
         scale = 1.0
         if w > 0.0:
-            budget = self.e_remote + self.e_reflected - self.e_out
+            budget = self.budget_j
             if w > budget:
                 scale = budget / w if budget > 0.0 else 0.0
                 self.e_dissipated += w * (1.0 - scale)

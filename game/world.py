@@ -23,7 +23,13 @@ from collections.abc import Sequence
 from typing import Any, Final
 
 from game.conditions import Condition
-from game.coupling import coulomb_friction, end_stop_force, sync_force, task_force
+from game.coupling import (
+    coulomb_friction,
+    end_stop_force,
+    sync_force,
+    task_force,
+    virtual_coupling_force,
+)
 from game.params import WorldParams
 
 #: A remote term as the world consumes it: position, velocity, fade weight in [0, 1].
@@ -188,8 +194,7 @@ class LocalEnvironment:
         """
         dt = self._dt
         v_o = self.v_m_s
-        x_o = self.x_m + v_o * dt
-        f = w * (self._k * (x_p - x_o) + self._b * (v_p - v_o))
+        f = w * virtual_coupling_force(self._k, self._b, x_p, v_p, self.x_m + v_o * dt, v_o)
         return f, (v_o + f * self._m_inv * dt) * dt
 
     def step_reference(

@@ -6,7 +6,7 @@ import pytest
 
 from devices.headless import HeadlessRig, TrialConfig, build_rig
 from devices.simulated_robot import SimulatedRobot
-from devices.terminal import Terminal
+from devices.terminal import PlanPair, Terminal
 from devices.trial_session import Rig, TrialSession
 from game.latency import Link, LinkProfile
 from game.params import WorldParams
@@ -52,9 +52,9 @@ class LoggedTerminal(Terminal):
         super().__init__(*a, **kw)  # type: ignore[arg-type]
         self.log = log
 
-    def receive(self, packet: TerminalState, t_s: float) -> None:
+    def receive(self, packet: TerminalState, t_s: float, plans: PlanPair | None = None) -> None:
         self.log.append(("receive", self.index, t_s))
-        super().receive(packet, t_s)
+        super().receive(packet, t_s, plans)
 
     def step(self, t_s: float) -> TerminalState | None:
         self.log.append(("step", self.index, t_s))
