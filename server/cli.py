@@ -8,6 +8,7 @@ import getpass
 import logging
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from server import auth
@@ -32,6 +33,13 @@ def configure_serve(p: argparse.ArgumentParser) -> None:
         help=f"where the SQLite records live (default ./{DEFAULT_DATA_DIR})",
     )
     p.add_argument("--verbose", "-v", action="store_true", help="log every connection")
+    p.add_argument(
+        "--event-loop",
+        choices=("auto", "uvloop", "asyncio"),
+        default="auto",
+        help="auto (default): uvloop when it is installed, else asyncio's own; uvloop carries "
+        "about a sixth more terminals per process (bench/README.md, loadtest)",
+    )
     c = p.add_argument_group(
         "cluster (optional; the default is one process with SQLite and no Redis)"
     )
@@ -52,7 +60,25 @@ def configure_serve(p: argparse.ArgumentParser) -> None:
     )
 
 
+def event_loop_factory(choice: str) -> Callable[[], asyncio.AbstractEventLoop] | None:
+    """The server's event loop (None: asyncio's default). uvloop's C loop and transports cut the
+    server's CPU per relayed packet (every packet is a socket read and two writes); ``auto``
+    falls back to asyncio where uvloop is not installed (it is a dependency on Linux)."""
+    if choice == "asyncio":
+        return None
+    try:
+        import uvloop
+    except ImportError:
+        if choice == "uvloop":
+            raise SystemExit(
+                "haptinet: --event-loop uvloop, but uvloop is not installed (pip install uvloop)"
+            ) from None
+        return None
+    return uvloop.new_event_loop
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
+    loop_factory = event_loop_factory(args.event_loop)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
@@ -79,9 +105,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"  no therapist account yet: haptinet user add NAME --data-dir {args.data_dir}")
     print("  Ctrl-C stops it: every connected terminal gets STOP first.")
     try:
-        asyncio.run(
-            serve(args.data_dir, args.host, args.port, cluster=cluster, records=args.records)
-        )
+        with asyncio.Runner(loop_factory=loop_factory) as runner:
+            runner.run(
+                serve(args.data_dir, args.host, args.port, cluster=cluster, records=args.records)
+            )
     except OSError as exc:
         print(
             f"haptinet: cannot listen on {args.host}:{args.port}: {exc.strerror}", file=sys.stderr

@@ -91,6 +91,9 @@ class Hub(RecordQueries):
         self.writer = RecordsWriter(store, self.clock.wall)
         self.transport = Transport()
         self.ticker = Ticker(self._tick)
+        #: Room id → the ticker slice it ticks in (assigned at its first tick, to the emptiest).
+        self._tick_slice: dict[str, int] = {}
+        self._slice_load = [0] * self.ticker.slices
         self.relay_timers = RelayTimers(self.clock, self._relay_due)
         #: Rooms closed by an exception in one of their hooks.
         self.crashes = 0
@@ -238,6 +241,9 @@ class Hub(RecordQueries):
     def _forget_room(self, room: Room) -> None:
         self.registry.forget(room.id)
         self.relay_timers.cancel(room.id)
+        s = self._tick_slice.pop(room.id, None)
+        if s is not None:
+            self._slice_load[s] -= 1
         rid = room.id
         self.writer.close_room(rid)
         if self.cluster is not None:
@@ -270,10 +276,19 @@ class Hub(RecordQueries):
         if self.registry.is_live(room):
             self.guard(room, room.poll, self.clock.now())
 
-    def _tick(self) -> None:
+    def _tick(self, k: int) -> None:
+        """Slice ``k`` of the 100 Hz tick: the rooms of that slice (server.ticker.TICK_SLICES)."""
         now = self.clock.now()
+        slices = self._tick_slice
         for room in self.registry.live():
-            self.guard(room, room.tick, now)
+            s = slices.get(room.id)
+            if s is None:
+                load = self._slice_load
+                s = load.index(min(load))
+                load[s] += 1
+                slices[room.id] = s
+            if s == k:
+                self.guard(room, room.tick, now)
         # After shutdown() the DB thread takes no work; the rooms' ticks must not die of it.
         with contextlib.suppress(RuntimeError):
             self.writer.purge_if_due(time.time())

@@ -19,17 +19,27 @@ from server.relay import RELAY_BATCH_S
 from server.room import Room
 
 TICK_S = 0.010
+#: The rooms tick in this many slices, one slice every ``TICK_S / TICK_SLICES``: every room still
+#: ticks every ``TICK_S``, but the event loop is never held for all rooms' referee steps at once
+#: (100 rooms of physics in one callback hold back every packet that arrives meanwhile; the load
+#: test's p99 — bench/README.md, loadtest).
+TICK_SLICES = 5
 #: The referee tick's lateness statistics cover the last this many ticks (10 s at 100 Hz).
 TICK_WINDOW = 1000
 
 
 class Ticker:
-    """Runs ``work`` every :data:`TICK_S` on the running event loop once started."""
+    """Runs ``work(k)`` every ``TICK_S / slices`` on the running event loop once started, with
+    ``k`` cycling through ``0 … slices − 1``: slice ``k`` of the work runs every :data:`TICK_S`."""
 
-    def __init__(self, work: Callable[[], None]) -> None:
+    def __init__(self, work: Callable[[int], None], slices: int = TICK_SLICES) -> None:
+        if slices < 1:
+            raise ValueError("a ticker needs at least one slice")
         self._work = work
+        self.slices = slices
+        self.period_s = TICK_S / slices
         self._task: asyncio.Task[None] | None = None
-        #: Lateness (s) of the last :data:`TICK_WINDOW` ticks against their deadlines.
+        #: Lateness (s) of the last :data:`TICK_WINDOW` slice runs against their deadlines.
         self.lateness: deque[float] = deque(maxlen=TICK_WINDOW)
         self.ticks = 0
 
@@ -42,15 +52,19 @@ class Ticker:
 
     async def _tick_forever(self) -> None:
         next_t = time.monotonic()
+        k = 0
+        period = self.period_s
+        slices = self.slices
         while True:
-            next_t += TICK_S
+            next_t += period
             delay = next_t - time.monotonic()
             if delay < -0.1:
                 next_t = time.monotonic()  # a long stall: do not fire a burst of catch-up ticks
             await asyncio.sleep(max(0.0, delay))
             self.lateness.append(time.monotonic() - next_t)
             self.ticks += 1
-            self._work()
+            self._work(k)
+            k = k + 1 if k + 1 < slices else 0
 
     def stats(self) -> dict[str, Any]:
         """Lateness of the recent ticks against their deadlines (ms)."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 from dataclasses import dataclass, field
+from typing import Protocol, cast
 
 from aiohttp import WSMsgType, web
 
@@ -35,9 +36,29 @@ class Conn:
     closing: bool = False
     #: The socket's transport, for the direct-write fast path of :meth:`Transport.send` (None:
     #: always through the queue).
-    transport: asyncio.WriteTransport | None = None
+    transport: WriteTarget | None = None
     #: Framed bytes for the transport, written together at the end of this loop iteration.
     pending: list[bytes] = field(default_factory=list)
+
+
+class WriteTarget(Protocol):
+    """What the direct-write path needs of a socket's transport. A protocol, not
+    ``asyncio.WriteTransport``: uvloop's transports have these methods without that base."""
+
+    def write(self, data: bytes) -> None: ...
+
+    def is_closing(self) -> bool: ...
+
+    def get_write_buffer_size(self) -> int: ...
+
+
+def _write_target(transport: object) -> WriteTarget | None:
+    if all(
+        callable(getattr(transport, name, None))
+        for name in ("write", "is_closing", "get_write_buffer_size")
+    ):
+        return cast(WriteTarget, transport)
+    return None
 
 
 def _ws_text_header(n: int) -> bytes:
@@ -127,8 +148,7 @@ class Transport:
         self, ws: web.WebSocketResponse, transport: asyncio.BaseTransport | None = None
     ) -> Conn:
         c = Conn(next(self._keys), ws)
-        if isinstance(transport, asyncio.WriteTransport):
-            c.transport = transport
+        c.transport = _write_target(transport)
         c.writer = asyncio.get_running_loop().create_task(self._writer(c))
         self.conns[c.key] = c
         return c

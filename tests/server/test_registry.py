@@ -52,7 +52,7 @@ def test_a_forgotten_room_takes_its_tokens_with_it() -> None:
 
 
 def test_tick_lateness_is_reported_over_the_window() -> None:
-    ticker = Ticker(lambda: None)
+    ticker = Ticker(lambda _k: None)
     assert ticker.stats() == {"ticks": 0, "window": 0, "p99_ms": None, "max_ms": None}
     for i in range(TICK_WINDOW + 10):
         ticker.lateness.append((i % TICK_WINDOW) / 1e6)  # 0 … 999 µs, the oldest pushed out
