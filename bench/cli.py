@@ -214,6 +214,15 @@ def add_loadtest_parser(sub: Any) -> None:
     q.add_argument("--warmup", type=float, default=1.0, help="unmeasured seconds first (1)")
     q.add_argument("--workers", type=int, default=2, help="load-generator processes (2)")
     q.add_argument(
+        "--trial-seconds",
+        type=float,
+        default=None,
+        metavar="S",
+        help="a soak: trials of S seconds one after the other (1 s rest) instead of one trial "
+        "outlasting the run; states are sent inside trials only. E.g. --seconds 600 "
+        "--trial-seconds 30 for the 10-minute memory check",
+    )
+    q.add_argument(
         "--full-physics",
         type=int,
         default=0,

@@ -31,6 +31,9 @@ from game.trial_plan import trial_trajectory
 T_NET_S = 0.010
 #: Partner packets still in flight at the end of the send window get this long to arrive.
 DRAIN_S = 0.5
+#: With consecutive trials, states go out this far inside a trial's start and end only: a state
+#: crossing the server's end of the trial is not relayed, and is not a drop.
+IN_TRIAL_MARGIN_S = 0.05
 
 
 def client_frame(payload: bytes) -> bytes:
@@ -51,6 +54,11 @@ class RoomLoad:
     traj: Trajectory | None = None
     t0_server: float = 0.0
     resistance: float = 10.0
+    #: Server time the running trial ends (inf: until the run ends, as one long trial does).
+    t_end_server: float = math.inf
+    #: Consecutive trials (``loadtest --trial-seconds``): states only inside a trial, where the
+    #: server relays them; between trials it ignores them and they would count as dropped.
+    only_in_trials: bool = False
 
 
 class LightTerminal(asyncio.Protocol):
@@ -153,6 +161,7 @@ class LightTerminal(asyncio.Protocol):
         elif kind == "start":
             self.room.traj = trial_trajectory(m["trajectory"], m["trajectory_seed"], m["seconds"])
             self.room.t0_server = m["t0"]
+            self.room.t_end_server = m["t0"] + m["seconds"]
             self.room.resistance = m["resistance_n"]
             self.w.started += 1
         elif kind == "error":
@@ -163,6 +172,11 @@ class LightTerminal(asyncio.Protocol):
         room = self.room
         now = time.monotonic()
         t = now + self.offset
+        if room.only_in_trials and not (
+            room.traj is not None
+            and room.t0_server + IN_TRIAL_MARGIN_S <= t < room.t_end_server - IN_TRIAL_MARGIN_S
+        ):
+            return
         traj = room.traj
         gt = max(0.0, t - room.t0_server)
         x = traj.position(gt) if traj is not None else 0.0
@@ -207,9 +221,11 @@ class LightTerminal(asyncio.Protocol):
 
 
 class Worker:
-    def __init__(self, port: int, rooms: list[tuple[int, list[str]]]) -> None:
+    def __init__(
+        self, port: int, rooms: list[tuple[int, list[str]]], only_in_trials: bool = False
+    ) -> None:
         self.port = port
-        self.rooms = [RoomLoad(i, toks) for i, toks in rooms]
+        self.rooms = [RoomLoad(i, toks, only_in_trials=only_in_trials) for i, toks in rooms]
         for r in self.rooms:
             r.sent = [array("d") for _ in r.tokens]
         self.terms: list[LightTerminal] = []
@@ -270,16 +286,23 @@ class Worker:
             "lat": self.lat.tobytes(),
             "errors": self.errors[:10],
             "closed": sum(t.closed for t in self.terms),
+            "starts": self.started,
         }
 
 
-def worker_main(port: int, rooms: list[tuple[int, list[str]]], pipe: Connection, cpus: Any) -> None:
+def worker_main(
+    port: int,
+    rooms: list[tuple[int, list[str]]],
+    pipe: Connection,
+    cpus: Any,
+    only_in_trials: bool = False,
+) -> None:
     if cpus:
         with contextlib.suppress(OSError):
             os.sched_setaffinity(0, cpus)
 
     async def main() -> None:
-        w = Worker(port, rooms)
+        w = Worker(port, rooms, only_in_trials)
         try:
             await w.connect()
         except Exception as exc:  # report to the parent instead of hanging it

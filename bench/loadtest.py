@@ -50,6 +50,46 @@ from typing import Any
 from bench.load_agent import worker_main
 
 LATE_MS = 5.0
+#: Rest between consecutive trials in a soak (``--trial-seconds``).
+SOAK_REST_S = 1.0
+#: The memory trace is kept at most this many samples (a 10-minute soak samples every 0.5 s).
+RSS_TRACE_POINTS = 60
+
+
+def memory_figures(
+    idle: int,
+    with_rooms: int,
+    connected: int,
+    trace: list[tuple[float, int]],
+    rooms: int,
+    terminals: int,
+) -> dict[str, Any]:
+    """The server's resident memory: per room (rooms created, nobody in), per terminal (all
+    connected, before the start), and over the measured run (MiB; the growth is the least-squares
+    slope of the trace after its first quarter, which holds the first trials' warm-up)."""
+    mib = 1024.0 * 1024.0
+    tail = trace[len(trace) // 4 :]
+    slope = math.nan
+    if len(tail) >= 2:
+        ts = [t for t, _ in tail]
+        ys = [b / mib for _, b in tail]
+        mt, my = sum(ts) / len(ts), sum(ys) / len(ys)
+        var = sum((t - mt) ** 2 for t in ts)
+        if var > 0:
+            slope = sum((t - mt) * (y - my) for t, y in zip(ts, ys, strict=True)) / var * 60.0
+    step = max(1, len(trace) // RSS_TRACE_POINTS)
+    return {
+        "idle_mib": round(idle / mib, 1),
+        "rooms_mib": round(with_rooms / mib, 1),
+        "connected_mib": round(connected / mib, 1),
+        "per_room_kib": round((with_rooms - idle) / 1024.0 / max(1, rooms), 1),
+        "per_terminal_kib": round((connected - with_rooms) / 1024.0 / max(1, terminals), 1),
+        "run_start_mib": round(trace[0][1] / mib, 1),
+        "run_peak_mib": round(max(b for _, b in trace) / mib, 1),
+        "run_end_mib": round(trace[-1][1] / mib, 1),
+        "growth_mib_per_min": round(slope, 3),
+        "trace_mib": [[round(t, 1), round(b / mib, 1)] for t, b in trace[::step]],
+    }
 
 
 def _percentile(sorted_vals: list[float], q: float) -> float:
@@ -91,6 +131,7 @@ async def one_point(
     warmup_s: float,
     work: Path,
     progress: Callable[[float, str], None] | None = None,
+    trial_seconds: float | None = None,
 ) -> dict[str, Any]:
     from harness.launch import ServerProcess, bench_session, start_agent
 
@@ -108,6 +149,7 @@ async def one_point(
         _pin(srv.proc.pid, srv_cores)
         s = await bench_session(srv.base)
         try:
+            rss_idle = srv.rss_bytes()
             rooms: list[tuple[str, list[str]]] = []
             for r in range(rooms_n):
                 resp = await s.post(
@@ -115,7 +157,10 @@ async def one_point(
                     json={
                         "users": users,
                         "latency": "0ms",
-                        "seconds": seconds + warmup_s + 30.0,
+                        # One trial outlasting the run, or (a soak) trials one after the other
+                        # with a second's rest: the plan runs on by itself after the start.
+                        "seconds": trial_seconds or seconds + warmup_s + 30.0,
+                        "rest_s": SOAK_REST_S,
                         "countdown_s": 0.0,
                         "predictor": "cvmp",
                         "autostart": False,
@@ -123,7 +168,10 @@ async def one_point(
                     },
                 )
                 body = await resp.json()
+                if resp.status != 201:
+                    raise RuntimeError(f"create room {r}: {body.get('error', body)}")
                 rooms.append((body["room"]["id"], body["tokens"]["terminals"]))
+            rss_rooms = srv.rss_bytes()
             # Full-physics rooms: real agents, one trial of steady strokes at R = 10 N.
             fp_rooms: list[str] = []
             for r in range(full_physics):
@@ -160,7 +208,7 @@ async def one_point(
                 a_end, b_end = ctx.Pipe()
                 pr = ctx.Process(
                     target=worker_main,
-                    args=(srv.port, mine, b_end, gen_cores),
+                    args=(srv.port, mine, b_end, gen_cores, trial_seconds is not None),
                     daemon=True,
                 )
                 pr.start()
@@ -170,6 +218,7 @@ async def one_point(
                 msg = await asyncio.to_thread(pp.recv)
                 if "error" in msg:
                     raise RuntimeError(msg["error"])
+            rss_connected = srv.rss_bytes()
             for rid, _ in rooms:
                 resp = await s.post(f"/api/rooms/{rid}/start", json={})
                 if resp.status != 200:
@@ -182,11 +231,13 @@ async def one_point(
             await asyncio.sleep(max(0.0, t_measure - time.monotonic()))
             cpu0, w0 = srv.cpu_s(), time.monotonic()
             cpu_trace: list[float] = []
+            rss_trace: list[tuple[float, int]] = [(0.0, srv.rss_bytes())]
             last_c, last_w = cpu0, w0
             while time.monotonic() < t_end:
                 await asyncio.sleep(min(0.5, max(0.0, t_end - time.monotonic())))
                 c, now = srv.cpu_s(), time.monotonic()
                 cpu_trace.append(round(100.0 * (c - last_c) / max(1e-3, now - last_w), 1))
+                rss_trace.append((now - w0, srv.rss_bytes()))
                 last_c, last_w = c, now
                 if progress is not None:
                     progress(
@@ -258,6 +309,10 @@ async def one_point(
         "direct_writes": tick.get("direct_writes"),
         "queued_frames": tick.get("queued_frames"),
         "room_crashes": status.get("room_crashes"),
+        "trial_starts": sum(r["starts"] for r in results),
+        "memory": memory_figures(
+            rss_idle, rss_rooms, rss_connected, rss_trace, rooms_n, sum(len(t) for _, t in rooms)
+        ),
         "errors": errors,
         "full_physics": physics,
     }
@@ -338,6 +393,7 @@ def run(args: argparse.Namespace) -> int:
                     args.warmup,
                     Path(tmp),
                     bar,
+                    args.trial_seconds,
                 )
             )
             bar(1.0, f"p99 {pt['p99_ms']:.2f} ms, dropped {pt['dropped']}")
@@ -360,6 +416,14 @@ def run(args: argparse.Namespace) -> int:
                 f"{p['terminals']:9d} {p['p50_ms']:7.3f} {p['p99_ms']:7.3f} {p['max_ms']:7.3f} "
                 f"{p['dropped']:7d} {p['late_over_5ms']:6d} {p['server_cpu_pct']:9.1f}% "
                 f"{p['tick_p99_ms']!s:>7}/{p['tick_max_ms']!s:<7}"
+            )
+            mem = p["memory"]
+            print(
+                f"  memory: {mem['per_room_kib']:.0f} KiB per room, "
+                f"{mem['per_terminal_kib']:.0f} KiB per terminal; over the run "
+                f"{mem['run_start_mib']:.0f} → {mem['run_end_mib']:.0f} MiB "
+                f"(peak {mem['run_peak_mib']:.0f}, growth {mem['growth_mib_per_min']:+.2f} MiB/min)"
+                f"; {p['trial_starts']} trial starts seen"
             )
             for fp in p["full_physics"]:
                 print(f"  full physics room {fp['room']}: {fp}")

@@ -110,6 +110,17 @@ class ServerProcess:
         except OSError:
             return float("nan")
 
+    def rss_bytes(self) -> int:
+        """The server process's resident memory now (``VmRSS``; 0 once it is gone)."""
+        try:
+            with open(f"/proc/{self.proc.pid}/status") as f:
+                for line in f:
+                    if line.startswith("VmRSS:"):
+                        return int(line.split()[1]) * 1024
+        except OSError:
+            pass
+        return 0
+
     def stop(self) -> None:
         if self.proc.poll() is None:
             self.proc.terminate()

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from bench.load_agent import client_frame
-from bench.loadtest import ROW_KEYS
+from bench.loadtest import ROW_KEYS, memory_figures
 from game import protocol as p
 from haptinet.cli import main
 
@@ -90,3 +90,37 @@ def test_small_loadtest_json_shape(tmp_path: Path, capsys: pytest.CaptureFixture
     assert detail["received"] == detail["expected"]
     assert detail["errors"] == [] and detail["room_crashes"] == 0
     assert detail["tick_p99_ms"] is not None and math.isfinite(detail["tick_p99_ms"])
+    mem = detail["memory"]
+    assert mem["idle_mib"] > 0 and mem["run_start_mib"] <= mem["run_peak_mib"]
+    assert len(mem["trace_mib"]) >= 4  # sampled every 0.5 s over the 2-s run
+    assert detail["trial_starts"] == 6  # one trial, seen by every terminal
+
+
+def test_a_soak_runs_consecutive_trials_and_drops_nothing_between_them(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """``--trial-seconds``: the plan runs trial after trial; states go out inside trials only,
+    so the rests between trials are not counted as drops."""
+    rc = main(
+        ["loadtest", "--terminals", "3", "--seconds", "5.5", "--warmup", "0.2", "--workers", "1",
+         "--trial-seconds", "2", "--json", "--no-write"]
+    )  # fmt: skip
+    assert rc == 0
+    detail = json.loads(capsys.readouterr().out)["details"][0]
+    # 5.7 s of trials of 2 s with 1 s rests: at least two trials, each seen by all 3 terminals.
+    assert detail["trial_starts"] >= 6 and detail["trial_starts"] % 3 == 0
+    assert detail["received"] == detail["expected"] > 0 and detail["dropped"] == 0
+    # Fewer states than one long trial's (100 Hz × 3 × 4.2 s): the rests sent nothing.
+    assert detail["sent"] < 0.8 * 3 * 100 * 5.7
+
+
+def test_memory_figures_per_room_terminal_and_growth() -> None:
+    mib = 1024 * 1024
+    # 1 MiB per 10 s after a warm-up jump in the first quarter: the growth is 6 MiB/min.
+    trace = [(float(t), (100 + (20 if t >= 2 else 0)) * mib + t * mib // 10) for t in range(40)]
+    m = memory_figures(50 * mib, 60 * mib, 63 * mib, trace, rooms=10, terminals=30)
+    assert m["per_room_kib"] == 1024.0 and m["per_terminal_kib"] == pytest.approx(102.4)
+    assert m["growth_mib_per_min"] == pytest.approx(6.0, abs=1e-6)
+    assert m["run_start_mib"] == 100.0 and m["run_end_mib"] == pytest.approx(123.9, abs=0.05)
+    flat = memory_figures(1, 1, 1, [(float(t), 5 * mib) for t in range(8)], 1, 1)
+    assert flat["growth_mib_per_min"] == 0.0

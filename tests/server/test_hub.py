@@ -78,3 +78,75 @@ async def test_expired_sessions_and_tokens_are_purged_once_a_period(tmp_path: Pa
     finally:
         writer.shutdown()
         store.close()
+
+
+@pytest.mark.asyncio
+async def test_the_tick_slices_tick_every_room_once_per_period_and_spread_them(
+    tmp_path: Path,
+) -> None:
+    """Slice k of the 100 Hz tick runs only its own rooms; over the five slices of one period
+    every live room ticks exactly once, the rooms spread evenly, and a closed room's place is
+    given to the next room."""
+    store = Store(tmp_path / "records.sqlite")
+    hub = Hub(store)
+    try:
+        rooms = [hub.create_room(RoomConfig(users=1), None)[0] for _ in range(12)]
+        ticked: list[str] = []
+        for r in rooms:
+            r.tick = lambda _now, rid=r.id: ticked.append(rid)  # type: ignore[method-assign]
+        n = hub.ticker.slices
+        assert n == 5
+        per_slice = []
+        for k in range(n):
+            before = len(ticked)
+            hub._tick(k)
+            per_slice.append(len(ticked) - before)
+        assert sorted(ticked) == sorted(r.id for r in rooms)  # each once
+        assert max(per_slice) - min(per_slice) <= 1  # 12 rooms over 5 slices: 3,3,2,2,2
+        # The next period ticks the same rooms in the same slices.
+        again: list[list[str]] = []
+        for k in range(n):
+            start = len(ticked)
+            hub._tick(k)
+            again.append(ticked[start:])
+        first: list[list[str]] = []
+        pos = 0
+        for c in per_slice:
+            first.append(ticked[pos : pos + c])
+            pos += c
+        assert again == first
+        # A closed room frees its slice: a new room takes the emptiest one.
+        emptiest = per_slice.index(min(per_slice))
+        freed = next(i for i, ids in enumerate(first) if ids and i != emptiest)
+        hub.close_room(rooms[[r.id for r in rooms].index(first[freed][0])], "test")
+        new, _ = hub.create_room(RoomConfig(users=1), None)
+        new.tick = lambda _now: ticked.append(new.id)  # type: ignore[method-assign]
+        loads = list(per_slice)
+        loads[freed] -= 1
+        expected = loads.index(min(loads))
+        slice_of_new = []
+        for k in range(n):
+            start = len(ticked)
+            hub._tick(k)
+            if new.id in ticked[start:]:
+                slice_of_new.append(k)
+        assert slice_of_new == [expected]
+    finally:
+        await hub.shutdown()
+        store.close()
+
+
+def test_the_server_event_loop_choice(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    import uvloop
+
+    from server.cli import event_loop_factory
+
+    assert event_loop_factory("auto") is uvloop.new_event_loop
+    assert event_loop_factory("uvloop") is uvloop.new_event_loop
+    assert event_loop_factory("asyncio") is None
+    monkeypatch.setitem(sys.modules, "uvloop", None)  # as if it were not installed
+    assert event_loop_factory("auto") is None  # falls back to asyncio's own loop
+    with pytest.raises(SystemExit, match="uvloop is not installed"):
+        event_loop_factory("uvloop")

@@ -1,5 +1,8 @@
 """Bad input on the terminal socket: each case gets a clear error and a closed connection, and the
-room and the other users go on. A real server on loopback, scripted terminals."""
+room and the other users go on. A real server on loopback, scripted terminals.
+
+Every test runs on both event loops the server may run on (``haptinet serve --event-loop``):
+asyncio's own and uvloop, the default where it is installed (tests/server/conftest.py)."""
 
 from __future__ import annotations
 
@@ -258,3 +261,22 @@ async def test_an_expired_token_is_refused(tmp_path: Path) -> None:
         async with aiohttp.ClientSession(srv.base) as anon:
             r = await anon.get(f"/api/rooms/{room['room']['id']}", params={"token": tok})
             assert r.status == 401
+
+
+@pytest.mark.asyncio
+async def test_partner_frames_take_the_direct_write_path(tmp_path: Path) -> None:
+    """Relayed frames go straight to the socket's transport on either loop (uvloop's transports
+    are not asyncio.WriteTransport subclasses: the path is chosen by what they can do)."""
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
+        room = await create_room(s, users=2, countdown_s=0, seconds=30, predictor="cvmp")
+        a, b = [(await hello(srv.ws_base, t))[0] for t in room["tokens"]["terminals"]]
+        assert (await s.post(f"/api/rooms/{room['room']['id']}/start", json={})).status == 200
+        for c in (a, b):
+            await recv_until(c, "start")
+        tr = srv.hub.transport
+        direct, queued = tr.direct_frames, tr.queued_frames
+        for k in range(20):
+            await a.send(state_frame(k + 1, srv.hub.now(), 0.001 * k))
+            got = await recv_until(b, "partner")
+            assert got["seq"] == k + 1
+        assert tr.direct_frames - direct >= 20 and tr.queued_frames == queued
