@@ -28,6 +28,7 @@ from server.room import VIEW_PERIOD_S, Room, RoomState
 from server.sockets import (
     CLOSE_CODES,
     FLOOD_FRAMES_PER_S,
+    HELLO_TIMEOUT_S,
     TRANSPORT_MAX_BYTES,
     Flood,
     Reject,
@@ -98,7 +99,8 @@ async def lab_socket(request: web.Request) -> web.WebSocketResponse:
     sockets.add(ws)
     tasks: list[asyncio.Task[None]] = []
     try:
-        _, room, slot, role = await accept_hello(hub, ws, Flood(FLOOD_FRAMES_PER_S), "lab")
+        first = next_message(ws, Flood(FLOOD_FRAMES_PER_S), HELLO_TIMEOUT_S)
+        _, room, slot, role = await accept_hello(hub, first, "lab")
         welcome = p.Welcome(p.PROTOCOL_VERSION, room.id, role, slot, room.config.users, hub.now())
         await ws.send_str(p.encode(welcome).decode())
         pongs: list[str] = []

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Awaitable
 
 from aiohttp import WSMsgType, web
 
@@ -14,6 +15,7 @@ from game import protocol as p
 from server.hub import Conn, Hub
 from server.keys import HUB
 from server.room import Room, RoomError, RoomState
+from server.terminal_wire import TerminalWire
 
 log = logging.getLogger("haptinet.server")
 
@@ -61,6 +63,19 @@ class Flood:
         return self.count > self.limit
 
 
+BINARY_REFUSED = "binary frames are not part of the protocol; send JSON text"
+
+
+def read_message(data: bytes, flood: Flood) -> p.Message:
+    """A client's text frame as a message; :class:`Reject` if it is bad or one too many."""
+    if flood.hit():
+        raise Reject("flood", f"more than {flood.limit} frames in one second")
+    try:
+        return p.decode(data)
+    except p.ProtocolError as exc:
+        raise Reject(exc.code, exc.reason) from None
+
+
 async def next_message(
     ws: web.WebSocketResponse, flood: Flood, timeout: float | None
 ) -> p.Message | None:
@@ -73,17 +88,28 @@ async def next_message(
         return None
     if msg.type is WSMsgType.ERROR:
         return None
-    if flood.hit():
-        raise Reject("flood", f"more than {flood.limit} frames in one second")
     if msg.type is WSMsgType.BINARY:
-        raise Reject("malformed", "binary frames are not part of the protocol; send JSON text")
+        if flood.hit():
+            raise Reject("flood", f"more than {flood.limit} frames in one second")
+        raise Reject("malformed", BINARY_REFUSED)
     if msg.type is not WSMsgType.TEXT:
         return None
-    data = msg.data
+    return read_message(msg.data, flood)
+
+
+async def next_wire_message(wire: TerminalWire, flood: Flood, timeout: float) -> p.Message | None:
+    """:func:`next_message` for a terminal's own framing (the hello)."""
     try:
-        return p.decode(data)
-    except p.ProtocolError as exc:
-        raise Reject(exc.code, exc.reason) from None
+        data = await wire.first_text(timeout)
+    except TimeoutError:
+        raise Reject("unexpected", f"no hello within {HELLO_TIMEOUT_S:g} s") from None
+    if data is None and wire.done.done():
+        return None
+    if data is None:
+        if flood.hit():
+            raise Reject("flood", f"more than {flood.limit} frames in one second")
+        raise Reject("malformed", BINARY_REFUSED)
+    return read_message(data, flood)
 
 
 async def _reject(hub: Hub, c: Conn, code: p.ErrorCode, message: str, url: str = "") -> None:
@@ -91,9 +117,10 @@ async def _reject(hub: Hub, c: Conn, code: p.ErrorCode, message: str, url: str =
 
 
 async def accept_hello(
-    hub: Hub, ws: web.WebSocketResponse, flood: Flood, endpoint: str
+    hub: Hub, first: Awaitable[p.Message | None], endpoint: str
 ) -> tuple[p.Hello, Room, int, str]:
-    msg = await next_message(ws, flood, HELLO_TIMEOUT_S)
+    """Check the first message (``first``: its reading) as the hello of ``/ws/<endpoint>``."""
+    msg = await first
     if msg is None:
         raise Reject("unexpected", "closed before hello")
     if not isinstance(msg, p.Hello):
@@ -123,31 +150,35 @@ async def accept_hello(
 
 
 async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
+    """A device agent's connection. aiohttp answers the upgrade; the frames are read by the
+    terminal's own framing (server.terminal_wire), each handled in the read that brought it."""
     hub = request.app[HUB]
     ws = web.WebSocketResponse(
         max_msg_size=TRANSPORT_MAX_BYTES, compress=False, decode_text=False, autoping=True
     )
+    wire = TerminalWire.take_over(request, TRANSPORT_MAX_BYTES)
     await ws.prepare(request)
+    if wire is None:
+        return ws  # the client went away during the upgrade
     c = hub.add_conn(ws, request.transport)
+    c.closer = wire
     flood = Flood(FLOOD_FRAMES_PER_S)
     room: Room | None = None
     slot = -1
-    try:
-        hello, room, slot, role = await accept_hello(hub, c.ws, flood, "terminal")
-        c.role, c.room_id, c.slot = role, room.id, slot
-        now = hub.now()
-        hub.send(
-            c, p.encode(p.Welcome(p.PROTOCOL_VERSION, room.id, role, slot, room.config.users, now))
-        )
-        hub.guard(room, room.on_join, slot, c.key, now, hello.client, hello.device)
-        while not c.closing:
-            msg = await next_message(ws, flood, None)
-            if msg is None:
-                break
+
+    def reject(code: p.ErrorCode, message: str) -> None:
+        log.info("terminal connection %s rejected: [%s] %s", c.key, code, message)
+        hub.close_conn(c, CLOSE_CODES.get(code, 1008), p.encode(p.Error(code, message, "")))
+
+    def on_text(data: bytes) -> None:
+        if c.closing or room is None:
+            return
+        try:
+            msg = read_message(data, flood)
             now = hub.now()
             if not hub.is_live(room):
-                break
-            if isinstance(msg, p.State):
+                hub.close_conn(c, 1000, None)
+            elif isinstance(msg, p.State):
                 hub.guard(room, room.on_state, slot, msg, now)
             elif isinstance(msg, p.Ping):
                 hub.send(c, p.encode(p.Pong(msg.id, msg.t0, now, hub.now())))
@@ -159,12 +190,39 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
                 hub.guard(room, room.on_hardware, slot, msg, now)
             else:
                 raise Reject("unexpected", f"a terminal does not send {msg.TYPE}")
+        except Reject as rej:
+            reject(rej.code, rej.message)
+        except RoomError as exc:
+            reject("unexpected", str(exc))
+
+    def on_binary() -> None:
+        if c.closing:
+            return
+        if flood.hit():
+            reject("flood", f"more than {flood.limit} frames in one second")
+        else:
+            reject("malformed", BINARY_REFUSED)
+
+    try:
+        hello, room, slot, role = await accept_hello(
+            hub, next_wire_message(wire, flood, HELLO_TIMEOUT_S), "terminal"
+        )
+        c.role, c.room_id, c.slot = role, room.id, slot
+        now = hub.now()
+        hub.send(
+            c, p.encode(p.Welcome(p.PROTOCOL_VERSION, room.id, role, slot, room.config.users, now))
+        )
+        hub.guard(room, room.on_join, slot, c.key, now, hello.client, hello.device)
+        wire.on_text, wire.on_binary = on_text, on_binary
+        wire.deliver_early()
+        await wire.done
     except Reject as rej:
         log.info("terminal connection %s rejected: [%s] %s", c.key, rej.code, rej.message)
         await _reject(hub, c, rej.code, rej.message, rej.url)
     except RoomError as exc:
         await _reject(hub, c, "unexpected", str(exc))
     finally:
+        wire.on_text = wire.on_binary = None
         if room is not None and slot >= 0 and hub.is_live(room):
             hub.guard(room, room.on_drop, slot, c.key, hub.now())
         await hub.remove_conn(c)
@@ -181,7 +239,9 @@ async def view_socket(request: web.Request) -> web.WebSocketResponse:
     flood = Flood(FLOOD_FRAMES_PER_S)
     room: Room | None = None
     try:
-        _hello_msg, room, slot, role = await accept_hello(hub, c.ws, flood, "view")
+        _hello_msg, room, slot, role = await accept_hello(
+            hub, next_message(c.ws, flood, HELLO_TIMEOUT_S), "view"
+        )
         c.role, c.room_id, c.slot = role, room.id, slot
         hub.send(
             c,

@@ -24,21 +24,13 @@ MAX_QUEUED_FRAMES = 2000
 DIRECT_WRITE_MAX_BUFFERED = 65536
 
 
-@dataclass
-class Conn:
-    key: int
-    ws: web.WebSocketResponse
-    role: str = ""
-    room_id: str | None = None
-    slot: int = -1
-    queue: asyncio.Queue[tuple[bytes, int | None]] = field(default_factory=asyncio.Queue)
-    writer: asyncio.Task[None] | None = None
-    closing: bool = False
-    #: The socket's transport, for the direct-write fast path of :meth:`Transport.send` (None:
-    #: always through the queue).
-    transport: WriteTarget | None = None
-    #: Framed bytes for the transport, written together at the end of this loop iteration.
-    pending: list[bytes] = field(default_factory=list)
+class Closer(Protocol):
+    """The close handshake of a connection whose reads aiohttp no longer sees."""
+
+    @property
+    def done(self) -> asyncio.Future[None]: ...
+
+    def close(self, code: int, reason: str = "") -> None: ...
 
 
 class WriteTarget(Protocol):
@@ -59,6 +51,26 @@ def _write_target(transport: object) -> WriteTarget | None:
     ):
         return cast(WriteTarget, transport)
     return None
+
+
+@dataclass
+class Conn:
+    key: int
+    ws: web.WebSocketResponse
+    role: str = ""
+    room_id: str | None = None
+    slot: int = -1
+    queue: asyncio.Queue[tuple[bytes, int | None]] = field(default_factory=asyncio.Queue)
+    writer: asyncio.Task[None] | None = None
+    closing: bool = False
+    #: The socket's transport, for the direct-write fast path of :meth:`Transport.send` (None:
+    #: always through the queue).
+    transport: WriteTarget | None = None
+    #: Framed bytes for the transport, written together at the end of this loop iteration.
+    pending: list[bytes] = field(default_factory=list)
+    #: Who closes the connection when it does its own framing (server.terminal_wire); None:
+    #: aiohttp's ``ws.close``.
+    closer: Closer | None = None
 
 
 def _ws_text_header(n: int) -> bytes:
@@ -182,7 +194,11 @@ class Transport:
             while True:
                 frame, close_code = await q.get()
                 if close_code is not None:
-                    await ws.close(code=close_code)
+                    if c.closer is not None:
+                        c.closer.close(close_code)
+                        await c.closer.done
+                    else:
+                        await ws.close(code=close_code)
                     return
                 await ws.send_frame(frame, WSMsgType.TEXT)
         except (ConnectionError, RuntimeError, asyncio.CancelledError):
