@@ -9,8 +9,9 @@ records from one worker thread), ``%s`` placeholders, the type mapping, ``RETURN
 identity column ``rooms.seq`` for the insertion order SQLite keeps as ``rowid`` (list_rooms).
 
 Types are chosen so values read back exactly as from SQLite: DOUBLE PRECISION for SQLite REAL
-(PostgreSQL's REAL is 4 bytes), BIGINT for INTEGER, and ``COLLATE "C"`` on text so ORDER BY code
-or metric name sorts bytewise like SQLite's BINARY collation, whatever the database's locale.
+(PostgreSQL's REAL is 4 bytes), BIGINT for INTEGER, BYTEA for BLOB (the trial log's blocks), and
+``COLLATE "C"`` on text so ORDER BY code or metric name sorts bytewise like SQLite's BINARY
+collation, whatever the database's locale.
 Hence trial_csv and patient_csv are byte-identical to Store's for the same records.
 
 Errors keep Store's split: RecordsError for what the caller got wrong (including PostgreSQL's
@@ -45,6 +46,7 @@ _TYPES = {
     ColumnType.INTEGER: "BIGINT",
     ColumnType.REAL: "DOUBLE PRECISION",
     ColumnType.TEXT: 'TEXT COLLATE "C"',
+    ColumnType.BLOB: "BYTEA",
 }
 
 

@@ -4,6 +4,7 @@ SQLite by default (one file in WAL mode, server.records.sqlite), PostgreSQL for 
 shared records (server.cluster.pg_records). Both run the same code: the package is split by job,
 
 - ``model``: the record types and statuses; ``validation``: checks on what callers hand in;
+  ``log_block``: the trial log's binary block (schema v5), its format, encoding and checks;
 - ``schema``: the one definition of tables, columns and indices; ``migrations``: the one
   migration history, derived from the schema, and the loop that applies it at open;
 - ``backend``: the protocol a database implements (connection and transactions, placeholder
@@ -14,13 +15,12 @@ shared records (server.cluster.pg_records). Both run the same code: the package 
 Why a small protocol and not SQLAlchemy Core with Alembic: the records' SQL is some fifty
 statements in the dialect both databases already share, and what differs between them is five
 things (listed in server.records.backend), which the protocol states in one short module with no
-new dependency. The
-hot path is the records thread appending the 100 Hz log (bench/README.md: it competes with the
-event loop for the GIL at 90+ terminals); here it stays one ``executemany`` on the driver, where
-SQLAlchemy's statement compilation and result machinery would add to every batch — and its cost
-there was not measured, so this refactor (behaviour unchanged) does not take that risk. Alembic's
-migration scripts would also be a second description of the schema beside the tables; here the
-history is derived from the one schema.
+new dependency. The hot path is the records thread appending the 100 Hz log (bench/README.md: it
+competes with the event loop for the GIL at 90+ terminals); here it is one ``INSERT`` of one
+binary block per batch on the driver (``log_block``), where SQLAlchemy's statement compilation
+and result machinery would add to every batch — and its cost there was not measured, so the
+records do not take that risk. Alembic's migration scripts would also be a second description of
+the schema beside the tables; here the history is derived from the one schema.
 
 Patients are pseudonymous codes; no field anywhere holds a name (docs/design.md §7).
 """

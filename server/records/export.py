@@ -14,7 +14,7 @@ from server.records.backend import Tx
 from server.records.core import StoreCore
 from server.records.devices import DEVICE_CSV_COLUMNS, device_cells
 from server.records.model import MOVEMENT_METRICS, QUESTIONNAIRE_ITEMS, RecordsError, TrialDevice
-from server.records.trials import LOG_COLUMNS
+from server.records.trials import log_rows
 
 TRIAL_CSV_COLUMNS: tuple[str, ...] = (
     "trial_id",
@@ -76,10 +76,7 @@ class ExportRecords(StoreCore):
         """The trial's 100 Hz log as CSV (columns TRIAL_CSV_COLUMNS), in insertion order."""
         with self._tx() as c:
             record = self._require_trial(c, trial_id)
-            rows = c.execute(
-                f"SELECT {LOG_COLUMNS} FROM trial_log WHERE trial_id = {c.placeholder} ORDER BY id",
-                (trial_id,),
-            ).fetchall()
+            rows = log_rows(c, trial_id)
             devices = _devices(c, "trial_id = " + c.placeholder, (trial_id,))
         out = io.StringIO()
         writer = csv.writer(out)

@@ -2,8 +2,9 @@
 
 Each table, column and index says in which schema version it appeared (``since``); the migration
 history (server.records.migrations) derives each version's steps from these marks, so the schema
-below is at once the current state and the record of how it grew. Types are the three SQLite
-knows — INTEGER, REAL, TEXT — and each backend maps them (server.records.backend: ``type_sql``).
+below is at once the current state and the record of how it grew. Types are the four SQLite
+knows — INTEGER, REAL, TEXT, BLOB — and each backend maps them (server.records.backend:
+``type_sql``).
 
 To add a column: append it to its table's columns with ``since=N`` (columns a later version adds
 come last, where ALTER TABLE ADD COLUMN puts them), append ``Migration(N, schema_steps(N))`` to
@@ -23,9 +24,11 @@ class ColumnType(Enum):
     INTEGER = "INTEGER"
     REAL = "REAL"
     TEXT = "TEXT"
+    #: Bytes as they are (version 5: the trial log's blocks); PostgreSQL's BYTEA.
+    BLOB = "BLOB"
 
 
-INTEGER, REAL, TEXT = ColumnType.INTEGER, ColumnType.REAL, ColumnType.TEXT
+INTEGER, REAL, TEXT, BLOB = ColumnType.INTEGER, ColumnType.REAL, ColumnType.TEXT, ColumnType.BLOB
 
 
 @dataclass(frozen=True)
@@ -219,6 +222,23 @@ TABLES: tuple[Table, ...] = (
             _int("flags"),
         ),
         indexes=(Index("trial_log_trial", ("trial_id",)),),
+    ),
+    # The same packets from version 5 on, one row per flushed batch (about a second of a room's
+    # states): ``data`` is n_rows × the 11 LogRow fields as little-endian float64, the format
+    # server.records.log_block defines. A row per packet cost the records thread more than the
+    # packets' values do as one BLOB; trial_log keeps what was written before version 5.
+    Table(
+        "trial_log_blocks",
+        (
+            Column("id", INTEGER, primary_key=True, auto_id=True, since=5),
+            _ref("trial_id", "trials", on_delete="CASCADE", since=5),
+            Column("n_rows", INTEGER, check="n_rows > 0", since=5),
+            # 88 bytes a row (server.records.log_block.ROW_BYTES): the database's backstop
+            # against a block that is not n_rows whole rows.
+            Column("data", BLOB, check="length(data) = 88 * n_rows", since=5),
+        ),
+        indexes=(Index("trial_log_blocks_trial", ("trial_id",), since=5),),
+        since=5,
     ),
     # The referee's 100 Hz ticks.
     Table(

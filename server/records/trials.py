@@ -1,12 +1,20 @@
-"""Trials: started with their settings and seats, logged while they run, finished with metrics."""
+"""Trials: started with their settings and seats, logged while they run, finished with metrics.
+
+The 100 Hz log is written as binary blocks, one row of ``trial_log_blocks`` per batch
+(server.records.log_block); records from before schema version 5 have theirs one row per packet
+in ``trial_log``. Readers give both as one list of LogRows: the old rows first, then the blocks,
+each in the order it was appended (a trial's log is in one table or the other, unless it was
+running while its database was upgraded).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from server.records import log_block
 from server.records import validation as v
-from server.records.backend import marks
+from server.records.backend import Tx, marks
 from server.records.core import StoreCore
 from server.records.model import FINISHED_STATUSES, FrameRow, LogRow, RecordsError, TrialRecord
 
@@ -109,21 +117,29 @@ class TrialRecords(StoreCore):
         return record
 
     def append_log(self, trial_id: int, rows: Sequence[LogRow]) -> None:
-        """Append received terminal packets to a trial's log, all in one transaction."""
+        """Append received terminal packets to a trial's log, as one block in one transaction.
+
+        Each row is checked for its types first (ints, finite floats; numpy scalars are taken),
+        then the block as :meth:`append_log_block` checks it.
+        """
         if not rows:
             return
         values = [v.row_values(row, LogRow, v.LOG_INT_FIELDS, i) for i, row in enumerate(rows)]
+        self.append_log_block(trial_id, log_block.encode(values))
+
+    def append_log_block(self, trial_id: int, block: bytes) -> None:
+        """Append one block of received packets (server.records.log_block's format) as it is:
+        the server's path, with no Python work per row. The block is checked as a whole
+        (log_block.validate: finite values, integral ints, slots of this trial) and nothing of
+        it is written if any row is refused. An empty block is fine and writes nothing."""
+        if not block:
+            return
         with self._tx(write=True) as c:
             users = self._trial_users(c, trial_id)
-            for i, row in enumerate(values):
-                if not 0 <= row[0] < users:
-                    raise RecordsError(
-                        f"log row {i} has slot {row[0]}, but trial {trial_id} has slots "
-                        f"0–{users - 1}; nothing from this batch was written"
-                    )
-            c.executemany(
-                f"INSERT INTO trial_log (trial_id, {LOG_COLUMNS}) VALUES ({marks(c, 12)})",
-                [(trial_id, *row) for row in values],
+            n_rows = log_block.validate(block, users, trial_id)
+            c.execute(
+                f"INSERT INTO trial_log_blocks (trial_id, n_rows, data) VALUES ({marks(c, 3)})",
+                (trial_id, n_rows, block),
             )
 
     def append_frames(self, trial_id: int, rows: Sequence[FrameRow]) -> None:
@@ -256,11 +272,7 @@ class TrialRecords(StoreCore):
         """A trial's log rows in the order they were appended."""
         with self._tx() as c:
             self._require_trial(c, trial_id)
-            rows = c.execute(
-                f"SELECT {LOG_COLUMNS} FROM trial_log WHERE trial_id = {c.placeholder} ORDER BY id",
-                (trial_id,),
-            ).fetchall()
-        return [LogRow(*row) for row in rows]
+            return log_rows(c, trial_id)
 
     def trial_frames(self, trial_id: int) -> list[FrameRow]:
         """A trial's referee ticks in the order they were appended."""
@@ -272,3 +284,19 @@ class TrialRecords(StoreCore):
                 (trial_id,),
             ).fetchall()
         return [FrameRow(*row) for row in rows]
+
+
+def log_rows(c: Tx, trial_id: int) -> list[LogRow]:
+    """A trial's log in ``c``: its rows in trial_log (before version 5), then its blocks."""
+    p = c.placeholder
+    rows = [
+        LogRow(*row)
+        for row in c.execute(
+            f"SELECT {LOG_COLUMNS} FROM trial_log WHERE trial_id = {p} ORDER BY id", (trial_id,)
+        ).fetchall()
+    ]
+    for (data,) in c.execute(
+        f"SELECT data FROM trial_log_blocks WHERE trial_id = {p} ORDER BY id", (trial_id,)
+    ).fetchall():
+        rows += log_block.decode(data)
+    return rows

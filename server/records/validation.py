@@ -40,7 +40,7 @@ _ROW_TYPES: dict[type, tuple[type, ...]] = {
 
 
 def as_int(value: object, what: str) -> int:
-    if type(value) is int:  # the common case, without the ABC machinery (hot: every log row)
+    if type(value) is int:  # the common case, without the ABC machinery (every row)
         return value
     # bool is an int subclass, but True as a slot number is a bug, not a value.
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
@@ -113,9 +113,10 @@ def row_values(
     fields = kind._fields
     if not isinstance(row, tuple) or len(row) != len(fields):
         raise RecordsError(f"row {index} is not a {kind.__name__}: {row!r}")
-    # The common case, rows the server built from validated packets: exact int/float types and
+    # The common case, rows built from validated packets or ticks: exact int/float types and
     # finite floats (x − x is 0.0 for a finite x, NaN for NaN and ±inf). One pass, no messages
-    # built; the records thread does this for every packet and holds the GIL while it does.
+    # built; the records thread does this for every referee frame and holds the GIL while it
+    # does. (The server's log rows skip it: they come as one block, checked by numpy.)
     types = _ROW_TYPES[kind]
     if all(
         type(v) is int if t is int else (type(v) is float and v - v == 0.0)

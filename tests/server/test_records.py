@@ -7,6 +7,8 @@ import hashlib
 import io
 import math
 import sqlite3
+import struct
+import sys
 import threading
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -22,6 +24,7 @@ from server.records import (
     TokenRecord,
     TrialDevice,
     TrialRecord,
+    log_block,
     migrations,
 )
 from server.records.migrations import AddColumn, CreateIndex, Migration, Sql
@@ -494,6 +497,112 @@ def test_a_bad_row_rejects_the_batch_with_a_clear_message(store: Store) -> None:
     assert store.trial_log(trial.id) == good
 
 
+def _stored_log(s: Store, trial_id: int) -> tuple[list[tuple[int, int]], int]:
+    """(n_rows, bytes) of each of a trial's log blocks, and how many rows it has in trial_log."""
+    with s._tx() as c:
+        p = c.placeholder
+        blocks = c.execute(
+            f"SELECT n_rows, data FROM trial_log_blocks WHERE trial_id = {p} ORDER BY id",
+            (trial_id,),
+        ).fetchall()
+        (old,) = c.execute(
+            f"SELECT COUNT(*) FROM trial_log WHERE trial_id = {p}", (trial_id,)
+        ).fetchone()
+    return [(int(n), len(bytes(data))) for n, data in blocks], int(old)
+
+
+def _bits(rows: Sequence[LogRow]) -> list[tuple[object, ...]]:
+    """Each value with its type, floats by their bytes: equal only if bit for bit."""
+    return [
+        tuple((type(x), struct.pack("<d", x) if type(x) is float else x) for x in row)
+        for row in rows
+    ]
+
+
+#: Values only an exact store keeps: -0.0, the extreme floats, the extreme exact integers.
+EXTREME_ROWS = [
+    LogRow(0, 2**53, sys.float_info.max, -0.0, 5e-324, -5e-324, sys.float_info.min, -1e308,
+           0.1, 1 / 3, 0),
+    LogRow(2, -(2**53), -sys.float_info.max, 0.0, math.pi, 2.2250738585072e-308, 1e-320, -0.0,
+           1e300, -math.e, 2**53 - 1),
+]  # fmt: skip
+
+
+def test_each_batch_is_stored_as_one_block_and_read_back_bit_for_bit(store: Store) -> None:
+    _room(store)
+    trial = _start(store)
+    other = _start(store, number=2)
+    rows = _log_rows(300)
+    store.append_log(trial.id, rows)
+    store.append_log(other.id, _log_rows(7))  # another trial's block, in between
+    store.append_log_block(trial.id, log_block.encode(EXTREME_ROWS))  # the server's path
+    assert _stored_log(store, trial.id) == ([(300, 300 * 88), (2, 2 * 88)], 0)
+    assert _stored_log(store, other.id) == ([(7, 7 * 88)], 0)
+    back = store.trial_log(trial.id)
+    assert _bits(back) == _bits(rows + EXTREME_ROWS)
+    assert store.trial_log(other.id) == _log_rows(7)
+    # The CSV writes each value by repr(): float(cell) is the stored value, -0.0 included.
+    parsed = list(csv.DictReader(io.StringIO(store.trial_csv(trial.id))))
+    assert len(parsed) == 302
+    for cells, row in zip(parsed[300:], EXTREME_ROWS, strict=True):
+        got = LogRow(
+            *(
+                int(cells[n]) if n in ("slot", "seq", "flags") else float(cells[n])
+                for n in LogRow._fields
+            )
+        )
+        assert _bits([got]) == _bits([row])
+
+
+def test_a_bad_block_is_refused_whole_with_a_clear_message(store: Store) -> None:
+    _room(store)
+    trial = _start(store, users=2)
+    rows = _log_rows(5, users=2)
+    good = log_block.encode(rows)
+
+    def spoilt(row: int, field: str, value: float) -> bytes:
+        block = bytearray(good)
+        struct.pack_into("<d", block, 8 * (11 * row + LogRow._fields.index(field)), value)
+        return bytes(block)
+
+    with pytest.raises(RecordsError, match="log row 3 x_m must be finite, got nan"):
+        store.append_log_block(trial.id, spoilt(3, "x_m", math.nan))
+    with pytest.raises(RecordsError, match="log row 4 force_n must be finite, got inf"):
+        store.append_log_block(trial.id, spoilt(4, "force_n", math.inf))
+    with pytest.raises(RecordsError, match=f"log row 4 has slot 2, but trial {trial.id} has slots"):
+        store.append_log_block(trial.id, spoilt(4, "slot", 2.0))
+    with pytest.raises(RecordsError, match=r"log row 0 seq must be an integer, got 0\.5"):
+        store.append_log_block(trial.id, spoilt(0, "seq", 0.5))
+    with pytest.raises(RecordsError, match=r"log row 1 flags must be an integer within ±2\^53"):
+        store.append_log_block(trial.id, spoilt(1, "flags", 2.0**60))
+    with pytest.raises(RecordsError, match="88 bytes a row"):
+        store.append_log_block(trial.id, good[:-8])
+    with pytest.raises(RecordsError, match="unknown trial 999"):
+        store.append_log_block(999, good)
+    # Through append_log: an int float64 would round, and a bool, are refused before any block.
+    with pytest.raises(RecordsError, match=r"log row 2 seq must be an integer within ±2\^53"):
+        store.append_log(trial.id, [*rows[:2], rows[2]._replace(seq=2**53 + 1)])
+    with pytest.raises(RecordsError, match="row 0 flags must be an integer, got True"):
+        store.append_log(trial.id, [rows[0]._replace(flags=True)])
+    assert _stored_log(store, trial.id) == ([], 0)
+    store.append_log_block(trial.id, b"")  # an empty block is fine, and writes nothing
+    assert _stored_log(store, trial.id) == ([], 0)
+    store.append_log_block(trial.id, good)
+    assert store.trial_log(trial.id) == rows
+
+
+def test_the_database_refuses_a_block_that_is_not_its_rows(store: Store) -> None:
+    # The store checks first; the table's CHECKs are the backstop for a write that did not.
+    _room(store)
+    trial = _start(store)
+    block = log_block.encode(_log_rows(2))
+    insert = "INSERT INTO trial_log_blocks (trial_id, n_rows, data) VALUES ({0}, {0}, {0})"
+    for n_rows, data in ((3, block), (0, b"")):
+        with pytest.raises(RecordsError, match="refused"), store._tx(write=True) as c:
+            c.execute(insert.format(c.placeholder), (trial.id, n_rows, data))
+    assert _stored_log(store, trial.id) == ([], 0)
+
+
 def test_trial_csv_round_trips_exactly(store: Store) -> None:
     _room(store)
     store.add_patient("P01", None, "", 1.0)
@@ -773,7 +882,7 @@ def test_a_version_2_database_keeps_the_first_answer_and_the_database_then_refus
     raw.close()
     monkeypatch.undo()
     with Store(path) as s:
-        assert s.schema_version == 4
+        assert s.schema_version == records.SCHEMA_VERSION
         kept = [(q["slot"], q["engagement"], q["created_s"]) for q in s.questionnaires("r1")]
         assert kept == [(0, 4, 3.0), (1, 2, 5.0)]
         with pytest.raises(RecordsConflict, match="UNIQUE"), s._tx(write=True) as c:
@@ -863,7 +972,7 @@ def test_a_version_3_database_gets_null_movement_metrics(
         ids = _v3_trials(s)
     monkeypatch.undo()
     with Store(path) as s:
-        assert s.schema_version == 4
+        assert s.schema_version == records.SCHEMA_VERSION
         _check_v4_upgrade(s, ids)
         # A trial finished after the upgrade records its own values.
         s.finish_trial(ids[1], 90.0, "complete", {}, [{"sparc": -1.75, "n_movements": 3}])

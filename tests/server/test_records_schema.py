@@ -7,6 +7,8 @@ scripts are recorded in tests/server/records_legacy.py.
 
 from __future__ import annotations
 
+import csv
+import io
 import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,6 +20,7 @@ from server.records import RecordsError, Store, migrations, schema
 from server.records.migrations import Migration, Sql
 from server.records.sqlite import SqliteBackend
 from tests.server import records_legacy as legacy
+from tests.server.test_records import EXTREME_ROWS, _bits, _log_rows, _stored_log
 
 
 def _structure(conn: sqlite3.Connection) -> dict[str, Any]:
@@ -66,14 +69,24 @@ def _store_structure(s: Store) -> dict[str, Any]:
     return _structure(s._backend.conn)
 
 
+#: Every released script, in order (version 4 has none: it changed data only).
+RELEASED = (legacy.SQLITE_V1, legacy.SQLITE_V2, legacy.SQLITE_V3, legacy.SQLITE_V5)
+
+
 def test_a_new_file_has_the_released_schema(tmp_path: Path) -> None:
-    _legacy_file(tmp_path / "released.db", legacy.SQLITE_V1, legacy.SQLITE_V2, legacy.SQLITE_V3)
+    _legacy_file(tmp_path / "released.db", *RELEASED)
     raw = sqlite3.connect(tmp_path / "released.db")
     expected = _structure(raw)
     raw.close()
     with Store(tmp_path / "new.db") as s:
         got = _store_structure(s)
     assert "questionnaires" in expected and len(expected["trials"]["columns"]) == 15
+    assert [c[1:3] for c in expected["trial_log_blocks"]["columns"]] == [
+        ("id", "INTEGER"),
+        ("trial_id", "INTEGER"),
+        ("n_rows", "INTEGER"),
+        ("data", "BLOB"),
+    ]
     assert sorted(got) == sorted(expected)
     for key, value in expected.items():
         assert got[key] == value, key
@@ -91,17 +104,54 @@ def test_a_version_1_file_is_upgraded_as_before(tmp_path: Path) -> None:
     raw.commit()
     raw.close()
     with Store(path) as s:
-        assert s.schema_version == 4
+        assert s.schema_version == migrations.SCHEMA_VERSION
         trial = s.trial(1)
         assert trial is not None and trial.phase == "training"  # the v2 column's default
         upgraded = _store_structure(s)
-    _legacy_file(tmp_path / "released.db", legacy.SQLITE_V1, legacy.SQLITE_V2, legacy.SQLITE_V3)
+    _legacy_file(tmp_path / "released.db", *RELEASED)
     raw = sqlite3.connect(tmp_path / "released.db")
     released = _structure(raw)
     raw.close()
     for table in released:
         if table != "order":
             assert upgraded[table] == released[table], table
+
+
+LEGACY_LOG = (
+    "INSERT INTO trial_log (trial_id, slot, seq, t_s, game_t_s, rx_s, x_m, v_m_s, box_x_m,"
+    " box_v_m_s, force_n, flags) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
+)
+
+
+def test_a_log_written_before_version_5_reads_back_first_then_its_blocks(tmp_path: Path) -> None:
+    # A version-3 file whose running trial has 250 rows in trial_log, one per packet, as the
+    # released code wrote them; and a finished trial with 40.
+    path = tmp_path / "v3.db"
+    _legacy_file(path, legacy.SQLITE_V1, legacy.SQLITE_V2, legacy.SQLITE_V3)
+    old, done = _log_rows(250), _log_rows(40, users=1)
+    raw = sqlite3.connect(path)
+    raw.execute("INSERT INTO rooms VALUES ('r1', 'room', '{}', NULL, 1.0, NULL)")
+    for trial_id, users in ((1, 3), (2, 1)):
+        raw.execute(
+            "INSERT INTO trials VALUES (?, 'r1', ?, 'haptic', 10.0, 'cvmp', '0ms', ?, 20.0,"
+            " 'multisine', 7, 2.0, NULL, 'running', 'training')",
+            (trial_id, trial_id, users),
+        )
+    raw.executemany(LEGACY_LOG, [(1, *row) for row in old] + [(2, *row) for row in done])
+    raw.commit()
+    raw.close()
+    with Store(path) as s:
+        assert s.schema_version == migrations.SCHEMA_VERSION
+        assert _bits(s.trial_log(1)) == _bits(old) and s.trial_log(2) == done
+        # The trial goes on after the upgrade: its new batches are blocks, read after the rows.
+        new = _log_rows(60, start_seq=250)
+        s.append_log(1, new)
+        s.append_log(1, EXTREME_ROWS)
+        assert _stored_log(s, 1) == ([(60, 60 * 88), (2, 2 * 88)], 250)
+        assert _bits(s.trial_log(1)) == _bits(old + new + EXTREME_ROWS)
+        assert s.trial_log(2) == done  # the other trial's rows, untouched
+        seqs = [int(row["seq"]) for row in csv.DictReader(io.StringIO(s.trial_csv(1)))]
+        assert seqs == [row.seq for row in old + new + EXTREME_ROWS]
 
 
 @pytest.fixture
@@ -131,11 +181,11 @@ def test_the_database_enforces_what_the_schema_declares(store: Store) -> None:
 
 
 def test_a_history_out_of_order_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
-    gap = Migration(len(migrations.MIGRATIONS) + 2, (Sql(sqlite="", postgresql=""),))
+    n = len(migrations.MIGRATIONS)
+    gap = Migration(n + 2, (Sql(sqlite="", postgresql=""),))
     monkeypatch.setattr(migrations, "MIGRATIONS", [*migrations.MIGRATIONS, gap])
-    with pytest.raises(
-        RecordsError, match=r"numbered 1, 2, 3, \.\.\. in order, got \[1, 2, 3, 4, 6\]"
-    ):
+    got = ", ".join(str(k) for k in [*range(1, n + 1), n + 2])
+    with pytest.raises(RecordsError, match=rf"numbered 1, 2, 3, \.\.\. in order, got \[{got}\]"):
         Store(":memory:")
 
 

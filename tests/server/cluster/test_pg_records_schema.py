@@ -16,9 +16,10 @@ require_modules("psycopg")
 import psycopg  # noqa: E402 (after the dependency check)
 
 from server.cluster.pg_records import PgStore  # noqa: E402
-from server.records import Store  # noqa: E402
+from server.records import SCHEMA_VERSION, Store  # noqa: E402
 from tests.server import records_legacy as legacy  # noqa: E402
 from tests.server.cluster.services import PostgresService  # noqa: E402
+from tests.server.test_records import EXTREME_ROWS, _bits, _log_rows, _stored_log  # noqa: E402
 
 
 def _raw(pg: PostgresService, schema: str) -> psycopg.Connection[Any]:
@@ -30,8 +31,14 @@ def _raw(pg: PostgresService, schema: str) -> psycopg.Connection[Any]:
 # A column as both backends can state it: its name, its kind of value, and whether it takes NULL.
 Column = tuple[str, str, bool]
 #: What each backend's declared types hold (PostgreSQL's are chosen to read back as SQLite's).
-_SQLITE_KIND = {"INTEGER": "integer", "REAL": "float", "TEXT": "text"}
-_PG_KIND = {"bigint": "integer", "integer": "integer", "double precision": "float", "text": "text"}
+_SQLITE_KIND = {"INTEGER": "integer", "REAL": "float", "TEXT": "text", "BLOB": "bytes"}
+_PG_KIND = {
+    "bigint": "integer",
+    "integer": "integer",
+    "double precision": "float",
+    "text": "text",
+    "bytea": "bytes",
+}
 #: The one column only PostgreSQL has: the insertion order SQLite gets from rowid (list_rooms).
 PG_ONLY = {"rooms": [("seq", "integer", False)]}
 
@@ -78,6 +85,7 @@ def test_both_backends_create_the_same_tables_and_columns(pg: PostgresService, s
     got = _pg_schema(pg, schema)
     # The migration histories ran in full on both (a table a migration forgot would show here).
     assert "questionnaires" in lite and "phase" in [c[0] for c in lite["trials"]]
+    assert lite["trial_log_blocks"][-1] == ("data", "bytes", False)
     expected = {t: cols + PG_ONLY.get(t, []) for t, cols in lite.items()}
     assert sorted(got) == sorted(expected)
     for table, columns in expected.items():
@@ -123,6 +131,7 @@ def _pg_indexes(pg: PostgresService, schema: str) -> dict[str, list[tuple[str, t
 def test_both_backends_create_the_same_indexes(pg: PostgresService, schema: str) -> None:
     lite = _sqlite_indexes()
     assert lite["trial_log"] == [("trial_log_trial", ("trial_id",))]
+    assert lite["trial_log_blocks"] == [("trial_log_blocks_trial", ("trial_id",))]
     got = _pg_indexes(pg, schema)
     assert got == {t: idx for t, idx in lite.items() if idx}
 
@@ -155,6 +164,10 @@ def _pg_structure(pg: PostgresService, schema: str) -> dict[str, list[tuple[Any,
     return {"columns": columns, "constraints": constraints, "indexes": indexes}
 
 
+#: Every released script, in order (version 4 has none: it changed data only).
+RELEASED = (legacy.PG_V1, legacy.PG_V2, legacy.PG_V3, legacy.PG_V5)
+
+
 def _legacy_schema(pg: PostgresService, schema: str, *scripts: str) -> None:
     with _raw(pg, "public") as raw:
         raw.execute(f"CREATE SCHEMA {schema}")
@@ -170,12 +183,16 @@ def _legacy_schema(pg: PostgresService, schema: str, *scripts: str) -> None:
 
 def test_a_new_database_has_the_released_schema(pg: PostgresService, schema: str) -> None:
     released = f"{schema}_released"
-    _legacy_schema(pg, released, legacy.PG_V1, legacy.PG_V2, legacy.PG_V3)
+    _legacy_schema(pg, released, *RELEASED)
     expected = _pg_structure(pg, released)
     PgStore(pg.dsn, schema=schema).close()
     got = _pg_structure(pg, schema)
-    # The released scripts ran: 85 columns in 13 tables, the v2 index among the indices.
-    assert len(expected["columns"]) == 85
+    # The released scripts ran: 89 columns in 14 tables, the v2 index among the indices, the v5
+    # table's checks among the constraints.
+    assert len(expected["columns"]) == 89
+    assert ("trial_log_blocks", "CHECK ((length(data) = (88 * n_rows)))") in [
+        (t, definition) for t, _name, definition in expected["constraints"]
+    ]
     assert "questionnaires_room" in [name for _t, name, _def in expected["indexes"]]
     for key, value in expected.items():
         assert got[key] == value, key
@@ -190,9 +207,39 @@ def test_a_version_1_database_is_upgraded_as_before(pg: PostgresService, schema:
             " 'multisine', 7, 2.0, NULL, 'running')"
         )
     with PgStore(pg.dsn, schema=schema) as s:
-        assert s.schema_version == 4
+        assert s.schema_version == SCHEMA_VERSION
         trial = s.trial(1)
         assert trial is not None and trial.phase == "training"
     released = f"{schema}_released"
-    _legacy_schema(pg, released, legacy.PG_V1, legacy.PG_V2, legacy.PG_V3)
+    _legacy_schema(pg, released, *RELEASED)
     assert _pg_structure(pg, schema) == _pg_structure(pg, released)
+
+
+def test_a_log_written_before_version_5_reads_back_first_then_its_blocks(
+    pg: PostgresService, schema: str
+) -> None:
+    """The SQLite test's legacy log (tests/server/test_records_schema.py), on PostgreSQL."""
+    _legacy_schema(pg, schema, legacy.PG_V1, legacy.PG_V2, legacy.PG_V3)
+    old = _log_rows(250)
+    with _raw(pg, schema) as raw:
+        raw.execute("INSERT INTO rooms VALUES ('r1', 'room', '{}', NULL, 1.0, NULL)")
+        raw.execute(
+            "INSERT INTO trials (id, room_id, number, condition, resistance_n, predictor,"
+            " latency_profile, users, seconds, trajectory, trajectory_seed, started_s, status)"
+            " VALUES (1, 'r1', 1, 'haptic', 10.0, 'cvmp', '0ms', 3, 20.0, 'multisine', 7, 2.0,"
+            " 'running')"
+        )
+        raw.cursor().executemany(
+            "INSERT INTO trial_log (trial_id, slot, seq, t_s, game_t_s, rx_s, x_m, v_m_s,"
+            " box_x_m, box_v_m_s, force_n, flags) VALUES"
+            " (%s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s, %s)",
+            [(1, *row) for row in old],
+        )
+    with PgStore(pg.dsn, schema=schema) as s:
+        assert s.schema_version == SCHEMA_VERSION
+        assert _bits(s.trial_log(1)) == _bits(old)
+        new = _log_rows(60, start_seq=250)
+        s.append_log(1, new)
+        s.append_log(1, EXTREME_ROWS)
+        assert _stored_log(s, 1) == ([(60, 60 * 88), (2, 2 * 88)], 250)
+        assert _bits(s.trial_log(1)) == _bits(old + new + EXTREME_ROWS)
