@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal, TypeAlias
 
-from server.records import FrameRow, LogRow, TrialDevice
+from server.records import FrameRow, TrialDevice
 
 #: A metric's value as the records take it (None: not available).
 MetricValue: TypeAlias = float | int | None
@@ -43,11 +43,13 @@ class TrialStarted:
 
 @dataclass(frozen=True, slots=True)
 class LogAppended:
-    """Terminal state packets received since the last flush."""
+    """Terminal state packets received since the last flush, as one block of the trial log:
+    ``server.records.log_block``'s format (rows × the 11 LogRow fields as little-endian float64,
+    in the order received), which the records store as they are."""
 
     room_id: str
     number: int
-    rows: tuple[LogRow, ...]
+    block: bytes
 
 
 @dataclass(frozen=True, slots=True)

@@ -113,7 +113,8 @@ class RecordsWriter:
                 )
                 self._trial_ids[key] = rec.id
             case LogAppended():
-                self.store.append_log(self._trial_ids[key], op.rows)
+                # The room's block as it is: checked as a whole, no Python work per row.
+                self.store.append_log_block(self._trial_ids[key], op.block)
             case DeviceReported():
                 self.store.set_trial_device(self._trial_ids[key], op.device)
             case FramesAppended():

@@ -24,7 +24,8 @@ from game.seeds import room_catch_field_seed, room_trajectory_seed
 from game.trial_plan import trial_trajectory
 from server.config import Phase, RoomConfig
 from server.record_ops import FramesAppended, LogAppended, Metrics, RecordOp, TrialStarted
-from server.records import FrameRow, LogRow
+from server.records import FrameRow
+from server.records.log_block import pack_row
 from server.referee import Referee
 
 if TYPE_CHECKING:
@@ -194,7 +195,10 @@ class Trial:
     #: The slots of each game (parallel to ``referees``).
     games: list[list[int]]
     hands: list[float]
-    log: list[LogRow] = field(default_factory=list)
+    #: The states received since the last flush, as the trial log's block (server.records.
+    #: log_block: 11 float64 a state in LogRow's field order), so a packet costs one pack and one
+    #: append, and no object is kept per row.
+    log: bytearray = field(default_factory=bytearray)
     last_flush_s: float = 0.0
     stop_sent_s: float | None = None
     #: The phase's index in the plan and this trial's number within the phase (1-based; a
@@ -223,10 +227,11 @@ class Trial:
         referee.observe(index, msg.bx, msg.bv, msg.f)
         referee.observe_hand(index, game_t, msg.x)
         self.hands[slot] = msg.x
-        self.log.append(
-            LogRow(
-                slot, msg.seq, msg.t, game_t, now_s, msg.x, msg.v, msg.bx, msg.bv, msg.f, msg.flags
-            )
+        # LogRow's fields in its order: slot, seq, t_s, game_t_s, rx_s, x_m, v_m_s, box_x_m,
+        # box_v_m_s, force_n, flags. The ints are exact as float64 (the protocol bounds every
+        # number by 2^53); the records check the whole block when they write it.
+        self.log += pack_row(
+            slot, msg.seq, msg.t, game_t, now_s, msg.x, msg.v, msg.bx, msg.bv, msg.f, msg.flags
         )
 
     def advance(self, now_s: float) -> list[bytes]:
@@ -328,8 +333,8 @@ def flush_ops(room_id: str, trial: Trial, now_s: float) -> list[RecordOp]:
     ops: list[RecordOp] = []
     trial.last_flush_s = now_s
     if trial.log:
-        ops.append(LogAppended(room_id, trial.number, tuple(trial.log)))
-        trial.log = []
+        ops.append(LogAppended(room_id, trial.number, bytes(trial.log)))
+        trial.log = bytearray()
     # Solo phases have one referee per slot; their frames are recorded one game after the
     # other (a frame row has no slot: the per-slot log rows carry each terminal's motion).
     frames = [f for r in trial.referees for f in r.take_frames()]

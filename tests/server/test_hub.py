@@ -3,6 +3,7 @@ records in order, and expired sessions and tokens are purged on the records writ
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -10,9 +11,9 @@ import pytest
 from game import protocol as p
 from server.config import RoomConfig
 from server.hub import Hub
-from server.records import Store
+from server.records import LogRow, Store
 from server.records_writer import PURGE_PERIOD_S, RecordsWriter
-from tests.server.test_records import _h, _token_row
+from tests.server.test_records import _bits, _h, _stored_log, _token_row
 
 
 @pytest.mark.asyncio
@@ -46,6 +47,61 @@ async def test_a_trial_s_record_operations_reach_the_records_in_order(tmp_path: 
         assert [row.seq for row in log if row.slot == 1] == list(range(30))
         assert store.trial_frames(trial.id) != []
         assert store.trial_metrics(trial.id)["users"][1]["packets"] == 30
+    finally:
+        await hub.shutdown()
+        store.close()
+
+
+@pytest.mark.asyncio
+async def test_a_trial_s_states_are_stored_as_blocks_and_read_back_as_received(
+    tmp_path: Path,
+) -> None:
+    """The server's path: each state into the room's flat buffer (Trial.observe), one block a
+    flush (flush_ops), written as it is by the records writer; read back, the same rows as the
+    packets sent, bit for bit."""
+    store = Store(tmp_path / "records.sqlite")
+    hub = Hub(store)
+    try:
+        config = RoomConfig(users=3, countdown_s=0.0, seconds=5.0, predictor="cvmp")
+        room, _tokens = hub.create_room(config, None)
+        now = hub.now()
+        for slot in range(3):
+            room.on_join(slot, slot + 1, now)
+        room.start_trial(now)
+        assert room.trial is not None
+        t0 = room.trial.t0_s
+        hub.drain(room)
+        sent: list[LogRow] = []
+        for k in range(250):  # 2.5 s: flushed at 1 s, 2 s and at the stop
+            t = now + 0.01 * (k + 1)
+            for slot in range(3):
+                # Awkward values on purpose (-0.0, subnormals, thirds): only an exact store
+                # keeps them. Received 3 ms after it was sent.
+                msg = p.State(
+                    k + 1,
+                    t,
+                    math.sin(k + slot) / 3,
+                    -0.0 if k % 7 == 0 else k / 3e4,
+                    5e-324 * k,
+                    -1 / (k + 3),
+                    math.pi * slot,
+                    k % 4,
+                )
+                room.on_state(slot, msg, t + 0.003)
+                sent.append(
+                    LogRow(slot, msg.seq, msg.t, msg.t - t0, t + 0.003, msg.x, msg.v, msg.bx,
+                           msg.bv, msg.f, msg.flags)
+                )  # fmt: skip
+            room.tick(t + 0.005)
+        room.stop(now + 2.6)
+        hub.drain(room)
+        await hub.flush_records()
+
+        [trial] = store.list_trials(room_id=room.id)
+        blocks, old_rows = _stored_log(store, trial.id)
+        assert old_rows == 0 and len(blocks) == 3
+        assert sum(n for n, _size in blocks) == 750
+        assert _bits(store.trial_log(trial.id)) == _bits(sent)
     finally:
         await hub.shutdown()
         store.close()
