@@ -2,7 +2,9 @@
 
 A room lives in the memory of exactly one node; the directory tells every node which rooms exist,
 which node hosts each, and where a join token leads, so a dashboard on any node lists all rooms
-and a join link opened on the wrong node can be redirected to the right one.
+and a join link opened on the wrong node can be redirected to the right one. Every change to the
+room list is also published on one pub/sub channel, so the nodes can push it to their dashboards
+instead of having them poll (:mod:`server.cluster.subscriber`).
 
 Presence: a node writes ``haptinet:node:<id>`` with a TTL and refreshes it every ~1 s (the
 heartbeat task that :meth:`RoomDirectory.register_node` starts). A node that dies stops
@@ -22,15 +24,37 @@ Keys (all under ``<namespace>:``, ``haptinet`` by default):
 ``room:<room>:tokens``         set     the token hashes registered for the room
 ``token:<sha256>``             string  JSON ``{"room_id", "node_id", "role", "slot",
                                        "expires_s"}``, expiring when the token does
+``node:<node>:dead``           string  set (NX) by the live node that declares the node dead, so
+                                       it is declared once; deleted when the node beats again
+``events``                     pubsub  one JSON event per change of the room list (below)
 =============================  ======  =========================================================
+
+Events on ``<namespace>:events``, JSON objects whose ``type`` is one of (payloads in full in
+:mod:`server.dash_events`; ``t_s`` is the publisher's wall clock):
+
+* ``room_created`` / ``room_changed`` ``{"room": listing}``: published by :meth:`add_room` when
+  the room was not listed before / when its summary differs from the one listed (compared in
+  Redis, in the same script that writes it, so re-announcing an unchanged room is silent and a
+  Redis that lost its data hears every room again as created). A listing is the summary plus
+  ``id`` and ``node_id``.
+* ``room_closed`` ``{"room_id", "node_id"}``: :meth:`remove_room`, if the room was listed.
+* ``node_joined`` ``{"node_id", "base_url", "rooms": [listing]}``: :meth:`register_node` (rooms
+  empty), or a heartbeat of a node that had been declared dead (the rooms it still lists).
+* ``node_dead`` ``{"node_id"}``: :meth:`declare_dead_nodes`, which every node runs about once a
+  second: a node whose key has expired is declared dead once, by whichever node gets there first.
+* ``node_left`` ``{"node_id"}``: :meth:`unregister_node`, after its rooms' ``room_closed``.
+
+Each event is published in the same script or transaction as the write it reports. Pub/sub keeps
+nothing: a subscriber that was disconnected must read the list again (:meth:`rooms`).
 
 Only token *hashes* (server.auth.token_hash) are stored, as in the records.
 
 Everything is ``async`` on ``redis.asyncio``; a client must be made with
 ``decode_responses=True`` (:meth:`RoomDirectory.from_url` does that).
 
-Why one module of ~410 lines: it is one class over the one key layout above, whose writers
-(registration, heartbeat, rooms, tokens) and readers must change together with that layout.
+Why one module of ~530 lines: it is one class over the one key layout above, whose writers
+(registration, heartbeat, rooms, tokens), readers and events must change together with that
+layout. Reading the events (subscribing, reconnecting) is :mod:`server.cluster.subscriber`.
 """
 
 from __future__ import annotations
@@ -47,8 +71,11 @@ from types import TracebackType
 from typing import Any, NamedTuple
 
 import redis.asyncio as aioredis
+from redis.asyncio.client import PubSub
 from redis.exceptions import RedisError
 
+from server.dash_events import DashEvent, NodeGone, NodeJoined, RoomClosed, RoomListed, encode
+from server.dash_events import listing as room_listing
 from server.records import TokenRecord
 
 log = logging.getLogger(__name__)
@@ -68,6 +95,46 @@ class NodeInfo(NamedTuple):
     node_id: str
     base_url: str
     registered_s: float  # wall clock (time.time()) of the node's register_node
+
+
+# The scripts write and publish in one step, so an event is never told without its write (or the
+# other way round), and whether a room "changed" is decided against what Redis holds.
+
+#: KEYS: the node's rooms hash, room:<room>. ARGV: room id, summary JSON, the hash's TTL (ms),
+#: node id, channel, the room_created event, the room_changed event.
+_LIST_ROOM = """
+local old = redis.call('HGET', KEYS[1], ARGV[1])
+redis.call('HSET', KEYS[1], ARGV[1], ARGV[2])
+redis.call('PEXPIRE', KEYS[1], ARGV[3])
+redis.call('SET', KEYS[2], ARGV[4])
+if not old then
+  redis.call('PUBLISH', ARGV[5], ARGV[6])
+  return 1
+end
+if old ~= ARGV[2] then
+  redis.call('PUBLISH', ARGV[5], ARGV[7])
+  return 2
+end
+return 0
+"""
+
+#: KEYS: the node's rooms hash, then the keys to delete (room:<room>, its token set, its
+#: tokens). ARGV: room id, channel, the room_closed event.
+_UNLIST_ROOM = """
+local n = redis.call('HDEL', KEYS[1], ARGV[1])
+for i = 2, #KEYS do redis.call('DEL', KEYS[i]) end
+if n == 1 then redis.call('PUBLISH', ARGV[2], ARGV[3]) end
+return n
+"""
+
+#: KEYS: node:<node>, node:<node>:dead. ARGV: the claim's TTL (ms), channel, the node_dead
+#: event. Checking the key and claiming in one step: a node that beats in between is not dead.
+_DECLARE_DEAD = """
+if redis.call('EXISTS', KEYS[1]) == 1 then return 0 end
+if not redis.call('SET', KEYS[2], '1', 'NX', 'PX', ARGV[1]) then return 0 end
+redis.call('PUBLISH', ARGV[2], ARGV[3])
+return 1
+"""
 
 
 class RoomLocation(NamedTuple):
@@ -133,6 +200,9 @@ class RoomDirectory:
         self._stale_ms = max(1, int(stale_after_s * 1000))
         self._owns_client = owns_client
         self._nodes: dict[str, _Heartbeat] = {}
+        self._list_room = client.register_script(_LIST_ROOM)
+        self._unlist_room = client.register_script(_UNLIST_ROOM)
+        self._declare_dead = client.register_script(_DECLARE_DEAD)
 
     @classmethod
     def from_url(cls, url: str, *, namespace: str = DEFAULT_NAMESPACE) -> RoomDirectory:
@@ -169,6 +239,21 @@ class RoomDirectory:
     def _rooms_key(self, node_id: str) -> str:
         return self._k("node", node_id, "rooms")
 
+    def _dead_key(self, node_id: str) -> str:
+        return self._k("node", node_id, "dead")
+
+    @property
+    def events_channel(self) -> str:
+        """The pub/sub channel of the room list's events (``<namespace>:events``)."""
+        return self._k("events")
+
+    def pubsub(self) -> PubSub:
+        """A pub/sub reader on a connection of its own (subscribe it to :attr:`events_channel`).
+
+        A client made by :meth:`from_url` does not retry, so a lost connection reaches the
+        reader as an error rather than being re-made quietly while events go by unheard."""
+        return self._r.pubsub()
+
     # --- nodes --------------------------------------------------------------------------------
 
     async def register_node(
@@ -193,6 +278,7 @@ class RoomDirectory:
             # Rooms live in memory: whatever an earlier process with this id listed is gone.
             pipe.delete(self._rooms_key(node_id))
             self._beat(pipe, node_id, beat)
+            pipe.publish(self.events_channel, encode(NodeJoined(node_id, base_url)))
             await pipe.execute()
         beat.task = asyncio.create_task(
             self._heartbeat_forever(node_id, interval), name=f"directory-heartbeat-{node_id}"
@@ -204,15 +290,27 @@ class RoomDirectory:
         pipe.set(self._node_key(node_id), json.dumps(info), px=max(1, int(beat.ttl_s * 1000)))
         pipe.sadd(self._k("nodes"), node_id)
         pipe.pexpire(self._rooms_key(node_id), self._stale_ms)
+        pipe.delete(self._dead_key(node_id))  # last: heartbeat() reads whether it was there
 
     async def heartbeat(self, node_id: str) -> None:
-        """Refresh a node registered through this object once (the background task does this)."""
+        """Refresh a node registered through this object once (the background task does this).
+        A node that had been declared dead announces itself again, with the rooms it lists."""
         beat = self._nodes.get(node_id)
         if beat is None:
             raise KeyError(f"node {node_id!r} is not registered through this directory")
         async with self._r.pipeline(transaction=True) as pipe:
             self._beat(pipe, node_id, beat)
-            await pipe.execute()
+            replies = await pipe.execute()
+        if replies[-1]:
+            # The others dropped its rooms from their lists when it was declared dead.
+            rooms = await self._r.hgetall(self._rooms_key(node_id))
+            listed = tuple(
+                room_listing(_str(room_id), summary, node_id)
+                for room_id, summary in _summaries(rooms)
+            )
+            event = NodeJoined(node_id, beat.base_url, listed)
+            await self._r.publish(self.events_channel, encode(event))
+            log.warning("directory: node %s was declared dead and is back", node_id)
 
     async def _heartbeat_forever(self, node_id: str, interval_s: float) -> None:
         while True:
@@ -239,9 +337,32 @@ class RoomDirectory:
         for room_id in rooms:
             await self.remove_room(_str(room_id), node_id)
         async with self._r.pipeline(transaction=True) as pipe:
-            pipe.delete(self._node_key(node_id), self._rooms_key(node_id))
+            pipe.delete(self._node_key(node_id), self._rooms_key(node_id), self._dead_key(node_id))
             pipe.srem(self._k("nodes"), node_id)
+            pipe.publish(self.events_channel, encode(NodeGone("node_left", node_id)))
             await pipe.execute()
+
+    async def declare_dead_nodes(self) -> list[str]:
+        """Declare dead, once each, the registered nodes whose heartbeat key has expired
+        (``node_dead`` events); the ids declared by this call. Every node calls this about once
+        a second; the claim key makes one of them the one that tells. Nodes registered through
+        this object are alive by definition (this process runs them) and are never declared."""
+        ids = sorted(_str(n) for n in await self._r.smembers(self._k("nodes")))
+        if not ids:
+            return []
+        raws = await self._r.mget([self._node_key(n) for n in ids])
+        declared = []
+        for node_id, raw in zip(ids, raws, strict=True):
+            if raw is not None or node_id in self._nodes:
+                continue
+            event = encode(NodeGone("node_dead", node_id))
+            told = await self._declare_dead(
+                keys=[self._node_key(node_id), self._dead_key(node_id)],
+                args=[self._stale_ms, self.events_channel, event],
+            )
+            if told:
+                declared.append(node_id)
+        return declared
 
     async def node_alive(self, node_id: str) -> bool:
         return bool(await self._r.exists(self._node_key(node_id)))
@@ -267,11 +388,21 @@ class RoomDirectory:
         _check_id(room_id, "room_id")
         _check_id(node_id, "node_id")
         data = json.dumps(dict(summary), allow_nan=False)
-        async with self._r.pipeline(transaction=True) as pipe:
-            pipe.hset(self._rooms_key(node_id), room_id, data)
-            pipe.pexpire(self._rooms_key(node_id), self._stale_ms)
-            pipe.set(self._k("room", room_id), node_id)
-            await pipe.execute()
+        entry = room_listing(room_id, summary, node_id)
+        created: DashEvent = RoomListed("room_created", entry)
+        changed: DashEvent = RoomListed("room_changed", entry, created.t_s)
+        await self._list_room(
+            keys=[self._rooms_key(node_id), self._k("room", room_id)],
+            args=[
+                room_id,
+                data,
+                self._stale_ms,
+                node_id,
+                self.events_channel,
+                encode(created),
+                encode(changed),
+            ],
+        )
 
     async def remove_room(self, room_id: str, node_id: str | None = None) -> None:
         """Unlist a room and forget its tokens (the room closed). ``node_id`` defaults to the
@@ -283,12 +414,12 @@ class RoomDirectory:
                 return
             node_id = _str(found)
         hashes = [_str(h) for h in await self._r.smembers(self._k("room", room_id, "tokens"))]
-        async with self._r.pipeline(transaction=True) as pipe:
-            pipe.hdel(self._rooms_key(node_id), room_id)
-            pipe.delete(self._k("room", room_id), self._k("room", room_id, "tokens"))
-            if hashes:
-                pipe.delete(*(self._k("token", h) for h in hashes))
-            await pipe.execute()
+        gone = [self._k("room", room_id), self._k("room", room_id, "tokens")]
+        gone += [self._k("token", h) for h in hashes]
+        closed = encode(RoomClosed(room_id, node_id))
+        await self._unlist_room(
+            keys=[self._rooms_key(node_id), *gone], args=[room_id, self.events_channel, closed]
+        )
 
     async def rooms(self) -> list[dict[str, Any]]:
         """The rooms of all live nodes: each its summary plus ``id``, ``node_id`` and
@@ -310,13 +441,7 @@ class RoomDirectory:
                     gone.append(node_id)  # dead and its rooms expired: nothing left to revive
                 continue
             base_url = _node_info(raw).base_url
-            for room_id in sorted(listed, key=_str):
-                try:
-                    summary = json.loads(listed[room_id])
-                except ValueError:
-                    continue
-                if not isinstance(summary, dict):
-                    continue
+            for room_id, summary in _summaries(listed):
                 out.append(
                     {**summary, "id": _str(room_id), "node_id": node_id, "base_url": base_url}
                 )
@@ -400,6 +525,19 @@ class RoomDirectory:
 def _node_info(raw: Any) -> NodeInfo:
     data = json.loads(raw)
     return NodeInfo(str(data["node_id"]), str(data["base_url"]), float(data["registered_s"]))
+
+
+def _summaries(listed: Mapping[Any, Any]) -> list[tuple[Any, dict[str, Any]]]:
+    """A rooms hash's (room id, summary) pairs by room id, unreadable entries left out."""
+    out = []
+    for room_id in sorted(listed, key=_str):
+        try:
+            summary = json.loads(listed[room_id])
+        except ValueError:
+            continue
+        if isinstance(summary, dict):
+            out.append((room_id, summary))
+    return out
 
 
 __all__ = [

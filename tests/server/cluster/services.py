@@ -102,8 +102,11 @@ def _redis_ping(port: int) -> bool:
 
 
 @contextlib.contextmanager
-def redis_service() -> Iterator[RedisService]:
-    """A private redis-server on 127.0.0.1 (no RDB snapshots, no AOF), stopped at the end."""
+def redis_service(port: int | None = None) -> Iterator[RedisService]:
+    """A private redis-server on 127.0.0.1 (no RDB snapshots, no AOF), stopped at the end.
+
+    ``port``: listen there (a test restarting Redis under its clients gives the old one's port;
+    a port that turns out to be taken fails the start rather than moving elsewhere)."""
     binary = redis_server_binary()
     if binary is None:
         raise ServiceUnavailable(
@@ -113,8 +116,8 @@ def redis_service() -> Iterator[RedisService]:
     log = tmp / "redis.log"
     proc: subprocess.Popen[bytes] | None = None
     try:
-        for _attempt in range(3):
-            port = free_port()
+        for _attempt in range(3 if port is None else 1):
+            listen = free_port() if port is None else port
             with log.open("ab") as out:
                 proc = subprocess.Popen(
                     [
@@ -122,7 +125,7 @@ def redis_service() -> Iterator[RedisService]:
                         "--bind",
                         LOOPBACK,
                         "--port",
-                        str(port),
+                        str(listen),
                         # No persistence: the directory is throw-away, and snapshots would only
                         # cost time (and write dump.rdb wherever the dir points).
                         "--save",
@@ -143,16 +146,16 @@ def redis_service() -> Iterator[RedisService]:
                 )
             deadline = time.monotonic() + START_TIMEOUT_S
             while proc.poll() is None and time.monotonic() < deadline:
-                if _redis_ping(port):
+                if _redis_ping(listen):
                     break
                 time.sleep(0.05)
-            if proc.poll() is None and _redis_ping(port):
+            if proc.poll() is None and _redis_ping(listen):
                 break
             _stop(proc, signal.SIGTERM)
             proc = None
         if proc is None:
             raise ServiceError(f"redis-server did not start:\n{_log_tail(log)}")
-        yield RedisService(LOOPBACK, port, tmp)
+        yield RedisService(LOOPBACK, listen, tmp)
     finally:
         if proc is not None:
             _stop(proc, signal.SIGTERM)  # SIGTERM is redis' clean shutdown
