@@ -1,4 +1,5 @@
-"""The JSON HTTP API: login, the live rooms, the server's status; the routes of all endpoints.
+"""The JSON HTTP API: login, the live rooms (listed, and pushed over ``/ws/dashboard``), the
+server's status; the routes of all endpoints.
 
 The endpoints on the records (trials, patients, results, questionnaires) are
 ``server.api_records``; the errors, bodies and credentials every endpoint shares are
@@ -24,6 +25,7 @@ from server.api_base import (
     live_room,
     read_body,
     room_token,
+    same_origin,
     therapist,
 )
 from server.config import ConfigError, RoomConfig
@@ -71,6 +73,7 @@ async def logout(request: web.Request) -> web.Response:
     token = request.cookies.get(SESSION_COOKIE)
     if token:
         await request.app[HUB].delete_session(token)
+        request.app[HUB].dashboards.end_session(token)  # its room-list streams end with it
     resp = json_response({"ok": True})
     resp.del_cookie(SESSION_COOKIE, path="/")
     return resp
@@ -142,6 +145,20 @@ async def list_rooms(request: web.Request) -> web.Response:
         if r.id not in live_ids
     ]
     return json_response({"live": live, "closed": past})
+
+
+async def room_events(request: web.Request) -> web.StreamResponse:
+    """``/ws/dashboard``: the live room list pushed (server.dash_stream) instead of polled, to
+    whoever may read ``GET /api/rooms``."""
+    await therapist(request)  # 401 before the upgrade, exactly as GET /api/rooms answers
+    same_origin(request)
+    hub = request.app[HUB]
+    token = request.cookies[SESSION_COOKIE]  # therapist() found it
+
+    async def still_valid() -> bool:
+        return await hub.session(token) is not None
+
+    return await hub.dashboards.serve(request, token, still_valid)
 
 
 async def room_status(request: web.Request) -> web.Response:
@@ -261,6 +278,7 @@ def add_routes(app: web.Application) -> None:
     r.add_get("/api/me", me)
     r.add_get("/api/status", status)
     r.add_get("/api/rooms", list_rooms)
+    r.add_get("/ws/dashboard", room_events)
     r.add_post("/api/rooms", create_room)
     r.add_get("/api/rooms/{room_id}", room_status)
     r.add_get("/api/rooms/{room_id}/links", room_links)

@@ -2,6 +2,8 @@
 
 Every endpoint needs a credential: a therapist's session cookie, or — for the read-only room
 status only — that room's viewer or patient token (``Authorization: Bearer …`` or ``?token=``).
+The dashboard's push stream (``/ws/dashboard``) needs what ``GET /api/rooms`` needs, the session
+cookie, and an ``Origin`` of this server when a browser sends one.
 State-changing requests must be ``application/json`` (a cross-site form cannot send that without a
 CORS preflight, which this server never grants), and the session cookie is ``SameSite=Strict``.
 Errors are ``{"error": "…"}`` with a status that says what kind.
@@ -10,6 +12,7 @@ Errors are ``{"error": "…"}`` with a status that says what kind.
 from __future__ import annotations
 
 from typing import Any, NoReturn
+from urllib.parse import urlsplit
 
 import orjson
 from aiohttp import web
@@ -59,6 +62,15 @@ async def therapist(request: web.Request) -> Therapist:
     if who is None:
         fail(web.HTTPUnauthorized, "your session has expired: log in again")
     return who
+
+
+def same_origin(request: web.Request) -> None:
+    """403 unless the request carries no ``Origin`` (not a browser) or this server's own. For
+    WebSocket handshakes, which are not held to CORS: a page on another site must not open one
+    with the therapist's cookie."""
+    origin = request.headers.get("Origin")
+    if origin is not None and urlsplit(origin).netloc != request.host:
+        fail(web.HTTPForbidden, "this stream opens from this server's own pages only")
 
 
 def room_token(request: web.Request) -> TokenRecord | None:

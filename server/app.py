@@ -74,7 +74,10 @@ def make_app(
             from server.cluster.node import ClusterNode
 
             node = ClusterNode(cluster)
-            await node.start(hub.room_summaries)
+            # The dashboards hear the directory's events, so not live until subscribed.
+            hub.dashboards.node_id = cluster.node_id
+            hub.dashboards.live = False
+            await node.start(hub.dashboards.publish, hub.dashboards.set_live)
             hub.cluster = node
         yield
         await hub.shutdown()

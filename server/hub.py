@@ -8,7 +8,9 @@ method here; the state itself lives in parts with one job each:
   expired sessions purged); the queries the API awaits are ``server.record_queries``;
 * ``server.transport`` — frames onto the sockets, never blocking the relay;
 * ``server.ticker`` — the 100 Hz tick and the per-room relay timers;
-* ``server.clock`` — the server clock every wire time refers to.
+* ``server.clock`` — the server clock every wire time refers to;
+* ``server.dash_stream`` — the dashboards' push stream of room-list events, which
+  ``server.dash_events.ListingWatch`` finds four times a second (or a cluster's directory tells).
 
 Rooms (``server.room``) are sans-IO; the hub calls their hooks with the server clock and then
 :meth:`Hub.drain` moves what they produced onto sockets and into the records. Every call into a
@@ -31,6 +33,8 @@ from aiohttp import web
 from server import auth, room_views
 from server.clock import ServerClock
 from server.config import RoomConfig
+from server.dash_events import ListingWatch, RoomClosed
+from server.dash_stream import DashStream
 from server.record_ops import TrialEnded
 from server.record_queries import RecordQueries
 from server.records import Store, TokenRecord
@@ -47,6 +51,14 @@ __all__ = ["ClusterNodeLike", "Conn", "Hub", "Tokens", "tune_gc"]
 
 log = logging.getLogger("haptinet.server")
 T = TypeVar("T")
+
+#: How often the rooms' summaries are compared with what was last listed: a change reaches the
+#: dashboards within this (a summary is a few fields read from the room: cheap).
+LISTING_WATCH_S = 0.25
+#: Clustered, every this many rounds each live room is listed again whether or not it changed:
+#: a Redis that restarted without its data gets the room list back within a second (the
+#: directory then tells every node's dashboards the rooms as created).
+RELIST_ROUNDS = 4
 
 
 def tune_gc() -> None:
@@ -74,6 +86,10 @@ class ClusterNodeLike(Protocol):
         self, room_id: str, summary: dict[str, Any], tokens: Mapping[str, TokenRecord]
     ) -> None: ...
 
+    async def room_listed(self, room_id: str, summary: dict[str, Any]) -> None:
+        """List (again) a room whose summary may have changed; never raises."""
+        ...
+
     async def room_closed(self, room_id: str) -> None: ...
 
     async def locate(self, token_hash: str) -> TokenLocation | None: ...
@@ -96,6 +112,14 @@ class Hub(RecordQueries):
         self.crashes = 0
         #: Set when the server runs as a node of a cluster (``serve --redis-url``).
         self.cluster: ClusterNodeLike | None = None
+        #: The connected dashboards; what they are told of this server's rooms is ``listing``.
+        self.dashboards = DashStream()
+        self.listing = ListingWatch()
+        # One writer of the listings at a time, so a room's close is never overtaken by an older
+        # listing of it (which would list a closed room again, in the directory too).
+        self._listing_lock = asyncio.Lock()
+        self._listing_task: asyncio.Task[None] | None = None
+        self._background: set[asyncio.Task[None]] = set()
 
     def now(self) -> float:
         """The server clock (seconds; every wire time refers to it)."""
@@ -110,10 +134,15 @@ class Hub(RecordQueries):
         return room, tokens
 
     async def open_room(self, config: RoomConfig, therapist_id: int | None) -> tuple[Room, Tokens]:
-        """:meth:`create_room`, announced to the cluster's directory when there is one."""
+        """:meth:`create_room`, listed for the dashboards at once; clustered, announced to the
+        directory with its tokens before this returns (so a join link works on any node)."""
         room, tokens = self.create_room(config, therapist_id)
-        if self.cluster is not None:
-            summary = self.room_summaries()[room.id]
+        if self.cluster is None:
+            await self.sync_listings()
+            return room, tokens
+        async with self._listing_lock:
+            # The directory tells every node's dashboards (room_created).
+            summary = self.listing.mark(room.id, room_views.summary(room))
             await self.cluster.room_created(room.id, summary, self.registry.token_records(room.id))
         return room, tokens
 
@@ -160,14 +189,49 @@ class Hub(RecordQueries):
             node = self.cluster.node_id
             for r in live:
                 r["node_id"] = node
-            live += [
-                {**r, "remote": True} for r in await self.cluster.rooms() if r["id"] not in here
-            ]
+            try:
+                remote = await self.cluster.rooms()
+            except Exception:  # Redis away: this node's own rooms are still worth listing
+                log.warning("cannot read the cluster's room directory", exc_info=True)
+                remote = []
+            live += [{**r, "remote": True} for r in remote if r["id"] not in here]
         return live
 
     def room_summaries(self) -> dict[str, dict[str, Any]]:
-        """What the cluster directory lists for each live room (any node's dashboard shows it)."""
-        return self.registry.summaries(self.clock.now())
+        """Each live room's entry in the dashboards' room list (and the cluster directory)."""
+        return self.registry.summaries()
+
+    # -- the dashboards' room list ---------------------------------------------------------------
+
+    async def sync_listings(self, relist: bool = False) -> None:
+        """Tell what changed in this server's room list since the last call: a lone server
+        tells its dashboards; a node writes the directory, which tells every node's dashboards
+        (``relist``: every room, changed or not)."""
+        async with self._listing_lock:
+            events = self.listing.diff(self.room_summaries())
+            if self.cluster is None:
+                for event in events:
+                    self.dashboards.publish(event)
+                return
+            listed = self.listing.listed()
+            for event in events:
+                if isinstance(event, RoomClosed):
+                    await self.cluster.room_closed(event.room_id)
+                elif not relist:
+                    await self.cluster.room_listed(event.room_id, listed[event.room_id])
+            if relist:
+                for room_id, summary in listed.items():
+                    await self.cluster.room_listed(room_id, summary)
+
+    async def _watch_listings(self) -> None:
+        rounds = 0
+        while True:
+            await asyncio.sleep(LISTING_WATCH_S)
+            rounds += 1
+            try:
+                await self.sync_listings(relist=rounds % RELIST_ROUNDS == 0)
+            except Exception:  # a bug here must not stop the room list for good
+                log.exception("the dashboards' room list could not be brought up to date")
 
     # -- therapist actions on a room (RoomError: not now, and why) -------------------------------
 
@@ -238,10 +302,13 @@ class Hub(RecordQueries):
     def _forget_room(self, room: Room) -> None:
         self.registry.forget(room.id)
         self.relay_timers.cancel(room.id)
-        rid = room.id
-        self.writer.close_room(rid)
-        if self.cluster is not None:
-            asyncio.get_running_loop().create_task(self.cluster.room_closed(rid))
+        self.writer.close_room(room.id)
+        # The dashboards hear it now (and clustered, the directory unlists it), not at the next
+        # round of the watch. (Without a running loop, as in a sans-IO test, the watch would.)
+        with contextlib.suppress(RuntimeError):
+            task = asyncio.get_running_loop().create_task(self.sync_listings())
+            self._background.add(task)  # held: the loop keeps only a weak reference
+            task.add_done_callback(self._background.discard)
 
     def drain(self, room: Room) -> None:
         """Move what the room produced onto the sockets and into the records; set its relay
@@ -323,9 +390,14 @@ class Hub(RecordQueries):
     def start(self) -> None:
         tune_gc()
         self.ticker.start()
+        self._listing_task = asyncio.get_running_loop().create_task(
+            self._watch_listings(), name="listing-watch"
+        )
 
     async def shutdown(self) -> None:
         self.ticker.cancel()
+        if self._listing_task is not None:
+            self._listing_task.cancel()
         now = self.clock.now()
         for room in self.registry.live():
             if room.trial is not None:
@@ -333,5 +405,6 @@ class Hub(RecordQueries):
                 self.guard(room, room.stop, now, "server shutting down")
         err = b'{"type":"error","code":"server_shutdown","message":"the server is stopping"}'
         await self.transport.close_all(1001, err, 2.0)
+        await self.dashboards.close_all(1.0)
         await self.flush_records()
         self.writer.shutdown()

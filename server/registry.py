@@ -91,6 +91,6 @@ class RoomRegistry:
         for h in [h for h, rec in self.tokens.items() if rec.room_id == room_id]:
             del self.tokens[h]
 
-    def summaries(self, now_s: float) -> dict[str, dict[str, Any]]:
-        """What the cluster directory lists for each live room (any node's dashboard shows it)."""
-        return {room.id: room_views.summary(room, now_s) for room in self.rooms.values()}
+    def summaries(self) -> dict[str, dict[str, Any]]:
+        """Each live room's entry in the dashboards' room list (room_views.summary), by id."""
+        return {room.id: room_views.summary(room) for room in self.rooms.values()}

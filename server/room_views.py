@@ -129,15 +129,18 @@ def status(room: Room, now_s: float) -> dict[str, Any]:
     }
 
 
-def summary(room: Room, now_s: float) -> dict[str, Any]:
-    """What the cluster directory lists for a live room (any node's dashboard shows it)."""
-    st = status(room, now_s)
+def summary(room: Room) -> dict[str, Any]:
+    """A live room's entry in the dashboards' room list (and in the cluster directory): the
+    fields of :func:`status` the list shows. Read straight from the room, not through
+    :func:`status`, because it is computed for every room four times a second
+    (server.dash_events.ListingWatch); a change of any field is pushed to the dashboards."""
     return {
-        "name": st["name"],
-        "state": st["state"],
+        "name": room.config.name,
+        "state": room.state.value,
         "users": room.config.users,
-        "trials_done": st["trials_done"],
-        "phase": st["phase"],
+        "condition": room.config.condition.value,
+        "trials_done": room.trials_done,
+        "phase": room.phase.name if room.phase else None,
     }
 
 

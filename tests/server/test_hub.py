@@ -4,6 +4,7 @@ records in order, and expired sessions and tokens are purged on the records writ
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -77,4 +78,62 @@ async def test_expired_sessions_and_tokens_are_purged_once_a_period(tmp_path: Pa
         assert _token_row(store, _h("tok-old")) is None
     finally:
         writer.shutdown()
+        store.close()
+
+
+class _FakeCluster:
+    """What the hub tells a cluster node about its rooms, in order (server.hub.ClusterNodeLike)."""
+
+    node_id = "node-a"
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, str, object]] = []
+
+    async def room_created(self, room_id: str, summary: dict[str, Any], tokens: Any) -> None:
+        self.calls.append(("created", room_id, (summary["state"], len(tokens))))
+
+    async def room_listed(self, room_id: str, summary: dict[str, Any]) -> None:
+        self.calls.append(("listed", room_id, summary["state"]))
+
+    async def room_closed(self, room_id: str) -> None:
+        self.calls.append(("closed", room_id, None))
+
+    async def locate(self, token_hash: str) -> None:
+        return None
+
+    async def rooms(self) -> list[dict[str, Any]]:
+        return []
+
+
+@pytest.mark.asyncio
+async def test_clustered_the_hub_lists_a_room_when_it_changes_and_every_room_on_a_relist(
+    tmp_path: Path,
+) -> None:
+    store = Store(tmp_path / "records.sqlite")
+    hub = Hub(store)
+    fake = _FakeCluster()
+    hub.cluster = fake
+    try:
+        room, _ = await hub.open_room(RoomConfig(users=1), None)
+        other, _ = await hub.open_room(RoomConfig(users=1), None)
+        # With its tokens (terminal, patient, viewer), and not listed again as a change.
+        assert fake.calls == [
+            ("created", room.id, ("lobby", 3)),
+            ("created", other.id, ("lobby", 3)),
+        ]
+        await hub.sync_listings()
+        assert len(fake.calls) == 2  # nothing changed: nothing written
+        room.on_join(0, 1, hub.now())  # the room is ready now
+        await hub.sync_listings()
+        assert fake.calls[2:] == [("listed", room.id, "ready")]
+        await hub.sync_listings(relist=True)  # a Redis that forgot gets every room back
+        assert sorted(fake.calls[3:]) == sorted(
+            [("listed", room.id, "ready"), ("listed", other.id, "lobby")]
+        )
+        del fake.calls[:]
+        hub.close_room(room, "done")
+        await hub.sync_listings()  # with the close's own sync: told once, whichever runs first
+        assert fake.calls == [("closed", room.id, None)]
+    finally:
+        await hub.shutdown()
         store.close()

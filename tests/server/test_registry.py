@@ -47,8 +47,8 @@ def test_a_forgotten_room_takes_its_tokens_with_it() -> None:
     assert not reg.is_live(a) and reg.get(a.id) is None and reg.join_tokens(a.id) is None
     assert reg.lookup(ta.terminals[0], 50_000.0) is None
     assert reg.lookup(tb.terminals[0], 50_000.0) is not None
-    assert list(reg.summaries(1000.0)) == [b.id]
-    assert reg.summaries(1000.0)[b.id]["state"] == "lobby"
+    assert list(reg.summaries()) == [b.id]
+    assert reg.summaries()[b.id]["state"] == "lobby"
 
 
 def test_tick_lateness_is_reported_over_the_window() -> None:
