@@ -80,4 +80,5 @@ export const urls = {
   patientCsv: (code) => `/api/patients/${enc(code)}/csv`,
   qr: (id, slot) => `/api/rooms/${enc(id)}/qr/${enc(slot)}.svg`,
   viewSocket: () => `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/view`,
+  dashboardSocket: () => `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/dashboard`,
 };

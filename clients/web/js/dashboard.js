@@ -2,16 +2,18 @@
 // read-only token views. Hash routes: #/ · #/room/<id> · #/patient/<code>.
 // Why one module of ~470 lines: it is the router and the three list pages it routes to (rooms,
 // the room form, patients with their history), each a few small render functions over one API
-// call; the room page, its results and the session panel are modules of their own.
+// call; the room page, its results, the session panel and the live room list are modules of
+// their own.
 
 import { api, useToken, urls, ApiError } from "./api.js";
 import { lineChart } from "./charts.js";
 import { $, $$, h, fmt, showError, announce, dateTime } from "./dash_util.js";
 import { RoomPage } from "./dash_room.js";
+import { RoomList } from "./dash_rooms.js";
 import { ANSWER_ITEMS } from "./dash_session.js";
 import { MOVEMENT_COLUMNS } from "./dash_results.js";
 
-const state = { user: null, token: null, role: null, tokenRoom: null, room: null, patients: [] };
+const state = { user: null, token: null, role: null, tokenRoom: null, room: null, patients: [], rooms: null };
 const VIEWS = ["login-view", "home-view", "room-view", "patient-view", "token-view"];
 
 function show(view) {
@@ -29,7 +31,7 @@ function show(view) {
 
 function leaveRoom() {
   if (state.room) { state.room.destroy(); state.room = null; }
-  clearInterval(state.homeTimer);
+  if (state.rooms) { state.rooms.stop(); state.rooms = null; }
 }
 
 // -- login -------------------------------------------------------------------------------------
@@ -117,34 +119,10 @@ function focusHeading(sel) {
 async function openHome() {
   show("home-view");
   document.title = "HaptiNet — sessions and patients";
-  await Promise.all([loadRooms(), loadPatients()]);
-  clearInterval(state.homeTimer);
-  state.homeTimer = setInterval(() => { if (!$("#home-view").hidden) loadRooms(); }, 3000);
-}
-
-async function loadRooms() {
-  const box = $("#rooms-list");
-  try {
-    const { live, closed } = await api.rooms();
-    box.replaceChildren();
-    if (!live.length && !closed.length) { box.append(h("p.muted", {}, "No rooms yet: create one below.")); return; }
-    if (live.length) {
-      box.append(h("h3", {}, "Live"));
-      box.append(h("ul.room-list", {}, live.map((r) => h("li", {},
-        h("a", { href: `#/room/${encodeURIComponent(r.id)}`, dataset: { roomId: r.id } }, r.name || r.id),
-        " ", h(`span.state-badge.state-${r.state}`, {}, r.state),
-        " ", h("span.muted.small", {}, `${r.config.users} users · ${r.config.condition} · ${r.trials_done} trials done`)))));
-    }
-    if (closed.length) {
-      box.append(h("h3", {}, "Closed"));
-      const recent = closed.slice().sort((a, b) => (b.created_s || 0) - (a.created_s || 0)).slice(0, 8);
-      box.append(h("ul.room-list", {}, recent.map((r) => h("li", {},
-        h("a", { href: `#/room/${encodeURIComponent(r.id)}` }, r.name || r.id),
-        " ", h("span.muted.small", {}, dateTime(r.created_s))))));
-    }
-  } catch (e) {
-    box.replaceChildren(h("p.error", {}, e.message));
-  }
+  // The room list reads itself once its push stream is live, then follows the stream.
+  state.rooms = new RoomList($("#rooms-list"), $("#rooms-feed"));
+  state.rooms.start();
+  await loadPatients();
 }
 
 async function loadPatients() {
@@ -473,7 +451,7 @@ async function onStop() {
     const failed = results.filter((r) => r.status === "rejected");
     if (failed.length) announce(`STOP failed for ${failed.length} room(s): ${failed[0].reason.message}`, "error");
     else announce(`STOP sent to ${live.length} live room(s): motors off.`, "ok");
-    if (!$("#home-view").hidden) loadRooms();
+    if (state.rooms) state.rooms.reload();
   } catch (e) {
     announce(`STOP failed: ${e.message}`, "error");
   }
