@@ -52,7 +52,8 @@ def test_rooms_created_and_closed_elsewhere_show_without_a_poll(
     assert status == 200
     page.wait_for_function(
         "(rid) => !document.querySelector(`#rooms-list a[data-room-id='${rid}']`)"
-        " && [...document.querySelectorAll('#rooms-list h3')].some(h => h.textContent === 'Closed')",
+        " && [...document.querySelectorAll('#rooms-list h3')]"
+        ".some(h => h.textContent === 'Closed')",
         arg=rid,
         timeout=5_000,
     )
