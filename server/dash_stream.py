@@ -1,7 +1,8 @@
 """``/ws/dashboard``: the therapist dashboards' push stream of room-list events.
 
 What it replaces is polling ``GET /api/rooms``, so it asks for what that asks for: the
-therapist's session cookie, checked before the upgrade (401 without one, as the API answers). A
+therapist's session cookie, checked before the upgrade (401 without one, as the API answers; the
+checks are :func:`server.api.room_events`', the socket is :meth:`DashStream.serve`'s). A
 browser sends the cookie (``SameSite=Strict``) only from this server's own pages; the
 ``Origin`` must be this server as well, so another site's page cannot open it even where a
 browser is lax about cookies on WebSocket handshakes. The session is checked again every
@@ -22,7 +23,6 @@ A browser that sends anything is closed (1008): the stream is read-only.
 from __future__ import annotations
 
 import json
-import logging
 from collections.abc import Awaitable, Callable
 
 from aiohttp import WSMsgType, web
@@ -30,8 +30,6 @@ from aiohttp import WSMsgType, web
 from server import auth
 from server.dash_events import DashEvent, encode
 from server.transport import Conn, Transport
-
-log = logging.getLogger("haptinet.server")
 
 #: How often an open stream's session is checked again (it expires after 12 h; a logout ends it
 #: at once, see :meth:`DashStream.end_session`).

@@ -14,6 +14,8 @@ from typing import Any
 import aiohttp
 import pytest
 
+from server import dash_stream
+from server.api_base import SESSION_COOKIE
 from server.dash_stream import CLOSE_SESSION_ENDED
 from tests.server.harness import create_room, hello, running_server, therapist_session
 
@@ -135,3 +137,19 @@ async def test_a_logout_ends_the_stream_and_the_stream_is_read_only(tmp_path: Pa
         while srv.hub.dashboards.count():
             assert time.monotonic() < deadline
             await asyncio.sleep(0.02)
+
+
+@pytest.mark.asyncio
+async def test_a_session_that_ends_elsewhere_ends_the_stream_at_its_next_check(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(dash_stream, "SESSION_RECHECK_S", 0.1)  # 30 s in production
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as s, stream(s) as ws:
+        assert (await next_json(ws))["type"] == "welcome"
+        # The session is gone from the records (it expired; another tab's logout would end the
+        # stream at once instead), while this stream never said a word.
+        cookie = next(c for c in s.cookie_jar if c.key == SESSION_COOKIE)
+        await srv.hub.delete_session(cookie.value)
+        assert await next_json(ws) == {"type": "error", "message": "session expired"}
+        closing = await ws.receive(timeout=WAIT_S)
+        assert closing.type is aiohttp.WSMsgType.CLOSE and closing.data == CLOSE_SESSION_ENDED
