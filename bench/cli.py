@@ -234,6 +234,15 @@ def add_loadtest_parser(sub: Any) -> None:
         action="store_true",
         help="do not pin the server to core 0 and the generator to the other cores",
     )
+    q.add_argument(
+        "--baseline",
+        default=None,
+        metavar="REV",
+        help="also measure the server of revision REV (a git worktree, removed afterwards) at "
+        "every count, alternating with this tree's: before and after from one run, since this "
+        "machine's speed varies from day to day (light terminals only; REV must have "
+        "`loadtest --json`)",
+    )
     q.add_argument("--json", action="store_true", help="print the result JSON to stdout")
     q.add_argument("--out", type=Path, default=None, help="results dir (default bench/results)")
     q.add_argument("--no-write", action="store_true", help="write no load.json / load.png")

@@ -23,6 +23,9 @@ Theory of operation.
 * **Dropped** = expected relays (each state to K − 1 partners) − received; **late** = > 5 ms.
 * **Server CPU** from ``/proc/<pid>/stat``; **tick**: the hub's 100 Hz referee tick lateness
   (p99/max over its last 1000 ticks) from ``/api/status``.
+* ``--baseline REV`` measures the server of revision REV too, at every count, alternating with
+  this tree's (REV's own ``loadtest --json`` in a git worktree, so its server, generator and
+  records are REV's): the capacity gained, as a ratio from one run.
 * ``--full-physics M`` adds M rooms of real ``haptinet agent`` processes (simulated robots and
   people, one trial of steady strokes at R = 10 N) beside the load; their trial's steady resultant
   force vs R comes from the records (``GET /api/trials/{id}``).
@@ -39,6 +42,7 @@ import json
 import math
 import multiprocessing as mp
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -373,14 +377,88 @@ def plot(result: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def baseline_point(tree: Path, terminals: int, args: argparse.Namespace) -> dict[str, Any]:
+    """One count measured with the server of the checked-out revision ``tree`` (its own
+    ``haptinet loadtest``, light terminals only): the same keys as :func:`one_point`'s."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "haptinet",
+        "loadtest",
+        "--terminals",
+        str(terminals),
+        "--users-per-room",
+        str(args.users_per_room),
+        "--seconds",
+        str(args.seconds),
+        "--warmup",
+        str(args.warmup),
+        "--workers",
+        str(args.workers),
+        "--no-write",
+        "--json",
+        *(["--no-pin"] if args.no_pin else []),
+        *(["--trial-seconds", str(args.trial_seconds)] if args.trial_seconds else []),
+    ]
+    env = dict(os.environ, PYTHONPATH=str(tree), PYTHONDONTWRITEBYTECODE="1")
+    r = subprocess.run(
+        cmd,
+        cwd=tree,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=args.warmup + args.seconds + 300,
+    )
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+    if r.returncode != 0 or not lines:
+        tail = (r.stderr or r.stdout).strip().splitlines()[-5:]
+        raise RuntimeError(f"the baseline's loadtest at {terminals} failed: {' | '.join(tail)}")
+    point: dict[str, Any] = json.loads(lines[-1])["details"][0]
+    return point
+
+
+def _compare(current: list[dict[str, Any]], base: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per count: this tree's server CPU over the baseline's (both unsaturated is what a ratio
+    means; a saturated point says only that the baseline ran out of core)."""
+    rows = []
+    for c, b in zip(current, base, strict=True):
+        rows.append(
+            {
+                "terminals": c["terminals"],
+                "p99_ms": c["p99_ms"],
+                "baseline_p99_ms": b["p99_ms"],
+                "server_cpu_pct": c["server_cpu_pct"],
+                "baseline_server_cpu_pct": b["server_cpu_pct"],
+                "cpu_ratio": round(c["server_cpu_pct"] / max(1e-9, b["server_cpu_pct"]), 3),
+            }
+        )
+    return rows
+
+
 def run(args: argparse.Namespace) -> int:
     from bench.common import RESULTS_DIR
+    from bench.git_tree import worktree
     from harness.progress import ProgressLine
 
     counts = [int(x) for x in args.sweep.split(",")] if args.sweep else [args.terminals]
     points = []
-    with tempfile.TemporaryDirectory(prefix="haptinet-loadtest-") as tmp:
+    base_points: list[dict[str, Any]] = []
+    with contextlib.ExitStack() as stack:
+        tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="haptinet-loadtest-"))
+        base_tree: Path | None = None
+        base_commit = ""
+        if args.baseline is not None:
+            base_tree, base_commit = stack.enter_context(
+                worktree(args.baseline, "haptinet loadtest")
+            )
         for n in counts:
+            if base_tree is not None:
+                # Alternating per count, so a busy minute on a shared machine hits both alike.
+                bar = ProgressLine(f"baseline {n:4d}")
+                bar(0.0, f"{n} terminals on {args.baseline}")
+                bp = baseline_point(base_tree, n, args)
+                bar(1.0, f"p99 {bp['p99_ms']:.2f} ms, server {bp['server_cpu_pct']:.0f}% CPU")
+                base_points.append(bp)
             bar = ProgressLine(f"loadtest {n:4d}")
             pt = asyncio.run(
                 one_point(
@@ -399,6 +477,16 @@ def run(args: argparse.Namespace) -> int:
             bar(1.0, f"p99 {pt['p99_ms']:.2f} ms, dropped {pt['dropped']}")
             points.append(pt)
     result = summarize(points, args)
+    if args.baseline is not None:
+        base = summarize(base_points, args)
+        result["baseline"] = {
+            "rev": args.baseline,
+            "commit": base_commit,
+            "max_terminals_at_p99_5ms": base["max_terminals_at_p99_5ms"],
+            "rows": base["rows"],
+            "details": base_points,
+        }
+        result["versus_baseline"] = _compare(points, base_points)
     if not args.no_write:
         out = args.out or RESULTS_DIR
         out.mkdir(parents=True, exist_ok=True)
@@ -428,4 +516,17 @@ def run(args: argparse.Namespace) -> int:
             for fp in p["full_physics"]:
                 print(f"  full physics room {fp['room']}: {fp}")
         print(f"max terminals at p99 ≤ 5 ms, 0 dropped: {result['max_terminals_at_p99_5ms']}")
+        if args.baseline is not None:
+            print(f"against {args.baseline} in the same run:")
+            print(f"{'terminals':>9} {'p99 ms':>15} {'server CPU':>17} {'CPU ratio':>9}")
+            for row in result["versus_baseline"]:
+                print(
+                    f"{row['terminals']:9d} {row['baseline_p99_ms']:7.2f}→{row['p99_ms']:<7.2f} "
+                    f"{row['baseline_server_cpu_pct']:7.1f}→{row['server_cpu_pct']:<7.1f}% "
+                    f"{row['cpu_ratio']:9.3f}"
+                )
+            print(
+                f"max terminals at p99 ≤ 5 ms: {result['baseline']['max_terminals_at_p99_5ms']} "
+                f"→ {result['max_terminals_at_p99_5ms']}"
+            )
     return 0

@@ -17,12 +17,11 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Final
 
-REPO: Final = Path(__file__).resolve().parent.parent
+from bench.git_tree import REPO, head_commit, worktree
+
 WORKER: Final = Path(__file__).resolve().parent / "loop_tick.py"
 #: Runs the worker file with the tree under test first on sys.path (``-c`` puts the cwd there).
 _RUN_WORKER: Final = (
@@ -48,35 +47,6 @@ PART_NAMES: Final = {
 }
 #: The issue's acceptance figure: the loop's CPU per tick against the baseline's.
 TARGET_CPU_RATIO: Final = 0.5
-
-
-def _git(*args: str, cwd: Path = REPO) -> str:
-    r = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=120)
-    if r.returncode != 0:
-        raise RuntimeError(f"git {' '.join(args)} failed: {r.stderr.strip() or r.stdout.strip()}")
-    return r.stdout.strip()
-
-
-@contextlib.contextmanager
-def _worktree(rev: str) -> Iterator[tuple[Path, str]]:
-    """A detached git worktree of ``rev`` in a temporary directory, removed afterwards."""
-    try:
-        commit = _git("rev-parse", "--verify", f"{rev}^{{commit}}")
-    except RuntimeError:
-        raise SystemExit(
-            f"haptinet bench loop: --baseline {rev!r} is not a commit of this repository "
-            "(give a hash, tag or branch; `git log --oneline` lists them)"
-        ) from None
-    with tempfile.TemporaryDirectory(prefix="haptinet-bench-loop-base-") as tmp:
-        path = Path(tmp) / "tree"
-        _git("worktree", "add", "--detach", str(path), commit)
-        try:
-            yield path, commit
-        finally:
-            with contextlib.suppress(RuntimeError):
-                _git("worktree", "remove", "--force", str(path))
-            with contextlib.suppress(RuntimeError):
-                _git("worktree", "prune")
 
 
 def _run_worker(tree: Path, opts: dict[str, Any]) -> dict[str, Any]:
@@ -132,7 +102,7 @@ def tick_cpu(ticks: int, repeats: int, baseline: str | None) -> dict[str, Any]:
     info: dict[str, Any] = {"current": _tree_info()}
     with contextlib.ExitStack() as stack:
         if baseline is not None:
-            path, commit = stack.enter_context(_worktree(baseline))
+            path, commit = stack.enter_context(worktree(baseline, "haptinet bench loop"))
             trees["baseline"] = path
             runs["baseline"] = []
             info["baseline"] = {"rev": baseline, "commit": commit}
@@ -172,8 +142,7 @@ def tick_cpu(ticks: int, repeats: int, baseline: str | None) -> dict[str, Any]:
 
 def _tree_info() -> dict[str, Any]:
     try:
-        commit = _git("rev-parse", "HEAD")
-        dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
+        commit, dirty = head_commit()
     except (RuntimeError, OSError):
         return {"rev": "working tree", "commit": None, "uncommitted_changes": None}
     return {"rev": "working tree", "commit": commit, "uncommitted_changes": dirty}

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import gc
 import logging
 import time
 from collections.abc import Callable, Mapping
@@ -35,6 +34,7 @@ from server.clock import ServerClock
 from server.config import RoomConfig
 from server.dash_events import ListingWatch, RoomClosed
 from server.dash_stream import DashStream
+from server.gc_policy import Collections, tune_gc
 from server.record_ops import TrialEnded
 from server.record_queries import RecordQueries
 from server.records import Store, TokenRecord
@@ -59,20 +59,6 @@ LISTING_WATCH_S = 0.25
 #: a Redis that restarted without its data gets the room list back within a second (the
 #: directory then tells every node's dashboards the rooms as created).
 RELIST_ROUNDS = 4
-
-
-def tune_gc() -> None:
-    """Keep the cyclic garbage collector from stalling the relay.
-
-    Under load the server allocates ~10 objects per relayed packet (frames, messages, log rows),
-    so CPython's default thresholds (700, 10, 10) run a young collection every few hundred
-    packets and a full one every few seconds, and a full collection walks every live object: a
-    measured 20–80 ms stall at 90–150 terminals, which is the p99. Everything alive at start-up
-    (modules, the app) is moved out of the collector's sight, and collections run 100× less often;
-    almost nothing the relay allocates is cyclic, so memory is still freed by reference counting.
-    """
-    gc.freeze()
-    gc.set_threshold(100_000, 50, 100)
 
 
 class ClusterNodeLike(Protocol):
@@ -107,6 +93,8 @@ class Hub(RecordQueries):
         self.writer = RecordsWriter(store, self.clock.wall)
         self.transport = Transport()
         self.ticker = Ticker(self._tick)
+        #: The scheduled full collections of the cyclic GC (server.gc_policy).
+        self.collections = Collections()
         #: Room id → the ticker slice it ticks in (assigned at its first tick, to the emptiest).
         self._tick_slice: dict[str, int] = {}
         self._slice_load = [0] * self.ticker.slices
@@ -356,6 +344,10 @@ class Hub(RecordQueries):
                 slices[room.id] = s
             if s == k:
                 self.guard(room, room.tick, now)
+        if k == 0:
+            # In the first slice: the rooms of this slice have just ticked, so a collection's
+            # pause delays states by at most itself, never a room's tick past its own slice.
+            self.collections.run_if_due(now)
         # After shutdown() the DB thread takes no work; the rooms' ticks must not die of it.
         with contextlib.suppress(RuntimeError):
             self.writer.purge_if_due(time.time())
@@ -394,6 +386,7 @@ class Hub(RecordQueries):
             stats["direct_frames"] = tr.direct_frames
             stats["direct_writes"] = tr.direct_writes
             stats["queued_frames"] = tr.queued_frames
+            stats["gc"] = self.collections.stats()
         return stats
 
     # -- start and stop --------------------------------------------------------------------------

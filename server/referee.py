@@ -8,10 +8,16 @@ shared score is defined on — and its metrics are the headless runner's
 Each user's movement quality (SPARC, LDLJ, ...: :mod:`game.movement`) comes from the hand
 positions of that terminal's state packets (:meth:`Referee.observe_hand`), put on the 100 Hz grid
 of game time by :func:`game.trial_metrics.resampled_track`.
+
+The 100 Hz frames are kept in columns of machine numbers (``array``), not one object per tick: a
+30-s trial of a hundred rooms would otherwise hold a million tuples that the cyclic garbage
+collector walks at every collection of the server process (design §6.7) and ~300 bytes a tick
+of memory; a column costs 8 bytes a value and is invisible to the collector.
 """
 
 from __future__ import annotations
 
+from array import array
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -31,14 +37,14 @@ class RefereeEvent(NamedTuple):
 
 
 class Frame(NamedTuple):
+    """One referee tick as it is handed to the records (:meth:`Referee.take_frames`)."""
+
     game_t_s: float
     target_x_m: float
     box_x_m: float
     box_v_m_s: float
     caught: int
     dropped: int
-    forces_n: tuple[float, ...]
-    replicas_m: tuple[float, ...]
 
 
 class Referee:
@@ -68,7 +74,14 @@ class Referee:
         self._hand_t: list[list[float]] = [[] for _ in range(users)]
         self._hand_x: list[list[float]] = [[] for _ in range(users)]
         self._t = 0.0  # game time the field has been stepped to
-        self.frames: list[Frame] = []
+        # The frames, one column each (see the module's docstring); forces are users per tick.
+        self._f_t = array("d")
+        self._f_target = array("d")
+        self._f_box_x = array("d")
+        self._f_box_v = array("d")
+        self._f_caught = array("q")
+        self._f_dropped = array("q")
+        self._f_forces = array("d")
         self._unsaved = 0
 
     @property
@@ -131,25 +144,35 @@ class Referee:
                 events.append(RefereeEvent("catch", self._t, f.score, f.caught, f.dropped))
             elif f.missed > dropped - caught:
                 events.append(RefereeEvent("miss", self._t, f.score, f.caught, f.dropped))
-            self.frames.append(
-                Frame(
-                    self._t,
-                    self.target.position(self._t),
-                    box_x,
-                    box_v,
-                    f.caught,
-                    f.dropped,
-                    tuple(self._force),
-                    tuple(self._replica),
-                )
-            )
+            self._f_t.append(self._t)
+            self._f_target.append(self.target.position(self._t))
+            self._f_box_x.append(box_x)
+            self._f_box_v.append(box_v)
+            self._f_caught.append(f.caught)
+            self._f_dropped.append(f.dropped)
+            self._f_forces.extend(self._force)
         return events
+
+    @property
+    def frame_count(self) -> int:
+        return len(self._f_t)
 
     def take_frames(self) -> list[Frame]:
         """Frames not yet handed out (the server writes them to the records about once a second)."""
-        out = self.frames[self._unsaved :]
-        self._unsaved = len(self.frames)
-        return out
+        i, n = self._unsaved, len(self._f_t)
+        self._unsaved = n
+        return [
+            Frame(*row)
+            for row in zip(
+                self._f_t[i:n],
+                self._f_target[i:n],
+                self._f_box_x[i:n],
+                self._f_box_v[i:n],
+                self._f_caught[i:n],
+                self._f_dropped[i:n],
+                strict=True,
+            )
+        ]
 
     def metrics(self) -> tuple[dict[str, Any], list[dict[str, Any]]]:
         """Room metrics and per-user metrics, as the headless runner defines them."""
@@ -160,21 +183,21 @@ class Referee:
             "dropped": f.dropped,
             "analysed_s": 0.0,
         }
-        frames = self.frames
         users: list[dict[str, Any]] = [{} for _ in range(self.users)]
+        n = len(self._f_t)
         m = (
             trial_metrics(
-                np.array([fr.game_t_s for fr in frames]),
-                np.array([fr.box_x_m for fr in frames]),
-                np.array([fr.box_v_m_s for fr in frames]),
-                np.array([fr.target_x_m for fr in frames]),
-                np.array([fr.forces_n for fr in frames]),
+                np.array(self._f_t, dtype=float),
+                np.array(self._f_box_x, dtype=float),
+                np.array(self._f_box_v, dtype=float),
+                np.array(self._f_target, dtype=float),
+                np.array(self._f_forces, dtype=float).reshape(n, self.users),
                 self.tick_s,
                 self.resistance_n,
                 steady_sees_warmup=False,
                 hands=self.hand_tracks(),
             )
-            if frames
+            if n
             else None
         )
         if m is None:

@@ -124,3 +124,36 @@ def test_memory_figures_per_room_terminal_and_growth() -> None:
     assert m["run_start_mib"] == 100.0 and m["run_end_mib"] == pytest.approx(123.9, abs=0.05)
     flat = memory_figures(1, 1, 1, [(float(t), 5 * mib) for t in range(8)], 1, 1)
     assert flat["growth_mib_per_min"] == 0.0
+
+
+def test_a_baseline_revision_is_measured_beside_this_tree(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """``--baseline REV``: REV's own server measured at the same count in the same run, its
+    commit named, and the CPU ratio the one of the two measured figures."""
+    from bench.git_tree import git
+
+    head = git("rev-parse", "HEAD")
+    rc = main(
+        ["loadtest", "--terminals", "3", "--seconds", "1.5", "--warmup", "0.3", "--workers", "1",
+         "--baseline", "HEAD", "--json", "--no-write"]
+    )  # fmt: skip
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    base = out["baseline"]
+    assert base["commit"] == head and base["rev"] == "HEAD"
+    (b,) = base["details"]
+    (c,) = out["details"]
+    # The baseline's run was a real one: its terminals were relayed to, nothing dropped.
+    assert b["terminals"] == c["terminals"] == 3
+    assert b["received"] == b["expected"] > 3 * 100
+    (row,) = out["versus_baseline"]
+    assert row["baseline_server_cpu_pct"] == b["server_cpu_pct"] > 0
+    assert row["cpu_ratio"] == pytest.approx(c["server_cpu_pct"] / b["server_cpu_pct"], abs=1e-3)
+    # The worktree is gone afterwards.
+    assert "haptinet-bench-base-" not in git("worktree", "list")
+
+
+def test_a_baseline_that_is_not_a_commit_is_refused_by_name() -> None:
+    with pytest.raises(SystemExit, match=r"--baseline 'no-such-rev' is not a commit"):
+        main(["loadtest", "--terminals", "3", "--baseline", "no-such-rev", "--no-write"])

@@ -80,7 +80,9 @@ async def test_the_status_tick_figures_carry_the_transport_counters(tmp_path: Pa
             "direct_frames",
             "direct_writes",
             "queued_frames",
+            "gc",
         ]
+        assert st["gc"] == {"collections": 0, "last_ms": None, "max_ms": None, "last_freed": None}
         assert (st["direct_frames"], st["direct_writes"], st["queued_frames"]) == (7, 0, 2)
     finally:
         await hub.shutdown()
