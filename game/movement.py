@@ -60,6 +60,7 @@ from typing import Final, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.signal import find_peaks
 
 from game.metrics import REVERSAL_MIN_EXCURSION_M, FloatArray, turning_points
 
@@ -219,22 +220,11 @@ def speed_peak_indices(
     s = np.asarray(speed, dtype=np.float64)
     if s.size < 3:
         return np.zeros(0, dtype=np.intp)
-    # Collapse runs of equal samples, so a plateau is one point.
-    starts = np.concatenate(([0], np.nonzero(np.diff(s) != 0.0)[0] + 1))
-    ends = np.concatenate((starts[1:], [s.size])) - 1
-    c = s[starts]
-    peaks: list[int] = []
-    for j in range(1, c.size - 1):
-        if not (c[j] > c[j - 1] and c[j] > c[j + 1]):
-            continue
-        h = c[j]
-        higher_left = np.nonzero(c[:j] > h)[0]
-        left_base = c[(higher_left[-1] + 1 if higher_left.size else 0) : j].min()
-        higher_right = np.nonzero(c[j + 1 :] > h)[0]
-        right_stop = j + 1 + higher_right[0] if higher_right.size else c.size
-        right_base = c[j + 1 : right_stop].min()
-        if h - max(left_base, right_base) >= min_prominence_m_s:
-            peaks.append(int((starts[j] + ends[j]) // 2))
+    # scipy's find_peaks is exactly this definition (its plateaus: the middle sample, rounded
+    # down; its prominence: peak_prominences with no window), in C: a 30-s trial of three users
+    # at 10 peaks a second took 70 ms in a Python loop, on the server's event loop at every
+    # trial's end (design §6.7).
+    peaks, _ = find_peaks(s, prominence=min_prominence_m_s)
     return np.asarray(peaks, dtype=np.intp)
 
 

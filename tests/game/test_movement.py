@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from game.movement import (
     MovementMetrics,
@@ -338,3 +340,37 @@ def test_dropped_frames_are_bridged_and_a_wrong_rate_is_refused() -> None:
         movement_metrics(np.arange(600) / 1000.0, x, x, fs=100.0)
     with pytest.raises(ValueError):
         movement_metrics(t, x, x[:-1])
+
+
+def _peaks_by_the_definition(s: list[float], min_prominence: float) -> list[int]:
+    """The docstring's definition of a speed peak, walked sample by sample (an independent
+    reference for :func:`speed_peak_indices`, which hands the work to scipy)."""
+    peaks = []
+    i = 1
+    while i < len(s) - 1:
+        j = i
+        while j + 1 < len(s) and s[j + 1] == s[i]:
+            j += 1  # the plateau i..j
+        if j < len(s) - 1 and s[i - 1] < s[i] > s[j + 1]:
+            h = s[i]
+            a = i
+            while a > 0 and s[a - 1] <= h:
+                a -= 1
+            b = j
+            while b < len(s) - 1 and s[b + 1] <= h:
+                b += 1
+            base = max(min(s[a : i + 1]), min(s[j : b + 1]))
+            if h - base >= min_prominence:
+                peaks.append((i + j) // 2)
+        i = j + 1
+    return peaks
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(st.sampled_from([0.0, 0.1, 0.2, 0.25, 0.3, 0.5, 0.6, 1.0]), min_size=0, max_size=60),
+    st.sampled_from([0.0, 0.05, 0.1, 0.2, 0.5]),
+)
+def test_speed_peaks_follow_the_stated_definition(s: list[float], prom: float) -> None:
+    # Few distinct levels, so plateaus, equal neighbours and ties of bases are common.
+    assert list(speed_peak_indices(s, prom)) == _peaks_by_the_definition(s, prom)
