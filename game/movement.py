@@ -60,7 +60,7 @@ from typing import Final, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import find_peaks
+from scipy.signal import find_peaks  # type: ignore[import-untyped]
 
 from game.metrics import REVERSAL_MIN_EXCURSION_M, FloatArray, turning_points
 
