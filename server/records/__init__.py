@@ -8,8 +8,9 @@ shared records (server.cluster.pg_records). Both run the same code: the package 
   migration history, derived from the schema, and the loop that applies it at open;
 - ``backend``: the protocol a database implements (connection and transactions, placeholder
   style, type mapping, insert returning id, upsert); ``sqlite``: SQLite's implementation;
-- ``core`` (open, transactions, shared readers), ``people``, ``rooms``, ``trials``, ``export``
-  (CSV), ``questionnaires``: the stores by job, which ``store.Store`` puts together.
+- ``core`` (open, transactions, shared readers), ``people``, ``rooms``, ``progress`` (where live
+  rooms stand, to reopen them), ``trials``, ``export`` (CSV), ``questionnaires``: the stores by
+  job, which ``store.Store`` puts together.
 
 Why a small protocol and not SQLAlchemy Core with Alembic: the records' SQL is some fifty
 statements in the dialect both databases already share, and what differs between them is five
@@ -41,6 +42,7 @@ from server.records.model import (
     TRIAL_STATUSES,
     FrameRow,
     LogRow,
+    OpenRoomRecord,
     Patient,
     RecordsError,
     RoomRecord,
@@ -66,6 +68,7 @@ __all__ = [
     "FrameRow",
     "LogRow",
     "Migration",
+    "OpenRoomRecord",
     "Patient",
     "RecordsError",
     "RoomRecord",

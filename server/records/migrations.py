@@ -21,7 +21,7 @@ from server.records.backend import Backend, upsert
 from server.records.model import MOVEMENT_METRICS, RecordsError
 from server.records.schema import TABLES, Column, Index, Table
 
-SCHEMA_VERSION: int = 4
+SCHEMA_VERSION: int = 5
 
 # The bookkeeping table, in SQL both dialects take as it is (its INTEGERs are PostgreSQL's 4-byte
 # ones, as every database created so far has them).
@@ -128,6 +128,11 @@ MIGRATIONS: list[Migration] = [
     # hand positions are in trial_log, but a migration does not re-analyse records), so each of
     # their slots gets them as explicit NULLs ("not available", read back as None).
     Migration(4, (Sql(_MOVEMENT_NULLS, _MOVEMENT_NULLS), *schema_steps(4))),
+    # Version 5 (issue 16: rooms survive a restart or the loss of a node): each live room's
+    # progress (room_progress), and when each trial's records were last flushed (a trial left
+    # running is aborted at that time). Rooms and trials recorded before have neither: such a
+    # room is not reopened, such a trial is aborted at the time the server next starts.
+    Migration(5, schema_steps(5)),
 ]
 
 

@@ -75,6 +75,18 @@ class TokenRecord:
 
 
 @dataclass(frozen=True)
+class OpenRoomRecord:
+    """A room the records say is still open, with what reopening it needs (schema v5): its
+    config, its join tokens (hash → record, unexpired), the trials it has started (the highest
+    of its saved progress and its recorded trials' numbers) and its session plan's position."""
+
+    room: RoomRecord
+    trials_done: int
+    plan: dict[str, Any]
+    tokens: dict[str, TokenRecord]
+
+
+@dataclass(frozen=True)
 class TrialRecord:
     id: int
     room_id: str

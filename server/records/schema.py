@@ -178,6 +178,10 @@ TABLES: tuple[Table, ...] = (
             _text("status"),  # checked in Python, so a new status needs no table rebuild
             # The session plan's phase (version 2: the browser clients).
             Column("phase", TEXT, default="'training'", since=2),
+            # When the trial's log and frames were last handed over (version 5): a trial the
+            # server did not live to finish is recorded as aborted at this time, the end of
+            # what its records hold.
+            Column("flushed_s", REAL, null=True, since=5),
         ),
         indexes=(Index("trials_room", ("room_id",)),),
     ),
@@ -248,6 +252,20 @@ TABLES: tuple[Table, ...] = (
         ),
         primary_key=("trial_id", "slot"),
         since=3,
+    ),
+    # Where a live room's session stands (version 5), written whenever it changes, so that a
+    # server restarted on these records (or a cluster node adopting a dead node's room) reopens
+    # the room between trials: trials started so far, and the session plan's position as JSON
+    # (server.trial_run.SessionPlan.snapshot). A closed room keeps its row; it is not reopened.
+    Table(
+        "room_progress",
+        (
+            Column("room_id", TEXT, primary_key=True, references="rooms(id)", since=5),
+            Column("trials_done", INTEGER, since=5),
+            Column("plan", TEXT, since=5),
+            Column("updated_s", REAL, since=5),
+        ),
+        since=5,
     ),
     # The paper's post-phase questionnaire (version 2), 1–5 each; the two cooperation items are
     # not asked after a solo phase.

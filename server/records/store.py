@@ -5,13 +5,20 @@ from __future__ import annotations
 from server.records.devices import DeviceRecords
 from server.records.export import ExportRecords
 from server.records.people import PeopleRecords
+from server.records.progress import ProgressRecords
 from server.records.questionnaires import QuestionnaireRecords
 from server.records.rooms import RoomRecords
 from server.records.trials import TrialRecords
 
 
 class Store(
-    PeopleRecords, RoomRecords, TrialRecords, DeviceRecords, ExportRecords, QuestionnaireRecords
+    PeopleRecords,
+    RoomRecords,
+    ProgressRecords,
+    TrialRecords,
+    DeviceRecords,
+    ExportRecords,
+    QuestionnaireRecords,
 ):
     """The records in one database, schema upgraded on open: ``Store(path)`` for a SQLite file
     (or ``":memory:"``); server.cluster.pg_records.PgStore for PostgreSQL.

@@ -186,21 +186,38 @@ class TrialRecords(StoreCore):
         assert record is not None
         return record
 
-    def abort_unfinished(self, ended_s: float) -> list[int]:
-        """Mark every trial still 'running' as 'aborted' (e.g. at start-up after a crash).
+    def mark_flushed(self, trial_id: int, flushed_s: float) -> None:
+        """The trial's log and frames up to ``flushed_s`` are recorded (schema v5): if the
+        server dies before the trial ends, it is aborted at this time."""
+        at = v.as_real(flushed_s, "flushed_s")
+        with self._tx(write=True) as c:
+            p = c.placeholder
+            c.execute(
+                f"UPDATE trials SET flushed_s = {p} WHERE id = {p} AND status = 'running'",
+                (at, trial_id),
+            )
 
-        Their logs stay as written. Returns the ids of the trials marked.
+    def abort_unfinished(self, ended_s: float, room_id: str | None = None) -> list[int]:
+        """Mark every trial still 'running' (of every room, or of ``room_id``) as 'aborted':
+        after a crash at start-up, or when a cluster node adopts a dead node's room.
+
+        Each ends at its last flush (mark_flushed), the end of what its records hold; a trial
+        never flushed (or recorded before schema v5) at ``ended_s``. Their logs stay as
+        written. Returns the ids of the trials marked.
         """
         ended = v.as_real(ended_s, "ended_s")
         with self._tx(write=True) as c:
+            p = c.placeholder
+            where = "status = 'running'" + (f" AND room_id = {p}" if room_id is not None else "")
+            params: list[object] = [] if room_id is None else [room_id]
             ids = [
                 int(r[0])
-                for r in c.execute("SELECT id FROM trials WHERE status = 'running' ORDER BY id")
+                for r in c.execute(f"SELECT id FROM trials WHERE {where} ORDER BY id", params)
             ]
             c.execute(
-                "UPDATE trials SET status = 'aborted',"
-                f" ended_s = {c.placeholder} WHERE status = 'running'",
-                (ended,),
+                f"UPDATE trials SET status = 'aborted', ended_s = COALESCE(flushed_s, {p})"
+                f" WHERE {where}",
+                [ended, *params],
             )
         return ids
 

@@ -1,5 +1,5 @@
 """The records' schema scripts as released: versions 1–2 before server/records/ became a package
-(git 0ea3fba), version 3 with the unique answer index.
+(git 0ea3fba), version 3 with the unique answer index, version 5 with the live rooms' progress.
 
 Recorded verbatim, never regenerated: databases created by these scripts exist on disk (SQLite
 files in --data-dir, a cluster's PostgreSQL), so the one schema of server.records.schema must
@@ -306,3 +306,26 @@ CREATE TABLE trial_devices (
 """
     + _UNIQUE_ANSWER
 )
+
+# Version 4 changed data only (NULL movement metrics), no structure: a no-op script stands for it.
+SQLITE_V4 = PG_V4 = "SELECT 1;"
+
+# Version 5 (issue 16): when each trial was last flushed, and each live room's progress.
+SQLITE_V5 = """
+ALTER TABLE trials ADD COLUMN flushed_s REAL;
+CREATE TABLE room_progress (
+    room_id     TEXT PRIMARY KEY REFERENCES rooms(id),
+    trials_done INTEGER NOT NULL,
+    plan        TEXT NOT NULL,
+    updated_s   REAL NOT NULL
+);
+"""
+PG_V5 = """
+ALTER TABLE trials ADD COLUMN flushed_s DOUBLE PRECISION;
+CREATE TABLE room_progress (
+    room_id     TEXT COLLATE "C" PRIMARY KEY REFERENCES rooms(id),
+    trials_done BIGINT NOT NULL,
+    plan        TEXT COLLATE "C" NOT NULL,
+    updated_s   DOUBLE PRECISION NOT NULL
+);
+"""

@@ -773,7 +773,7 @@ def test_a_version_2_database_keeps_the_first_answer_and_the_database_then_refus
     raw.close()
     monkeypatch.undo()
     with Store(path) as s:
-        assert s.schema_version == 4
+        assert s.schema_version == records.SCHEMA_VERSION
         kept = [(q["slot"], q["engagement"], q["created_s"]) for q in s.questionnaires("r1")]
         assert kept == [(0, 4, 3.0), (1, 2, 5.0)]
         with pytest.raises(RecordsConflict, match="UNIQUE"), s._tx(write=True) as c:
@@ -863,7 +863,7 @@ def test_a_version_3_database_gets_null_movement_metrics(
         ids = _v3_trials(s)
     monkeypatch.undo()
     with Store(path) as s:
-        assert s.schema_version == 4
+        assert s.schema_version == records.SCHEMA_VERSION
         _check_v4_upgrade(s, ids)
         # A trial finished after the upgrade records its own values.
         s.finish_trial(ids[1], 90.0, "complete", {}, [{"sparc": -1.75, "n_movements": 3}])
@@ -872,3 +872,53 @@ def test_a_version_3_database_gets_null_movement_metrics(
     (count,) = raw.execute("SELECT COUNT(*) FROM metrics WHERE value IS NULL").fetchone()
     raw.close()
     assert count == 2 * 7 + 6  # trial 1's two slots, trial 3's slot but its sparc
+
+
+# --- reopening live rooms (schema v5) -------------------------------------------------------
+
+
+def test_an_open_room_is_found_with_its_progress_unexpired_tokens_and_last_trial(
+    store: Store,
+) -> None:
+    _room(store, "r1")
+    _room(store, "r2", created_s=2.0)
+    _room(store, "r3", created_s=3.0)  # no progress saved: not reopenable (an older server's)
+    store.add_token(_h("t0"), "r1", "terminal", 0, 500.0)
+    store.add_token(_h("v"), "r1", "viewer", -1, 500.0)
+    store.add_token(_h("old"), "r1", "patient", 0, 50.0)  # expired by now (100)
+    plan = {"index": 0, "complete": 1, "done": [1], "answered": {}}
+    store.save_progress("r1", 1, {"index": 0, "complete": 0, "done": [0], "answered": {}}, 4.0)
+    store.save_progress("r1", 2, plan, 5.0)  # the later save replaces the earlier one
+    store.save_progress("r2", 0, plan, 5.0)
+    _start(store, "r1", number=3)  # started, its progress not saved yet: the trial counts
+    store.close_room("r2", 6.0)
+    (found,) = store.open_rooms(100.0)
+    assert found.room.id == "r1" and found.room.config == {"users": 3}
+    assert found.trials_done == 3 and found.plan == plan
+    assert found.tokens == {
+        _h("t0"): TokenRecord("r1", "terminal", 0, 500.0),
+        _h("v"): TokenRecord("r1", "viewer", -1, 500.0),
+    }
+    assert store.open_rooms(100.0, ["r2", "r3"]) == [] and store.open_rooms(100.0, []) == []
+    with pytest.raises(RecordsError, match="unknown room"):
+        store.save_progress("nope", 0, plan, 1.0)
+
+
+def test_an_unfinished_trial_is_aborted_at_its_last_flush(store: Store) -> None:
+    _room(store, "r1")
+    _room(store, "r2")
+    flushed = _start(store, "r1")
+    store.append_log(flushed.id, _log_rows(30))
+    store.mark_flushed(flushed.id, 41.0)
+    store.mark_flushed(flushed.id, 42.0)
+    other = _start(store, "r2")  # never flushed
+    assert store.abort_unfinished(99.0, room_id="r1") == [flushed.id]
+    aborted = store.trial(flushed.id)
+    assert aborted is not None and (aborted.status, aborted.ended_s) == ("aborted", 42.0)
+    assert len(store.trial_log(flushed.id)) == 30
+    still = store.trial(other.id)
+    assert still is not None and still.status == "running"
+    store.mark_flushed(flushed.id, 50.0)  # a finished trial's end is not moved
+    assert store.abort_unfinished(100.0) == [other.id]
+    ended = [store.trial(t.id) for t in (flushed, other)]
+    assert [(t.status, t.ended_s) for t in ended if t] == [("aborted", 42.0), ("aborted", 100.0)]

@@ -67,13 +67,20 @@ def _store_structure(s: Store) -> dict[str, Any]:
 
 
 def test_a_new_file_has_the_released_schema(tmp_path: Path) -> None:
-    _legacy_file(tmp_path / "released.db", legacy.SQLITE_V1, legacy.SQLITE_V2, legacy.SQLITE_V3)
+    _legacy_file(
+        tmp_path / "released.db",
+        legacy.SQLITE_V1,
+        legacy.SQLITE_V2,
+        legacy.SQLITE_V3,
+        legacy.SQLITE_V4,
+        legacy.SQLITE_V5,
+    )
     raw = sqlite3.connect(tmp_path / "released.db")
     expected = _structure(raw)
     raw.close()
     with Store(tmp_path / "new.db") as s:
         got = _store_structure(s)
-    assert "questionnaires" in expected and len(expected["trials"]["columns"]) == 15
+    assert "questionnaires" in expected and len(expected["trials"]["columns"]) == 16
     assert sorted(got) == sorted(expected)
     for key, value in expected.items():
         assert got[key] == value, key
@@ -91,11 +98,18 @@ def test_a_version_1_file_is_upgraded_as_before(tmp_path: Path) -> None:
     raw.commit()
     raw.close()
     with Store(path) as s:
-        assert s.schema_version == 4
+        assert s.schema_version == 5
         trial = s.trial(1)
         assert trial is not None and trial.phase == "training"  # the v2 column's default
         upgraded = _store_structure(s)
-    _legacy_file(tmp_path / "released.db", legacy.SQLITE_V1, legacy.SQLITE_V2, legacy.SQLITE_V3)
+    _legacy_file(
+        tmp_path / "released.db",
+        legacy.SQLITE_V1,
+        legacy.SQLITE_V2,
+        legacy.SQLITE_V3,
+        legacy.SQLITE_V4,
+        legacy.SQLITE_V5,
+    )
     raw = sqlite3.connect(tmp_path / "released.db")
     released = _structure(raw)
     raw.close()
@@ -133,9 +147,9 @@ def test_the_database_enforces_what_the_schema_declares(store: Store) -> None:
 def test_a_history_out_of_order_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
     gap = Migration(len(migrations.MIGRATIONS) + 2, (Sql(sqlite="", postgresql=""),))
     monkeypatch.setattr(migrations, "MIGRATIONS", [*migrations.MIGRATIONS, gap])
-    with pytest.raises(
-        RecordsError, match=r"numbered 1, 2, 3, \.\.\. in order, got \[1, 2, 3, 4, 6\]"
-    ):
+    n = len(migrations.MIGRATIONS) - 1  # the versions released so far, then a gap of one
+    got = ", ".join(str(v) for v in [*range(1, n + 1), n + 2])
+    with pytest.raises(RecordsError, match=rf"numbered 1, 2, 3, \.\.\. in order, got \[{got}\]"):
         Store(":memory:")
 
 

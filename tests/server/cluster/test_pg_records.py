@@ -350,7 +350,7 @@ def test_a_version_3_database_gets_null_movement_metrics(
         ids = contract._v3_trials(s)
     monkeypatch.undo()
     with PgStore(pg.dsn, schema=schema) as s:
-        assert s.schema_version == 4
+        assert s.schema_version == records.SCHEMA_VERSION
         contract._check_v4_upgrade(s, ids)
     with _raw(pg, schema) as raw:
         row = raw.execute("SELECT COUNT(*) FROM metrics WHERE value IS NULL").fetchone()

@@ -170,12 +170,14 @@ def _legacy_schema(pg: PostgresService, schema: str, *scripts: str) -> None:
 
 def test_a_new_database_has_the_released_schema(pg: PostgresService, schema: str) -> None:
     released = f"{schema}_released"
-    _legacy_schema(pg, released, legacy.PG_V1, legacy.PG_V2, legacy.PG_V3)
+    _legacy_schema(
+        pg, released, legacy.PG_V1, legacy.PG_V2, legacy.PG_V3, legacy.PG_V4, legacy.PG_V5
+    )
     expected = _pg_structure(pg, released)
     PgStore(pg.dsn, schema=schema).close()
     got = _pg_structure(pg, schema)
-    # The released scripts ran: 85 columns in 13 tables, the v2 index among the indices.
-    assert len(expected["columns"]) == 85
+    # The released scripts ran: 90 columns in 14 tables, the v2 index among the indices.
+    assert len(expected["columns"]) == 90
     assert "questionnaires_room" in [name for _t, name, _def in expected["indexes"]]
     for key, value in expected.items():
         assert got[key] == value, key
@@ -190,9 +192,11 @@ def test_a_version_1_database_is_upgraded_as_before(pg: PostgresService, schema:
             " 'multisine', 7, 2.0, NULL, 'running')"
         )
     with PgStore(pg.dsn, schema=schema) as s:
-        assert s.schema_version == 4
+        assert s.schema_version == 5
         trial = s.trial(1)
         assert trial is not None and trial.phase == "training"
     released = f"{schema}_released"
-    _legacy_schema(pg, released, legacy.PG_V1, legacy.PG_V2, legacy.PG_V3)
+    _legacy_schema(
+        pg, released, legacy.PG_V1, legacy.PG_V2, legacy.PG_V3, legacy.PG_V4, legacy.PG_V5
+    )
     assert _pg_structure(pg, schema) == _pg_structure(pg, released)
