@@ -7,7 +7,7 @@ import os
 import sys
 from pathlib import Path
 
-from devices.agent.config import DEFAULT_SERVER, AgentConfig
+from devices.agent.config import DEFAULT_SERVER, GIVE_UP_AFTER_S, AgentConfig
 from devices.agent.device_spec import SIM_KEYS, DeviceSpec, parse_device_spec
 from devices.agent.realtime import REALTIME_MODES
 from devices.argtypes import cpu_core, positive_int, spin_us
@@ -15,7 +15,8 @@ from devices.argtypes import cpu_core, positive_int, spin_us
 DESCRIPTION = """\
 Run one device agent: the robot terminal's 1 kHz haptic loop (in a process of its own) and its
 WebSocket link to the game server. It connects, waits in the room's lobby, plays every trial the
-server starts, and reconnects on its own (backoff 0.1 s doubling to 2 s) until Ctrl-C.
+server starts, and reconnects on its own (backoff 0.1 s doubling to 2 s) until Ctrl-C, or until
+there has been no server for --give-up-after seconds.
 """
 
 EPILOG = f"""\
@@ -52,7 +53,8 @@ real-time:
 
 exit codes: 0 stopped (Ctrl-C, SIGTERM, --exit-after-trials); 1 the loop process died;
             2 bad arguments or the server refused the agent (auth, version, replaced);
-            3 a real robot without SCHED_FIFO or locked memory (see --allow-no-realtime)
+            3 a real robot without SCHED_FIFO or locked memory (see --allow-no-realtime);
+            4 no server for --give-up-after seconds
 """
 
 
@@ -128,6 +130,14 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
         "stalled tick holds a stale force on the patient)",
     )
     p.add_argument(
+        "--give-up-after",
+        type=float,
+        default=GIVE_UP_AFTER_S,
+        metavar="S",
+        help="exit 4 after S seconds without a server, lost or never reached; 0: never give up "
+        f"(default {GIVE_UP_AFTER_S:g}: a restart or a cluster failover takes seconds)",
+    )
+    p.add_argument(
         "--quiet",
         action="store_true",
         help="no status lines (errors and the final lateness line still print)",
@@ -154,6 +164,7 @@ def main(args: argparse.Namespace) -> int:
             realtime=args.realtime,
             cpu=args.cpu,
             allow_no_realtime=args.allow_no_realtime,
+            give_up_after_s=args.give_up_after if args.give_up_after > 0 else None,
         )
     except ValueError as exc:
         print(f"haptinet agent: error: {exc}", file=sys.stderr)

@@ -12,6 +12,10 @@ from devices.agent.device_spec import DeviceSpec
 from devices.agent.realtime import REALTIME_MODES
 
 DEFAULT_SERVER: Final = "ws://127.0.0.1:8080"
+#: How long an agent keeps trying to reach a server it has lost (or never reached) before it
+#: gives up (exit 4): long enough for a server restart or a cluster's failover (seconds) and an
+#: upgrade (minutes), bounded so a terminal whose server is gone for good says so.
+GIVE_UP_AFTER_S: Final = 600.0
 TERMINAL_PATH: Final = "/ws/terminal"
 
 
@@ -67,6 +71,8 @@ class AgentConfig:
     cpu: int | None = None
     #: Drive a real robot even when SCHED_FIFO or locked memory is refused.
     allow_no_realtime: bool = False
+    #: Give up (exit 4) after this long without a server; ``None``: keep trying.
+    give_up_after_s: float | None = GIVE_UP_AFTER_S
 
     def __post_init__(self) -> None:
         if self.realtime not in REALTIME_MODES:
@@ -81,6 +87,8 @@ class AgentConfig:
             raise ValueError(f"spin_us must be in [0, 1000) µs, got {self.spin_us}")
         if self.exit_after_trials is not None and self.exit_after_trials < 1:
             raise ValueError(f"exit_after_trials must be ≥ 1, got {self.exit_after_trials}")
+        if self.give_up_after_s is not None and not self.give_up_after_s > 0:
+            raise ValueError(f"give_up_after_s must be > 0 s, got {self.give_up_after_s}")
         terminal_url(self.server)
 
     @property

@@ -12,10 +12,15 @@ frame from the server for 1 s during a trial (a quiet solo trial is probed with 
 after 0.5 s, so only a dead link stays quiet for 1 s) — and gets a heartbeat every 25 ms, so a
 crashed or hung network process is noticed there within 200 ms.
 
+A server that is gone (killed, restarting, a cluster node that died) is tried again with the same
+backoff; each new reason is said once, then once a minute. A restarted server reopens its rooms
+and a cluster adopts a dead node's, so the same token is taken again (docs/protocol.md). After
+``give_up_after_s`` (10 min by default) without a server the agent gives up, saying so.
+
 Exit codes of :meth:`NetworkAgent.run`: 0 asked to stop (signal, enough trials); 1 the loop
 process died; 2 the server refused the agent (``auth``, ``version``: the token or the program is
 wrong, retrying cannot help; ``replaced``: another agent holds this slot, and two agents taking it
-from each other in turn would toggle a patient's forces).
+from each other in turn would toggle a patient's forces); 4 no server for ``give_up_after_s``.
 
 Why one module of ~555 lines: it is one class, :class:`NetworkAgent`, whose handlers (hello,
 clock sync, relay both ways, silence probes, reconnects) share one connection's state.
@@ -63,6 +68,8 @@ from game.protocol import (
 from game.state import TerminalState
 
 FATAL_CODES: Final = frozenset({"auth", "version", "replaced"})
+#: Exit code after ``AgentConfig.give_up_after_s`` without a server.
+EXIT_NO_SERVER: Final = 4
 #: Largest server frame accepted (server frames are small; this only bounds a broken server).
 SERVER_FRAME_MAX: Final = 1 << 20
 HEARTBEAT_S: Final = 0.025
@@ -339,6 +346,9 @@ class NetworkAgent:
         backoff = BACKOFF_FIRST_S
         failures = 0
         last_said = ""
+        #: Since when there has been no server (the last welcome's link, or the first try).
+        down_since = time.monotonic()
+        give_up = self.config.give_up_after_s
         while True:
             welcomed = False
             reason = "?"
@@ -360,14 +370,23 @@ class NetworkAgent:
                 backoff = BACKOFF_FIRST_S
                 failures = 0
                 last_said = ""
+                down_since = time.monotonic()
             else:
+                down = time.monotonic() - down_since
+                if give_up is not None and down >= give_up:
+                    self._error(
+                        f"no server for {down:.0f} s ({reason}): giving up (the motors are off)"
+                    )
+                    self._request_exit(EXIT_NO_SERVER)
+                    return
                 failures += 1
                 # One line per new reason, then one a minute: a server down for an hour must
                 # not bury the log.
                 if reason != last_said or failures % 30 == 0:
+                    bound = f", giving up after {give_up:g} s" if give_up is not None else ""
                     self._status(
                         f"no connection ({reason}); retrying every ≤ {BACKOFF_MAX_S:g} s"
-                        + (f" ({failures} attempts)" if failures > 1 else "")
+                        + (f" ({failures} attempts in {down:.0f} s{bound})" if failures > 1 else "")
                     )
                     last_said = reason
             await asyncio.sleep(backoff)

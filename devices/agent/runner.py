@@ -4,7 +4,8 @@
 blocks until the agent stops and returns the exit code — 0 when asked to stop (SIGINT/SIGTERM,
 ``exit_after_trials``), 1 when the loop process died, 2 when the server refused the agent
 (``auth``, ``version``, ``replaced``), 3 when the loop refused to drive a real robot without
-SCHED_FIFO and locked memory (:data:`~devices.agent.realtime.EXIT_NO_REALTIME`).
+SCHED_FIFO and locked memory (:data:`~devices.agent.realtime.EXIT_NO_REALTIME`), 4 when there
+was no server for ``give_up_after_s`` (:data:`~devices.agent.network.EXIT_NO_SERVER`).
 """
 
 from __future__ import annotations

@@ -234,6 +234,28 @@ async def test_lost_server_fades_the_motor_and_the_agent_reconnects(agents, tmp_
     assert str(log["end_reason"]) == "link_lost"
 
 
+async def test_a_server_gone_for_good_is_retried_with_backoff_then_given_up(agents) -> None:
+    server = FakeServer()
+    await server.start()
+    try:
+        agent = await agents(server, "--give-up-after", "2")
+        await server.wait_for(lambda: server.ws is not None, STARTUP_S)
+        await server.stop()  # and it never comes back
+        t_gone = time.monotonic()
+        code = await agent.wait(STARTUP_S)
+        waited = time.monotonic() - t_gone
+    finally:
+        await server.stop()
+    assert code == 4, agent.stderr
+    # It tried for the whole bound (backoff 0.1 s doubling to 2 s: a handful of attempts), said
+    # so, and then said why it stopped; it never took the lost server for a refusal.
+    assert waited >= 2.0
+    assert "link lost" in agent.stderr and "retrying every ≤ 2 s" in agent.stderr
+    assert re.search(r"\(\d+ attempts in \d+ s, giving up after 2 s\)", agent.stderr), agent.stderr
+    assert re.search(r"no server for \d+ s \(.*\): giving up", agent.stderr), agent.stderr
+    assert "[auth]" not in agent.stderr
+
+
 async def test_auth_error_is_fatal_with_the_servers_message(agents) -> None:
     async with FakeServer(refuse=("auth", "token expired for room R1")) as server:
         agent = await agents(server, token="old-token")
