@@ -252,8 +252,10 @@ async def _run_room(
                 await asyncio.to_thread(a.wait, 10)
             except subprocess.TimeoutExpired:
                 a.kill()
-        if outcome == "step_down":
-            hub.close_room(room, "the demo lowered its load")
+        # Closed either way: a room left open would be reopened by the next server on these
+        # records (a restart keeps its rooms), with no agents to fill it.
+        reason = "the demo lowered its load" if outcome == "step_down" else "the demo ended"
+        hub.close_room(room, reason)
     return outcome, printed
 
 

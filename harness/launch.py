@@ -42,8 +42,14 @@ class ServerProcess:
     (:data:`BENCH_USER`, :data:`BENCH_PASSWORD`; also ``.user`` and ``.password``)."""
 
     def __init__(
-        self, data_dir: Path, records: str | None = None, extra_args: Sequence[str] = ()
+        self,
+        data_dir: Path,
+        records: str | None = None,
+        extra_args: Sequence[str] = (),
+        port: int | None = None,
     ) -> None:
+        """``port``: listen there (a server restarted where its clients knew it); default a
+        free one."""
         self.user, self.password = BENCH_USER, BENCH_PASSWORD
         hashed = auth.hash_password(self.password, n=2**12)
         store = open_records(data_dir, records)
@@ -56,7 +62,7 @@ class ServerProcess:
                 store.set_password(self.user, hashed)
         finally:
             store.close()
-        self.port = _free_port()
+        self.port = port if port is not None else _free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.ws_base = f"ws://127.0.0.1:{self.port}"
         self.proc = subprocess.Popen(

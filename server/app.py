@@ -68,6 +68,10 @@ def make_app(
     lab_view.add_routes(app)
 
     async def lifecycle(app: web.Application) -> AsyncIterator[None]:
+        if cluster is None:
+            # A lone server's records are its own: the rooms it had open are reopened before it
+            # listens. (In a cluster, a dead node's rooms are adopted by a live node instead.)
+            await hub.reopen_rooms()
         hub.start()
         node = None
         if cluster is not None:

@@ -33,7 +33,7 @@ from server.clock import ServerClock
 from server.config import RoomConfig
 from server.record_ops import TrialEnded
 from server.record_queries import RecordQueries
-from server.records import Store, TokenRecord
+from server.records import OpenRoomRecord, Store, TokenRecord
 from server.records_writer import RecordsWriter
 from server.registry import RoomRegistry, Tokens
 from server.room import Room, RoomError
@@ -107,6 +107,7 @@ class Hub(RecordQueries):
         """A new live room on this server (recorded, with its join tokens, on the DB thread)."""
         room, tokens, records = self.registry.create(config, self.clock.now(), time.time())
         self.writer.add_room(room.id, config.name, config.to_json(), therapist_id, records)
+        self.writer.write([room.progress()])  # from now on the room can be reopened
         return room, tokens
 
     async def open_room(self, config: RoomConfig, therapist_id: int | None) -> tuple[Room, Tokens]:
@@ -116,6 +117,33 @@ class Hub(RecordQueries):
             summary = self.room_summaries()[room.id]
             await self.cluster.room_created(room.id, summary, self.registry.token_records(room.id))
         return room, tokens
+
+    async def reopen_rooms(self) -> list[Room]:
+        """Reopen the rooms these records say are open (the server was killed, or restarted,
+        while they were live): each between trials, with its join tokens."""
+        found = await self.writer.call(self.writer.store.open_rooms, time.time())
+        return [room for rec in found if (room := await self.reopen_room(rec)) is not None]
+
+    async def reopen_room(self, rec: OpenRoomRecord) -> Room | None:
+        """A room rebuilt from its saved state: a trial the records still have running (its
+        server died in it) is recorded as aborted at its last flush. None, and logged, if the
+        saved state does not make a room (the records are left as they are)."""
+        try:
+            config = RoomConfig.from_json(rec.room.config)
+            room = self.registry.reopen(
+                rec.room.id, config, self.clock.now(), rec.trials_done, rec.plan, rec.tokens
+            )
+        except (ValueError, KeyError, TypeError) as exc:  # ConfigError is a ValueError
+            log.error("room %s cannot be reopened from its saved state: %s", rec.room.id, exc)
+            return None
+        aborted = await self.writer.call(self.writer.store.abort_unfinished, time.time(), room.id)
+        log.warning(
+            "room %s reopened after trial %d%s; it waits for its terminals and a Start",
+            room.id,
+            room.trials_done,
+            f" (trial(s) {aborted} recorded as aborted)" if aborted else "",
+        )
+        return room
 
     def live_room(self, room_id: str) -> Room | None:
         return self.registry.get(room_id)

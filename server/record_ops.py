@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Literal, TypeAlias
+from typing import Any, Literal, TypeAlias
 
 from server.records import FrameRow, LogRow, TrialDevice
 
@@ -80,7 +80,36 @@ class TrialEnded:
     user_metrics: Sequence[Mapping[str, MetricValue]]
 
 
-RecordOp: TypeAlias = TrialStarted | LogAppended | FramesAppended | DeviceReported | TrialEnded
+@dataclass(frozen=True, slots=True)
+class TrialFlushed:
+    """The trial's log and frames up to ``flushed_s`` were handed over (the ops before this one):
+    a trial the server does not live to finish is recorded as aborted at this time."""
+
+    room_id: str
+    number: int
+    flushed_s: float  # server clock
+
+
+@dataclass(frozen=True, slots=True)
+class ProgressSaved:
+    """Where the room's session stands changed: ``number`` trials started so far, and the
+    session plan's position (``server.trial_run.SessionPlan.snapshot``). What a restarted server
+    or an adopting cluster node reopens the room from."""
+
+    room_id: str
+    number: int
+    plan: Mapping[str, Any]
+
+
+RecordOp: TypeAlias = (
+    TrialStarted
+    | LogAppended
+    | FramesAppended
+    | DeviceReported
+    | TrialEnded
+    | TrialFlushed
+    | ProgressSaved
+)
 
 __all__ = [
     "DeviceReported",
@@ -89,7 +118,9 @@ __all__ = [
     "LogAppended",
     "MetricValue",
     "Metrics",
+    "ProgressSaved",
     "RecordOp",
     "TrialEnded",
+    "TrialFlushed",
     "TrialStarted",
 ]

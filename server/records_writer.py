@@ -20,8 +20,10 @@ from server.record_ops import (
     DeviceReported,
     FramesAppended,
     LogAppended,
+    ProgressSaved,
     RecordOp,
     TrialEnded,
+    TrialFlushed,
     TrialStarted,
 )
 from server.records import Store, TokenRecord
@@ -126,6 +128,10 @@ class RecordsWriter:
                     op.room_metrics,
                     op.user_metrics,
                 )
+            case TrialFlushed():
+                self.store.mark_flushed(self._trial_ids[key], self._wall(op.flushed_s))
+            case ProgressSaved():
+                self.store.save_progress(op.room_id, op.number, dict(op.plan), time.time())
             case _:
                 assert_never(op)
 

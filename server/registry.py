@@ -1,14 +1,16 @@
 """The room registry: the live rooms of this server and their join tokens, in memory.
 
 Tokens are persisted too (as hashes, by the records writer), but a hello is answered from here so
-that a join never waits for the disk; the plain tokens of each live room are kept so that the
-dashboard can show its join links again (the records keep only hashes, and a server restart ends
-the rooms anyway).
+that a join never waits for the disk; the plain tokens of each room created here are kept so that
+the dashboard can show its join links again. A room reopened after a restart, or adopted from a
+dead cluster node (:meth:`RoomRegistry.reopen`), has its tokens' hashes only: the terminals and
+pages that hold the tokens come back with them, but its join links cannot be shown again.
 """
 
 from __future__ import annotations
 
 import secrets
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -59,6 +61,26 @@ class RoomRegistry:
             records[h] = rec
         self.room_tokens[room_id] = tokens
         return room, tokens, records
+
+    def reopen(
+        self,
+        room_id: str,
+        config: RoomConfig,
+        now_s: float,
+        trials_done: int,
+        plan: Mapping[str, Any],
+        tokens: Mapping[str, TokenRecord],
+    ) -> Room:
+        """A room rebuilt between trials from its saved state (``Room.reopened``), with its join
+        tokens by hash. ValueError if the saved plan position does not fit its config."""
+        room = Room.reopened(
+            room_id, config, now_s, trials_done, plan, link_seed=len(self.rooms) + 1
+        )
+        self.rooms[room_id] = room
+        for h, rec in tokens.items():
+            if rec.room_id == room_id:
+                self.tokens[h] = rec
+        return room
 
     def get(self, room_id: str) -> Room | None:
         return self.rooms.get(room_id)

@@ -28,6 +28,7 @@ trial run and the views, which fire none, are already apart.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum, StrEnum
 from typing import Any
@@ -37,7 +38,7 @@ import orjson
 from game import protocol as p
 from server import room_views
 from server.config import Phase, RoomConfig
-from server.record_ops import DeviceReported, EndStatus, RecordOp, TrialEnded
+from server.record_ops import DeviceReported, EndStatus, ProgressSaved, RecordOp, TrialEnded
 from server.records import TrialDevice
 from server.relay import Relay
 from server.trial_run import (
@@ -165,6 +166,30 @@ class Room:
         self.relay = Relay(config, link_seed)
         self._last_view_s = -math.inf
         self._go(E.OPENED)
+
+    @classmethod
+    def reopened(
+        cls,
+        room_id: str,
+        config: RoomConfig,
+        now_s: float,
+        trials_done: int,
+        plan: Mapping[str, Any],
+        link_seed: int = 0,
+    ) -> Room:
+        """The room as it stood between trials, rebuilt from its saved progress (a restarted
+        server's, or a cluster node's that adopts it). No terminal is connected yet, and the
+        plan does not run by itself: a person starts the next trial (nothing moves on its own
+        after a crash). ValueError if ``plan`` is not a position of this config's plan."""
+        room = cls(room_id, config, now_s, link_seed)
+        room.plan.restore(plan)
+        room.trials_done = trials_done
+        room.autostart = False
+        return room
+
+    def progress(self) -> ProgressSaved:
+        """Where the session stands, for the records (:meth:`reopened` takes it back up)."""
+        return ProgressSaved(self.id, self.trials_done, self.plan.snapshot())
 
     # -- lifecycle -------------------------------------------------------------------------------
 
@@ -346,6 +371,7 @@ class Room:
         for s in self.slots:
             self._record_device(s)  # the hardware said before this trial, if any
         self.trials_done = number
+        self.records.append(self.progress())
         return number
 
     def stop(self, now_s: float, reason: str = "STOP pressed") -> None:
@@ -442,6 +468,7 @@ class Room:
     def answered(self, phase: str, slot: int) -> None:
         """``slot``'s questionnaire after ``phase`` was stored."""
         self.plan.answer(phase, slot)
+        self.records.append(self.progress())
 
     # -- internals -------------------------------------------------------------------------------
 
@@ -467,11 +494,14 @@ class Room:
         self.last_result = room_views.result(trial, status, room_m, user_m)
         self.trial = None
         self.last_trial_end_s = now_s
-        if status == "complete" and self.plan.trial_completed(trial.phase):
+        if status != "complete":
+            return  # a stopped, paused or aborted trial is repeated: the plan did not move
+        if self.plan.trial_completed(trial.phase):
             self._broadcast(phase_end_frame(trial, room_m))
             if self.autostart and self.config.pause_between_phases and not self.plan.finished:
                 self.autostart = False
                 self.held_between_phases = True
+        self.records.append(self.progress())
 
     def _broadcast_event(self, kind: str, slot: int) -> None:
         self._broadcast(event_frame(kind, self.trial, slot))

@@ -23,12 +23,19 @@ from game.conditions import Condition
 from game.seeds import room_catch_field_seed, room_trajectory_seed
 from game.trial_plan import trial_trajectory
 from server.config import Phase, RoomConfig
-from server.record_ops import FramesAppended, LogAppended, Metrics, RecordOp, TrialStarted
+from server.record_ops import (
+    FramesAppended,
+    LogAppended,
+    Metrics,
+    RecordOp,
+    TrialFlushed,
+    TrialStarted,
+)
 from server.records import FrameRow, LogRow
 from server.referee import Referee
 
 if TYPE_CHECKING:
-    from collections.abc import Sequence
+    from collections.abc import Mapping, Sequence
 
     from server.room import Slot
 
@@ -72,6 +79,28 @@ class SessionPlan:
             self.complete = 0
             return True
         return False
+
+    def snapshot(self) -> dict[str, Any]:
+        """The plan's position as JSON data, for the records (:meth:`restore` reads it back)."""
+        return {
+            "index": self.index,
+            "complete": self.complete,
+            "done": list(self.done),
+            "answered": {str(i): sorted(got) for i, got in self.answered.items()},
+        }
+
+    def restore(self, snapshot: Mapping[str, Any]) -> None:
+        """Take up the position of a :meth:`snapshot` of this plan (a reopened room's). A
+        snapshot that does not fit the plan (another plan's) raises ValueError: a room is never
+        reopened at a position its plan does not have."""
+        index, complete = int(snapshot["index"]), int(snapshot["complete"])
+        done = [int(n) for n in snapshot["done"]]
+        answered = {int(i): {int(s) for s in got} for i, got in snapshot["answered"].items()}
+        if not 0 <= index <= len(self.phases) or len(done) != len(self.phases) or complete < 0:
+            raise ValueError(f"a plan position {dict(snapshot)} that this plan does not have")
+        if any(not 0 <= i < len(self.phases) for i in answered):
+            raise ValueError(f"answers for phases this plan does not have: {answered}")
+        self.index, self.complete, self.done, self.answered = index, complete, done, answered
 
     def phase_index_of(self, name: str) -> int | None:
         return next((i for i, ph in enumerate(self.phases) if ph.name == name), None)
@@ -338,6 +367,8 @@ def flush_ops(room_id: str, trial: Trial, now_s: float) -> list[RecordOp]:
             FrameRow(f.game_t_s, f.target_x_m, f.box_x_m, f.caught, f.dropped) for f in frames
         )
         ops.append(FramesAppended(room_id, trial.number, rows))
+    if ops:
+        ops.append(TrialFlushed(room_id, trial.number, now_s))
     return ops
 
 

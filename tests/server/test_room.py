@@ -8,7 +8,7 @@ import pytest
 from game import protocol as p
 from game.conditions import Condition
 from server.config import ConfigError, Phase, RoomConfig
-from server.record_ops import TrialEnded, TrialStarted
+from server.record_ops import ProgressSaved, TrialEnded, TrialStarted
 from server.room import Room, RoomError, RoomEvent, RoomState, next_state
 
 
@@ -30,9 +30,10 @@ def _join_all(room: Room, t: float = 1000.0) -> None:
 
 
 def _last_end(room: Room) -> TrialEnded:
-    end = room.records[-1]
-    assert isinstance(end, TrialEnded), end
-    return end
+    """The last trial end handed to the records (a complete trial's progress follows it)."""
+    ends = [op for op in room.records if isinstance(op, TrialEnded)]
+    assert ends, room.records
+    return ends[-1]
 
 
 S, E = RoomState, RoomEvent
@@ -175,8 +176,8 @@ def test_trial_completes_with_metrics_and_the_loop_starts_the_next_after_rest() 
         if room.state is RoomState.RESULTS:
             break
     assert room.state is RoomState.RESULTS
-    end = room.records[-1]
-    assert isinstance(end, TrialEnded) and end.status == "complete"
+    end = _last_end(room)
+    assert end.status == "complete"
     room_m, user_m = end.room_metrics, end.user_metrics
     assert [u["applied_force_n"] for u in user_m] == [2.0, 2.0, 2.0]
     assert room_m["resultant_force_n"] == pytest.approx(6.0)
@@ -326,3 +327,58 @@ def test_pause_by_the_therapist_repeats_the_trial() -> None:
     assert _last_end(room).status == "paused"
     with pytest.raises(RoomError, match="no trial"):
         room.pause(1002.0)
+
+
+# -- reopening (a restart, or a cluster node adopting a dead node's room) ----------------------
+
+
+def _run_to_end(room: Room, t: float) -> float:
+    """Tick the running trial until it ends (states from every slot); the time it ended."""
+    k = 0
+    while room.trial is not None:
+        k += 1
+        t += 0.01
+        for i in range(room.config.users):
+            room.on_state(i, p.State(k, t, 0.0, 0.0, 0.0, 0.0, 1.0, 0), t)
+        room.tick(t)
+        assert k < 1000, "the trial did not end"
+    return t
+
+
+def test_progress_is_handed_to_the_records_when_it_changes_and_a_room_reopens_there() -> None:
+    plan = (Phase("baseline", Condition.SOLO, 1), Phase("training", Condition.HAPTIC, 2))
+    room = _room(users=2, plan=plan, autostart=True, rest_s=0.0, seconds=2.0)
+    _join_all(room)
+    room.tick(1000.0)  # the plan runs by itself: trial 1 (baseline) starts
+    started = [op for op in room.records if isinstance(op, ProgressSaved)]
+    assert [(op.number, op.plan["index"], op.plan["complete"]) for op in started] == [(1, 0, 0)]
+    t = _run_to_end(room, 1000.0)  # baseline complete: the plan moves on to training
+    room.tick(t + 0.01)  # trial 2 starts
+    room.answered("baseline", 0)
+    t = _run_to_end(room, t + 0.01)
+    room.stop(t)  # nothing running: STOP changes nothing the plan counts
+    saved = [op for op in room.records if isinstance(op, ProgressSaved)]
+    assert saved[-1] == room.progress()
+    assert [(op.number, op.plan["index"], op.plan["complete"]) for op in saved] == [
+        (1, 0, 0),
+        (1, 1, 0),  # trial 1 complete, the baseline phase ended
+        (2, 1, 0),  # trial 2 started
+        (2, 1, 0),  # slot 0 answered the baseline questionnaire
+        (2, 1, 1),  # trial 2 complete
+    ]
+    assert saved[-1].plan["answered"] == {"0": [0]}
+
+    # The server died here: the room is rebuilt from the last progress the records have.
+    last = saved[-1]
+    again = Room.reopened("r1", room.config, 5.0, last.number, last.plan)
+    assert again.state is RoomState.LOBBY and not again.autostart  # a person starts it
+    assert again.plan.snapshot() == room.plan.snapshot() and again.trials_done == 2
+    assert again.plan.waiting() == [(0, [1])]  # slot 1 still owes the baseline answers
+    _join_all(again, 6.0)
+    again.tick(6.0)
+    assert again.trial is None  # no autostart after a reopen
+    assert again.start_trial(6.1, skip_questionnaires=True) == 3
+    assert again.trial is not None and again.trial.in_phase == 2  # training's second trial
+
+    with pytest.raises(ValueError, match="does not have"):
+        Room.reopened("r1", _room(users=2).config, 5.0, 2, last.plan)  # a one-phase plan
