@@ -64,6 +64,7 @@ ErrorCode = Literal[
     "replaced",  # the same slot connected again elsewhere
     "server_shutdown",
     "redirect",  # the room lives on another node of the cluster: reconnect to ``url``
+    "unavailable",  # the room's node died and another is taking it over: try again shortly
 ]
 
 

@@ -148,8 +148,10 @@ def start_agent(
     quiet: bool = True,
     stderr: int | IO[bytes] | None = subprocess.DEVNULL,
     cpu: int | None = None,
+    more_servers: Sequence[str] = (),
 ) -> subprocess.Popen[bytes]:
-    """``haptinet agent`` as a child process (``cpu``: pin its loop to that core)."""
+    """``haptinet agent`` as a child process (``cpu``: pin its loop to that core;
+    ``more_servers``: the other nodes of a cluster, tried in turn after ``ws_base``)."""
     cmd = [
         sys.executable,
         "-m",
@@ -157,6 +159,7 @@ def start_agent(
         "agent",
         "--server",
         ws_base,
+        *(arg for url in more_servers for arg in ("--server", url)),
         f"--token={token}",
         "--device",
         device,

@@ -203,6 +203,9 @@ async def status(request: web.Request) -> web.Response:
             "rooms": rooms,
             "room_crashes": hub.crash_count(),
             "tick": hub.tick_stats(),
+            # The cluster's live nodes (their public URLs), so a page can reach the others if
+            # this one dies; empty when the server runs alone.
+            "nodes": await hub.cluster.node_urls() if hub.cluster is not None else [],
         }
     )
 

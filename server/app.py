@@ -78,7 +78,7 @@ def make_app(
             from server.cluster.node import ClusterNode
 
             node = ClusterNode(cluster)
-            await node.start(hub.room_summaries)
+            await node.start(hub.room_summaries, hub.reopen_room, hub.release_room)
             hub.cluster = node
         yield
         await hub.shutdown()

@@ -23,7 +23,7 @@ import contextlib
 import gc
 import logging
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 from aiohttp import web
@@ -31,7 +31,7 @@ from aiohttp import web
 from server import auth, room_views
 from server.clock import ServerClock
 from server.config import RoomConfig
-from server.record_ops import TrialEnded
+from server.record_ops import RecordOp, TrialEnded
 from server.record_queries import RecordQueries
 from server.records import OpenRoomRecord, Store, TokenRecord
 from server.records_writer import RecordsWriter
@@ -71,14 +71,25 @@ class ClusterNodeLike(Protocol):
     def node_id(self) -> str: ...
 
     async def room_created(
-        self, room_id: str, summary: dict[str, Any], tokens: Mapping[str, TokenRecord]
+        self,
+        room: Room,
+        therapist_id: int | None,
+        created_s: float,
+        summary: dict[str, Any],
+        tokens: Mapping[str, TokenRecord],
     ) -> None: ...
 
     async def room_closed(self, room_id: str) -> None: ...
 
+    def saw_records(self, ops: Sequence[RecordOp]) -> None: ...
+
     async def locate(self, token_hash: str) -> TokenLocation | None: ...
 
+    async def in_transit(self, token_hash: str) -> bool: ...
+
     async def rooms(self) -> list[dict[str, Any]]: ...
+
+    async def node_urls(self) -> list[str]: ...
 
 
 class Hub(RecordQueries):
@@ -115,7 +126,8 @@ class Hub(RecordQueries):
         room, tokens = self.create_room(config, therapist_id)
         if self.cluster is not None:
             summary = self.room_summaries()[room.id]
-            await self.cluster.room_created(room.id, summary, self.registry.token_records(room.id))
+            records = self.registry.token_records(room.id)
+            await self.cluster.room_created(room, therapist_id, time.time(), summary, records)
         return room, tokens
 
     async def reopen_rooms(self) -> list[Room]:
@@ -128,10 +140,14 @@ class Hub(RecordQueries):
         """A room rebuilt from its saved state: a trial the records still have running (its
         server died in it) is recorded as aborted at its last flush. None, and logged, if the
         saved state does not make a room (the records are left as they are)."""
+        # The trial counter goes on after the last trial the records have (a saved progress
+        # may be a step behind them), so no number is used twice.
+        trials = await self.writer.call(self.writer.store.list_trials, rec.room.id)
+        done = max([rec.trials_done, *(t.number for t in trials)])
         try:
             config = RoomConfig.from_json(rec.room.config)
             room = self.registry.reopen(
-                rec.room.id, config, self.clock.now(), rec.trials_done, rec.plan, rec.tokens
+                rec.room.id, config, self.clock.now(), done, rec.plan, rec.tokens
             )
         except (ValueError, KeyError, TypeError) as exc:  # ConfigError is a ValueError
             log.error("room %s cannot be reopened from its saved state: %s", rec.room.id, exc)
@@ -155,6 +171,25 @@ class Hub(RecordQueries):
     def lookup_token(self, token: str) -> TokenRecord | None:
         """The record of a live room's join token on this server (None: unknown or expired)."""
         return self.registry.lookup(token, time.time())
+
+    async def in_transit(self, token: str) -> bool:
+        """Is this token's room between cluster nodes (its node died, and the node adopting it
+        is not serving it yet)? False when not clustered."""
+        return self.cluster is not None and await self.cluster.in_transit(auth.token_hash(token))
+
+    def release_room(self, room_id: str) -> None:
+        """Another node of the cluster hosts this room now (this one was taken for dead and the
+        room adopted): motors off, its connections told to go there, and it is forgotten here
+        without a record — the room and its records go on at its new host."""
+        room = self.registry.get(room_id)
+        if room is None:
+            return
+        with contextlib.suppress(Exception):
+            room.close(self.clock.now(), "the room moved to another node", "redirect")
+        room.records.clear()
+        self.drain(room)
+        self.registry.forget(room_id)
+        self.relay_timers.cancel(room_id)
 
     async def locate_elsewhere(self, token: str) -> TokenLocation | None:
         """The node of the cluster that hosts this token's room (None: not clustered, or no
@@ -290,6 +325,8 @@ class Hub(RecordQueries):
                     self.transport.close_conn(c, code, frame)
             room.to_close.clear()
         if room.records:
+            if self.cluster is not None:
+                self.cluster.saw_records(room.records)  # progress goes to the directory too
             self.writer.write(room.records)
             room.records = []
         self.relay_timers.schedule(room)

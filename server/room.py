@@ -402,14 +402,21 @@ class Room:
         self.autostart = True
         self.held_between_phases = False
 
-    def close(self, now_s: float, reason: str = "closed by the therapist") -> None:
+    def close(
+        self,
+        now_s: float,
+        reason: str = "closed by the therapist",
+        code: p.ErrorCode = "room_closed",
+    ) -> None:
+        """Close the room (STOP first if a trial runs); every connection ends with ``code``
+        ("redirect": the room lives on at another cluster node, connect again)."""
         if self.state is S.CLOSED:
             return
         if self.trial is not None:
             self.stop(now_s, reason)
         self._go(E.CLOSED)
         self.closed_reason = reason
-        err = p.encode(p.Error("room_closed", reason))
+        err = p.encode(p.Error(code, reason))
         for s in self.slots:
             if s.key is not None:
                 self.to_close.append((s.key, 4001, err))

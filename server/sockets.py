@@ -33,6 +33,7 @@ CLOSE_CODES: dict[str, int] = {
     "unexpected": 1008,
     "flood": 1008,
     "redirect": 4002,
+    "unavailable": 1013,  # RFC 6455's "try again later"
 }
 
 
@@ -111,6 +112,9 @@ async def accept_hello(
             raise Reject(
                 "redirect", f"this room is hosted by node {loc.node_id}", f"{ws_base}/ws/{endpoint}"
             )
+    if rec is None and await hub.in_transit(msg.token):
+        # Its node died and another is taking the room over: not a bad token, a moment's wait.
+        raise Reject("unavailable", "this room's node is down and another node is taking it over")
     if rec is None:
         raise Reject("auth", "unknown or expired token")
     allowed = ("terminal",) if endpoint == "terminal" else ("patient", "viewer")

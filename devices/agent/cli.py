@@ -42,6 +42,7 @@ examples:
   haptinet agent --token T1 --device sim:seed=4 --log-dir logs/
   haptinet agent --token T1 --device serial:/dev/ttyACM0 --spin-us 500
   HAPTINET_TOKEN=T1 haptinet agent --server ws://clinic-server:8080 --exit-after-trials 3
+  haptinet agent --token T1 --server ws://node-a:8080 --server ws://node-b:8080   # a cluster
 
 real-time:
   With --realtime auto (the default) the 1 kHz loop asks for SCHED_FIFO priority 80 (nice -10
@@ -71,9 +72,11 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument(
         "--server",
-        default=DEFAULT_SERVER,
+        action="append",
+        default=None,
         metavar="URL",
-        help=f"game server; /ws/terminal is added if no path is given (default: {DEFAULT_SERVER})",
+        help="game server; /ws/terminal is added if no path is given; repeat it for the nodes of "
+        f"a cluster, tried in turn when one cannot be reached (default: {DEFAULT_SERVER})",
     )
     p.add_argument(
         "--token", default=None, help="the terminal's room token (required; or set HAPTINET_TOKEN)"
@@ -152,10 +155,12 @@ def main(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    servers = args.server or [DEFAULT_SERVER]
     try:
         config = AgentConfig(
             token=token,
-            server=args.server,
+            server=servers[0],
+            more_servers=tuple(servers[1:]),
             device=args.device,
             spin_us=args.spin_us,
             log_dir=args.log_dir,

@@ -73,6 +73,10 @@ class AgentConfig:
     allow_no_realtime: bool = False
     #: Give up (exit 4) after this long without a server; ``None``: keep trying.
     give_up_after_s: float | None = GIVE_UP_AFTER_S
+    #: More servers to try in turn when ``server`` cannot be reached: the other nodes of a
+    #: cluster, any of which leads the agent to its room's node (after a node dies, to the
+    #: node that adopted the room).
+    more_servers: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.realtime not in REALTIME_MODES:
@@ -89,8 +93,14 @@ class AgentConfig:
             raise ValueError(f"exit_after_trials must be ≥ 1, got {self.exit_after_trials}")
         if self.give_up_after_s is not None and not self.give_up_after_s > 0:
             raise ValueError(f"give_up_after_s must be > 0 s, got {self.give_up_after_s}")
-        terminal_url(self.server)
+        for server in (self.server, *self.more_servers):
+            terminal_url(server)
 
     @property
     def url(self) -> str:
         return terminal_url(self.server)
+
+    @property
+    def urls(self) -> tuple[str, ...]:
+        """Every server's terminal endpoint, ``server``'s first, each once."""
+        return tuple(dict.fromkeys(terminal_url(s) for s in (self.server, *self.more_servers)))

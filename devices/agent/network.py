@@ -13,9 +13,12 @@ after 0.5 s, so only a dead link stays quiet for 1 s) — and gets a heartbeat e
 crashed or hung network process is noticed there within 200 ms.
 
 A server that is gone (killed, restarting, a cluster node that died) is tried again with the same
-backoff; each new reason is said once, then once a minute. A restarted server reopens its rooms
-and a cluster adopts a dead node's, so the same token is taken again (docs/protocol.md). After
-``give_up_after_s`` (10 min by default) without a server the agent gives up, saying so.
+backoff; each new reason is said once, then once a minute. Given several servers (the nodes of a
+cluster), each failed attempt moves on to the next, and a round through them all waits the
+backoff; a node that answers ``unavailable`` (the room is moving off a dead node) is asked again
+every 0.5 s. A restarted server reopens its rooms and a cluster adopts a dead node's, so the same
+token is taken again (docs/protocol.md). After ``give_up_after_s`` (10 min by default) without a
+server the agent gives up, saying so.
 
 Exit codes of :meth:`NetworkAgent.run`: 0 asked to stop (signal, enough trials); 1 the loop
 process died; 2 the server refused the agent (``auth``, ``version``: the token or the program is
@@ -81,6 +84,8 @@ SILENCE_IDLE_S: Final = 10.0
 PROBE_AFTER_S: Final = 0.5
 BACKOFF_FIRST_S: Final = 0.1
 BACKOFF_MAX_S: Final = 2.0
+#: How soon a server that answered ``unavailable`` is asked again (a failover takes seconds).
+UNAVAILABLE_RETRY_S: Final = 0.5
 OUT_QUEUE_MAX: Final = 256
 #: The loop process normally reports ready within a second or two of its start.
 LOOP_READY_SLOW_S: Final = 20.0
@@ -103,6 +108,11 @@ class LinkError(Exception):
     """The connection is unusable (silence, refusal, a reply out of protocol): reconnect."""
 
 
+class Unavailable(Exception):
+    """The server has our room's token but not the room yet (a cluster is moving it off a dead
+    node): the same server, again shortly."""
+
+
 def _describe(exc: BaseException) -> str:
     if isinstance(exc, ConnectionClosed):
         frame = exc.rcvd
@@ -121,6 +131,8 @@ class NetworkAgent:
         error: Callable[[str], None] | None = None,
     ) -> None:
         self.config = config
+        #: The servers to try in turn (``--server``, repeated); ``url`` is the one in use.
+        self._urls = config.urls
         self.url = config.url
         self._conn = conn
         self._proc = proc
@@ -345,13 +357,16 @@ class NetworkAgent:
             await self._loop_ready.wait()
         backoff = BACKOFF_FIRST_S
         failures = 0
-        last_said = ""
+        #: The (server, reason) pairs said since the last welcome: each is said once.
+        said: set[tuple[str, str]] = set()
         #: Since when there has been no server (the last welcome's link, or the first try).
         down_since = time.monotonic()
         give_up = self.config.give_up_after_s
         while True:
             welcomed = False
+            unavailable = False
             reason = "?"
+            tried = self.url
             try:
                 welcomed = await self._connect_once()
                 reason = "closed"
@@ -361,6 +376,9 @@ class NetworkAgent:
                 return
             except Redirected:
                 continue  # at once, to the node that hosts the room
+            except Unavailable as exc:
+                unavailable = True
+                reason = str(exc)
             except (OSError, TimeoutError, ConnectionClosed, LinkError, ProtocolError) as exc:
                 reason = _describe(exc)
             except Exception as exc:  # e.g. a refused handshake: retry regardless
@@ -369,7 +387,7 @@ class NetworkAgent:
             if welcomed:
                 backoff = BACKOFF_FIRST_S
                 failures = 0
-                last_said = ""
+                said.clear()
                 down_since = time.monotonic()
             else:
                 down = time.monotonic() - down_since
@@ -382,15 +400,32 @@ class NetworkAgent:
                 failures += 1
                 # One line per new reason, then one a minute: a server down for an hour must
                 # not bury the log.
-                if reason != last_said or failures % 30 == 0:
+                if (tried, reason) not in said or failures % 30 == 0:
                     bound = f", giving up after {give_up:g} s" if give_up is not None else ""
                     self._status(
-                        f"no connection ({reason}); retrying every ≤ {BACKOFF_MAX_S:g} s"
+                        f"no connection to {tried} ({reason}); retrying every ≤ "
+                        f"{BACKOFF_MAX_S:g} s"
                         + (f" ({failures} attempts in {down:.0f} s{bound})" if failures > 1 else "")
                     )
-                    last_said = reason
+                    said.add((tried, reason))
+            if unavailable:
+                # The server is there and the room is coming (its cluster node is being replaced):
+                # ask it again soon, not after a growing backoff.
+                await asyncio.sleep(UNAVAILABLE_RETRY_S)
+                continue
+            if not welcomed:
+                # The next server of the list; a round through them all waits the backoff.
+                self.url = self._next_url(tried)
+                if self.url != self._urls[0]:
+                    continue
             await asyncio.sleep(backoff)
             backoff = min(BACKOFF_MAX_S, backoff * 2.0)
+
+    def _next_url(self, url: str) -> str:
+        """The server to try after ``url`` failed (a redirect's target is not in the list:
+        the list from its start)."""
+        urls = self._urls
+        return urls[(urls.index(url) + 1) % len(urls)] if url in urls else urls[0]
 
     def _link_down(self, reason: str) -> None:
         self._out = None
@@ -421,6 +456,8 @@ class NetworkAgent:
                 self._status(f"redirected: {reply.message} ({reply.url})")
                 self.url = reply.url
                 raise Redirected(reply.url)
+            if isinstance(reply, Error) and reply.code == "unavailable":
+                raise Unavailable(f"[unavailable] {reply.message}")
             if isinstance(reply, Error):
                 self._server_error(reply)
                 raise LinkError(f"server error [{reply.code}]")

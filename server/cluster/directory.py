@@ -6,9 +6,18 @@ and a join link opened on the wrong node can be redirected to the right one.
 
 Presence: a node writes ``haptinet:node:<id>`` with a TTL and refreshes it every ~1 s (the
 heartbeat task that :meth:`RoomDirectory.register_node` starts). A node that dies stops
-refreshing, its key expires within ``ttl_s``, and from then on its rooms and tokens are ignored
-by every reader: nobody has to clean up after a crash. Registering a node id again starts a new
-incarnation with no rooms, because rooms live in memory and do not survive a restart.
+refreshing, its key expires within ``ttl_s``, and from then on no reader leads anyone to it.
+Registering a node id again starts a new incarnation with no rooms listed.
+
+Failover: each room's config, its progress (trials started, the plan's position) and its tokens'
+hashes are kept here too, so a dead node's rooms can be rebuilt elsewhere. Its rooms stay in its
+``node:<node>:rooms`` list (:meth:`RoomDirectory.orphans` finds them); a live node takes one over
+with :meth:`RoomDirectory.claim_room`, an atomic compare-and-set of ``room:<room>`` from the dead
+node to itself (a Lua script), so exactly one node adopts each room. A token whose room is
+waiting for its adopter says so (:meth:`RoomDirectory.token_in_transit`) instead of leading
+nowhere. Only the room's host writes its listing and progress (:meth:`RoomDirectory.add_room`
+and :meth:`RoomDirectory.save_progress` refuse a node that no longer holds ``room:<room>``), so
+a node taken for dead that comes back finds out, and cannot overwrite its adopter.
 
 Keys (all under ``<namespace>:``, ``haptinet`` by default):
 
@@ -18,10 +27,17 @@ Keys (all under ``<namespace>:``, ``haptinet`` by default):
 ``node:<node>:rooms``          hash    room id → the room's summary JSON (what the dashboard
                                        lists); its TTL (``stale_after_s``) is refreshed by the
                                        heartbeat, so a dead node's rooms go away by themselves
-``room:<room>``                string  the hosting node id
+``room:<room>``                string  the hosting node id: the room's one owner, moved only by
+                                       claim_room (compare-and-set) when its node is dead
+``room:<room>:config``         string  JSON ``{"name", "config", "therapist_id", "created_s"}``:
+                                       the room as created (``config``: RoomConfig.to_json())
+``room:<room>:progress``       string  JSON ``{"trials_done", "plan"}``: trials started and the
+                                       plan's position (SessionPlan.snapshot()), on each change
 ``room:<room>:tokens``         set     the token hashes registered for the room
 ``token:<sha256>``             string  JSON ``{"room_id", "node_id", "role", "slot",
-                                       "expires_s"}``, expiring when the token does
+                                       "expires_s"}``, expiring when the token does;
+                                       ``node_id`` is the node that created it (the host is
+                                       ``room:<room>``, which an adoption moves)
 =============================  ======  =========================================================
 
 Only token *hashes* (server.auth.token_hash) are stored, as in the records.
@@ -29,8 +45,10 @@ Only token *hashes* (server.auth.token_hash) are stored, as in the records.
 Everything is ``async`` on ``redis.asyncio``; a client must be made with
 ``decode_responses=True`` (:meth:`RoomDirectory.from_url` does that).
 
-Why one module of ~410 lines: it is one class over the one key layout above, whose writers
-(registration, heartbeat, rooms, tokens) and readers must change together with that layout.
+Why one module of ~600 lines: it is one class over the one key layout above, whose writers
+(registration, heartbeat, rooms, saved state, claims, tokens) and readers must change together
+with that layout. What a node does with them (when to adopt, how to rebuild a room) is
+``server.cluster.adoption``.
 """
 
 from __future__ import annotations
@@ -87,6 +105,48 @@ class TokenLocation(NamedTuple):
     expires_s: float  # wall clock, as in server.records.TokenRecord
 
 
+@dataclass(frozen=True)
+class SavedRoom:
+    """What the directory keeps of a room for an adopter to rebuild it: as created, where its
+    session stood last, and its unexpired tokens (hash → record)."""
+
+    room_id: str
+    name: str
+    config: dict[str, Any]
+    therapist_id: int | None
+    created_s: float
+    trials_done: int
+    plan: dict[str, Any]
+    tokens: dict[str, TokenRecord]
+
+
+# Lua scripts: Redis runs each atomically, so no other client's command falls between its reads
+# and its writes.
+#: add_room: list the room for ARGV[1] unless another node holds it (0: refused).
+_LIST_ROOM = """
+local owner = redis.call('GET', KEYS[1])
+if owner and owner ~= ARGV[1] then return 0 end
+redis.call('HSET', KEYS[2], ARGV[2], ARGV[3])
+redis.call('PEXPIRE', KEYS[2], ARGV[4])
+redis.call('SET', KEYS[1], ARGV[1])
+return 1
+"""
+#: claim_room: move room:<room> from the dead node ARGV[1] to ARGV[2] (0: alive, or not its).
+_CLAIM_ROOM = """
+if ARGV[1] ~= ARGV[2] and redis.call('EXISTS', KEYS[2]) == 1 then return 0 end
+if redis.call('GET', KEYS[1]) ~= ARGV[1] then return 0 end
+redis.call('SET', KEYS[1], ARGV[2])
+redis.call('HDEL', KEYS[3], ARGV[3])
+return 1
+"""
+#: save_progress: only the room's owner ARGV[1] writes it (0: refused).
+_SAVE_PROGRESS = """
+if redis.call('GET', KEYS[1]) ~= ARGV[1] then return 0 end
+redis.call('SET', KEYS[2], ARGV[2])
+return 1
+"""
+
+
 def _str(value: Any) -> str:
     # Tolerates a client made without decode_responses rather than failing on bytes.
     return value.decode() if isinstance(value, bytes) else str(value)
@@ -133,6 +193,9 @@ class RoomDirectory:
         self._stale_ms = max(1, int(stale_after_s * 1000))
         self._owns_client = owns_client
         self._nodes: dict[str, _Heartbeat] = {}
+        self._list_room = client.register_script(_LIST_ROOM)
+        self._claim_room = client.register_script(_CLAIM_ROOM)
+        self._save_progress = client.register_script(_SAVE_PROGRESS)
 
     @classmethod
     def from_url(cls, url: str, *, namespace: str = DEFAULT_NAMESPACE) -> RoomDirectory:
@@ -243,6 +306,13 @@ class RoomDirectory:
             pipe.srem(self._k("nodes"), node_id)
             await pipe.execute()
 
+    async def leave(self, node_id: str) -> None:
+        """A clean shutdown that hands the node's rooms on: stop its heartbeat and end its
+        presence now, its rooms still listed, so that a live node adopts them at once (where a
+        crash waits for the TTL)."""
+        await self.stop_heartbeat(node_id)
+        await self._r.delete(self._node_key(node_id))
+
     async def node_alive(self, node_id: str) -> bool:
         return bool(await self._r.exists(self._node_key(node_id)))
 
@@ -261,17 +331,123 @@ class RoomDirectory:
 
     # --- rooms --------------------------------------------------------------------------------
 
-    async def add_room(self, room_id: str, node_id: str, summary: Mapping[str, Any]) -> None:
+    async def add_room(self, room_id: str, node_id: str, summary: Mapping[str, Any]) -> bool:
         """List (or update the listing of) a room hosted by ``node_id``. ``summary`` is what
-        the dashboard shows for it (e.g. Room.status()): JSON data."""
+        the dashboard shows for it (e.g. Room.status()): JSON data. False, and nothing
+        changed, if another node holds the room (it adopted it: this node was taken for dead)."""
         _check_id(room_id, "room_id")
         _check_id(node_id, "node_id")
         data = json.dumps(dict(summary), allow_nan=False)
+        keys = [self._k("room", room_id), self._rooms_key(node_id)]
+        done = await self._list_room(keys=keys, args=[node_id, room_id, data, self._stale_ms])
+        return bool(done)
+
+    async def save_room(
+        self,
+        room_id: str,
+        node_id: str,
+        name: str,
+        config: Mapping[str, Any],
+        therapist_id: int | None,
+        created_s: float,
+        trials_done: int,
+        plan: Mapping[str, Any],
+    ) -> None:
+        """Keep what a room was created with and where it starts, for an adopter (JSON data)."""
+        _check_id(room_id, "room_id")
+        _check_id(node_id, "node_id")
+        created = {
+            "name": name,
+            "config": dict(config),
+            "therapist_id": therapist_id,
+            "created_s": float(created_s),
+        }
+        progress = {"trials_done": int(trials_done), "plan": dict(plan)}
         async with self._r.pipeline(transaction=True) as pipe:
-            pipe.hset(self._rooms_key(node_id), room_id, data)
-            pipe.pexpire(self._rooms_key(node_id), self._stale_ms)
-            pipe.set(self._k("room", room_id), node_id)
+            pipe.set(self._k("room", room_id, "config"), json.dumps(created, allow_nan=False))
+            pipe.set(self._k("room", room_id, "progress"), json.dumps(progress, allow_nan=False))
             await pipe.execute()
+
+    async def save_progress(
+        self, room_id: str, node_id: str, trials_done: int, plan: Mapping[str, Any]
+    ) -> bool:
+        """Where the room's session stands now; False (nothing written) unless ``node_id``
+        holds the room."""
+        data = json.dumps({"trials_done": int(trials_done), "plan": dict(plan)}, allow_nan=False)
+        keys = [self._k("room", room_id), self._k("room", room_id, "progress")]
+        return bool(await self._save_progress(keys=keys, args=[node_id, data]))
+
+    async def saved_room(self, room_id: str) -> SavedRoom | None:
+        """What :meth:`save_room`, :meth:`save_progress` and :meth:`add_tokens` kept of a room
+        (tokens expired by now left out); None if it was not kept, or not as JSON it wrote."""
+        async with self._r.pipeline(transaction=False) as pipe:
+            pipe.get(self._k("room", room_id, "config"))
+            pipe.get(self._k("room", room_id, "progress"))
+            pipe.smembers(self._k("room", room_id, "tokens"))
+            raw_created, raw_progress, hashes = await pipe.execute()
+        if raw_created is None or raw_progress is None:
+            return None
+        hashes = sorted(_str(h) for h in hashes)
+        raws = await self._r.mget([self._k("token", h) for h in hashes]) if hashes else []
+        now = time.time()
+        tokens: dict[str, TokenRecord] = {}
+        try:
+            created, progress = json.loads(raw_created), json.loads(raw_progress)
+            for h, raw in zip(hashes, raws, strict=True):
+                if raw is None:
+                    continue  # expired (its key with it)
+                data = json.loads(raw)
+                rec = TokenRecord(
+                    room_id, str(data["role"]), int(data["slot"]), float(data["expires_s"])
+                )
+                if rec.expires_s >= now:
+                    tokens[h] = rec
+            therapist = created["therapist_id"]
+            return SavedRoom(
+                room_id,
+                str(created["name"]),
+                dict(created["config"]),
+                None if therapist is None else int(therapist),
+                float(created["created_s"]),
+                int(progress["trials_done"]),
+                dict(progress["plan"]),
+                tokens,
+            )
+        except (ValueError, KeyError, TypeError):
+            log.warning("directory: the saved state of room %s is not readable", room_id)
+            return None
+
+    async def orphans(self) -> list[tuple[str, str]]:
+        """``(room id, node id)`` of every room still listed by a node that is dead: the rooms
+        waiting for an adopter, by node, then room id."""
+        ids = sorted(_str(n) for n in await self._r.smembers(self._k("nodes")))
+        if not ids:
+            return []
+        async with self._r.pipeline(transaction=False) as pipe:
+            for n in ids:
+                pipe.exists(self._node_key(n))
+                pipe.hkeys(self._rooms_key(n))
+            replies = await pipe.execute()
+        out: list[tuple[str, str]] = []
+        for i, node_id in enumerate(ids):
+            alive, listed = replies[2 * i], replies[2 * i + 1]
+            if not alive:
+                out += [(_str(r), node_id) for r in sorted(listed, key=_str)]
+        return out
+
+    async def listed_by(self, node_id: str) -> list[str]:
+        """The room ids ``node_id``'s list holds (e.g. a restarted node's former incarnation's,
+        read before it registers again)."""
+        return sorted(_str(r) for r in await self._r.hkeys(self._rooms_key(node_id)))
+
+    async def claim_room(self, room_id: str, dead_node: str, node_id: str) -> bool:
+        """Take a room over from ``dead_node`` (dead, or ``node_id``'s own former incarnation):
+        atomically, so of several nodes claiming the room exactly one gets True. The room
+        leaves the dead node's list; the caller rebuilds it and lists it with add_room."""
+        _check_id(room_id, "room_id")
+        _check_id(node_id, "node_id")
+        keys = [self._k("room", room_id), self._node_key(dead_node), self._rooms_key(dead_node)]
+        return bool(await self._claim_room(keys=keys, args=[dead_node, node_id, room_id]))
 
     async def remove_room(self, room_id: str, node_id: str | None = None) -> None:
         """Unlist a room and forget its tokens (the room closed). ``node_id`` defaults to the
@@ -285,7 +461,12 @@ class RoomDirectory:
         hashes = [_str(h) for h in await self._r.smembers(self._k("room", room_id, "tokens"))]
         async with self._r.pipeline(transaction=True) as pipe:
             pipe.hdel(self._rooms_key(node_id), room_id)
-            pipe.delete(self._k("room", room_id), self._k("room", room_id, "tokens"))
+            pipe.delete(
+                self._k("room", room_id),
+                self._k("room", room_id, "tokens"),
+                self._k("room", room_id, "config"),
+                self._k("room", room_id, "progress"),
+            )
             if hashes:
                 pipe.delete(*(self._k("token", h) for h in hashes))
             await pipe.execute()
@@ -379,22 +560,42 @@ class RoomDirectory:
 
     async def locate_token(self, token_hash: str) -> TokenLocation | None:
         """Where a join token leads, or None if it is unknown, expired, its room is gone or the
-        node hosting the room is dead."""
+        node hosting the room is dead (or has not listed the room it adopted yet)."""
+        found = await self._token(token_hash)
+        if found is None:
+            return None
+        rec, host = found
+        base_url = None if host is None else await self._hosting(host, rec.room_id)
+        if host is None or base_url is None:
+            return None
+        return TokenLocation(rec.room_id, host, base_url, rec.role, rec.slot, rec.expires_s)
+
+    async def token_in_transit(self, token_hash: str) -> bool:
+        """Is this a valid token of a room that no live node serves yet, but whose owner is
+        set: its node died and the room waits for an adopter, or the adopter is rebuilding it?
+        Such a token is worth presenting again in a moment (locate_token says None meanwhile)."""
+        found = await self._token(token_hash)
+        if found is None:
+            return False
+        rec, host = found
+        return host is not None and await self._hosting(host, rec.room_id) is None
+
+    async def _token(self, token_hash: str) -> tuple[TokenRecord, str | None] | None:
+        """An unexpired token's record and its room's owner (None: the room is gone)."""
         raw = await self._r.get(self._k("token", token_hash))
         if raw is None:
             return None
         try:
             data = json.loads(raw)
-            room_id, node_id = str(data["room_id"]), str(data["node_id"])
+            room_id = str(data["room_id"])
             role, slot, expires_s = str(data["role"]), int(data["slot"]), float(data["expires_s"])
         except (ValueError, KeyError, TypeError):
             return None
         if expires_s < time.time():  # Redis expiry is the backstop; the record is the truth
             return None
-        base_url = await self._hosting(node_id, room_id)
-        if base_url is None:
-            return None
-        return TokenLocation(room_id, node_id, base_url, role, slot, expires_s)
+        owner = await self._r.get(self._k("room", room_id))
+        host = None if owner is None else _str(owner)
+        return TokenRecord(room_id, role, slot, expires_s), host
 
 
 def _node_info(raw: Any) -> NodeInfo:
@@ -406,5 +607,6 @@ __all__ = [
     "NodeInfo",
     "RoomDirectory",
     "RoomLocation",
+    "SavedRoom",
     "TokenLocation",
 ]

@@ -3,11 +3,15 @@
 Only imported when ``haptinet serve --redis-url …`` is given; the embedded default (one process,
 SQLite, no Redis) never touches it.
 
-* At start the node registers itself (a heartbeat with a short TTL, so a dead node's rooms drop
-  out of the directory within a few seconds) and every second re-announces its live rooms'
-  summaries.
-* A room created here is announced with its tokens, so a join link that lands on another node
-  can be resolved there and sent here.
+* At start the node takes back the rooms its former incarnation listed (a restart under the
+  same id), registers itself (a heartbeat with a short TTL, so a dead node is noticed within a
+  few seconds), and every second re-announces its live rooms' summaries. A room another node has
+  adopted in the meantime (this node was taken for dead) is refused to it: it lets the room go.
+* A room created here is announced with its tokens, its config and its progress, so a join link
+  that lands on another node can be resolved there and sent here, and so that another node can
+  rebuild the room if this one dies; each change of a room's progress follows, in order.
+* :mod:`server.cluster.adoption` runs beside: it adopts the rooms of nodes that died.
+* A node that stops cleanly leaves at once, its rooms listed: another node adopts them.
 """
 
 from __future__ import annotations
@@ -15,12 +19,19 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from redis.exceptions import RedisError
+
+from server.cluster.adoption import Adopter, Reopen
 from server.cluster.directory import RoomDirectory, TokenLocation
+from server.record_ops import ProgressSaved, RecordOp
 from server.records import TokenRecord
+
+if TYPE_CHECKING:
+    from server.room import Room
 
 log = logging.getLogger("haptinet.cluster")
 
@@ -41,39 +52,100 @@ class ClusterNode:
     def __init__(self, config: ClusterConfig) -> None:
         self.config = config
         self.directory = RoomDirectory.from_url(config.redis_url)
-        self._announcer: asyncio.Task[None] | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        #: Progress to write to the directory, in the order the rooms made it.
+        self._progress: asyncio.Queue[ProgressSaved] = asyncio.Queue()
 
     @property
     def node_id(self) -> str:
         return self.config.node_id
 
-    async def start(self, summaries: Callable[[], Mapping[str, dict[str, Any]]]) -> None:
+    async def start(
+        self,
+        summaries: Callable[[], Mapping[str, dict[str, Any]]],
+        reopen: Reopen,
+        release: Callable[[str], None],
+    ) -> None:
+        """Join the cluster. ``summaries``: the live rooms' listings; ``reopen``: rebuild a room
+        (the hub's ``reopen_room``); ``release``: let go of a room another node now hosts."""
+        former = await self.directory.listed_by(self.node_id)
         await self.directory.register_node(self.node_id, self.config.public_url, NODE_TTL_S)
-        self._announcer = asyncio.get_running_loop().create_task(self._announce(summaries))
+        adopter = Adopter(self.directory, self.node_id, reopen, summaries)
+        loop = asyncio.get_running_loop()
+        self._tasks = [
+            loop.create_task(self._announce(summaries, release)),
+            loop.create_task(self._write_progress()),
+            loop.create_task(adopter.watch(former)),
+        ]
 
     async def stop(self) -> None:
-        if self._announcer is not None:
-            self._announcer.cancel()
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
             with contextlib.suppress(asyncio.CancelledError):
-                await self._announcer
+                await task
+        # Its rooms stay listed: another node adopts them now (the records keep them open
+        # too), as a lone server's rooms survive its restart.
         with contextlib.suppress(Exception):
-            await self.directory.unregister_node(self.node_id)
+            await self.directory.leave(self.node_id)
         await self.directory.close()
 
-    async def _announce(self, summaries: Callable[[], Mapping[str, dict[str, Any]]]) -> None:
+    async def _announce(
+        self, summaries: Callable[[], Mapping[str, dict[str, Any]]], release: Callable[[str], None]
+    ) -> None:
         while True:
             await asyncio.sleep(ANNOUNCE_PERIOD_S)
             try:
                 for room_id, summary in summaries().items():
-                    await self.directory.add_room(room_id, self.node_id, summary)
+                    if not await self.directory.add_room(room_id, self.node_id, summary):
+                        log.error(
+                            "cluster: room %s is hosted by another node now (this one was "
+                            "taken for dead): letting it go",
+                            room_id,
+                        )
+                        release(room_id)
             except Exception:  # Redis away for a moment: the next round tries again
                 log.warning("cluster: could not announce rooms", exc_info=True)
 
+    def saw_records(self, ops: Sequence[RecordOp]) -> None:
+        """What a room handed to the records: its progress goes to the directory too."""
+        for op in ops:
+            if isinstance(op, ProgressSaved):
+                self._progress.put_nowait(op)
+
+    async def _write_progress(self) -> None:
+        while True:
+            op = await self._progress.get()
+            while True:
+                try:
+                    await self.directory.save_progress(op.room_id, self.node_id, op.number, op.plan)
+                    break
+                except (RedisError, OSError):
+                    # Keep the order: a later progress must not be overtaken by this one.
+                    log.warning("cluster: could not save room %s's progress", op.room_id)
+                    await asyncio.sleep(ANNOUNCE_PERIOD_S)
+
     async def room_created(
-        self, room_id: str, summary: dict[str, Any], tokens: Mapping[str, TokenRecord]
+        self,
+        room: Room,
+        therapist_id: int | None,
+        created_s: float,
+        summary: dict[str, Any],
+        tokens: Mapping[str, TokenRecord],
     ) -> None:
         # The room first: a token only resolves while its room is listed.
-        await self.directory.add_room(room_id, self.node_id, summary)
+        await self.directory.add_room(room.id, self.node_id, summary)
+        progress = room.progress()
+        await self.directory.save_room(
+            room.id,
+            self.node_id,
+            room.config.name,
+            room.config.to_json(),
+            therapist_id,
+            created_s,
+            progress.number,
+            progress.plan,
+        )
         await self.directory.add_tokens(self.node_id, tokens)
 
     async def room_closed(self, room_id: str) -> None:
@@ -87,5 +159,14 @@ class ClusterNode:
             return None
         return loc
 
+    async def in_transit(self, token_hash: str) -> bool:
+        """Is the token's room between nodes (its node died, its adopter is not serving it
+        yet)? Then the token is good again in a moment."""
+        return await self.directory.token_in_transit(token_hash)
+
     async def rooms(self) -> list[dict[str, Any]]:
         return await self.directory.rooms()
+
+    async def node_urls(self) -> list[str]:
+        """The live nodes' public URLs (this one's included), by node id."""
+        return [n.base_url for n in await self.directory.nodes()]

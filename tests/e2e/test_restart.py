@@ -12,7 +12,6 @@ import os
 import signal
 import time
 from pathlib import Path
-from typing import Any
 
 import aiohttp
 import pytest
@@ -20,6 +19,7 @@ import pytest
 from harness.launch import ServerProcess, bench_session
 from server.trial_run import FLUSH_PERIOD_S
 from tests.e2e.cluster import agent_output, agents, stop_all, wait_exit, wait_for
+from tests.e2e.patient_page import PatientPage
 
 #: How long the server stays dead: several of the agents' reconnect attempts (0.1 s doubling to
 #: 2 s), and longer than the 1-s silence after which a running trial counts its link lost.
@@ -33,45 +33,6 @@ ROOM = {
     "trials": 3,
     "name": "restart",
 }
-
-
-class PatientPage:
-    """What a patient page does on /ws/view, as a plain WebSocket client: hello with its token,
-    then it keeps the frames it is sent."""
-
-    def __init__(self, ws_base: str, token: str) -> None:
-        self.url = f"{ws_base}/ws/view"
-        self.token = token
-        self.frames: list[dict[str, Any]] = []
-        self.welcome: dict[str, Any] = {}
-        self._http = aiohttp.ClientSession()
-        self._reader: asyncio.Task[None] | None = None
-
-    async def connect(self) -> dict[str, Any]:
-        """Say hello; the server's first answer (a welcome, or an error)."""
-        ws = await self._http.ws_connect(self.url)
-        await ws.send_json({"type": "hello", "protocol": 1, "token": self.token})
-        first: dict[str, Any] = await ws.receive_json(timeout=5.0)
-        if first["type"] == "welcome":
-            self.welcome = first
-            self._reader = asyncio.create_task(self._read(ws))
-        return first
-
-    async def _read(self, ws: aiohttp.ClientWebSocketResponse) -> None:
-        async for msg in ws:
-            if msg.type is aiohttp.WSMsgType.TEXT:
-                data = msg.json()
-                if data.get("type") == "frame":
-                    self.frames.append(data)
-
-    async def closed(self, timeout_s: float) -> None:
-        assert self._reader is not None
-        await asyncio.wait_for(self._reader, timeout_s)
-
-    async def close(self) -> None:
-        if self._reader is not None:
-            self._reader.cancel()
-        await self._http.close()
 
 
 def _rows(text: str) -> list[dict[str, str]]:
@@ -92,9 +53,9 @@ async def test_a_killed_server_restarted_on_its_data_reopens_its_room(tmp_path: 
         rid, config = created["room"]["id"], created["room"]["config"]
         tokens = created["tokens"]
         procs = agents(srv, tokens["terminals"], tmp_path, exit_after=2)
-        page = PatientPage(srv.ws_base, tokens["patients"][0])
+        page = PatientPage(tokens["patients"][0])
         pages.append(page)
-        assert (await page.connect())["type"] == "welcome"
+        assert (await page.connect(srv.ws_base))["type"] == "welcome"
         await wait_for(
             s,
             rid,
@@ -159,13 +120,13 @@ async def test_a_killed_server_restarted_on_its_data_reopens_its_room(tmp_path: 
             tmp_path,
         )
         assert st["state"] == "ready"
-        page = PatientPage(srv.ws_base, tokens["patients"][0])
+        page = PatientPage(tokens["patients"][0])
         pages.append(page)
-        welcome = await page.connect()
+        welcome = await page.connect(srv.ws_base)
         assert (welcome["type"], welcome["room"], welcome["slot"]) == ("welcome", rid, 0)
-        stranger = PatientPage(srv.ws_base, "not-a-token-of-this-room")
+        stranger = PatientPage("not-a-token-of-this-room")
         pages.append(stranger)
-        assert (await stranger.connect())["code"] == "auth"
+        assert (await stranger.connect(srv.ws_base))["code"] == "auth"
 
         # Nothing starts by itself after the crash; the next trial runs when asked, to its end.
         await asyncio.sleep(0.5)

@@ -1,6 +1,7 @@
 """Scale-out end to end: two server processes share a Redis room directory and PostgreSQL
 records. A join link given to the wrong node leads the agent to the node hosting its room; every
-room and record is visible from either node; a killed node loses only its live rooms."""
+room and record is visible from either node; a killed node's rooms are taken over by the other
+(tests/e2e/test_failover.py holds what the agents and the records do then)."""
 
 from __future__ import annotations
 
@@ -60,7 +61,7 @@ async def _live(s: aiohttp.ClientSession) -> dict[str, Any]:
 
 
 @pytest.mark.asyncio
-async def test_two_nodes_share_rooms_and_records_and_forget_a_dead_node(
+async def test_two_nodes_share_rooms_and_records_and_take_over_a_dead_nodes_room(
     services: tuple[RedisService, PostgresService], tmp_path: Path
 ) -> None:
     redis, pg = services
@@ -130,15 +131,20 @@ async def test_two_nodes_share_rooms_and_records_and_forget_a_dead_node(
         rows = (await (await sb.get(f"/api/trials/{tid}/csv")).text()).splitlines()
         assert len(rows) > 250  # ~3 s at 100 Hz, written by node A, read through node B
 
-        # Node A dies without a goodbye: B's directory forgets its rooms within a few seconds,
-        # its own room and every record stay.
+        # Node A dies without a goodbye: B takes its room over within a few seconds (it is
+        # B's own then, not a remote listing); B's own room and every record stay.
         os.kill(a.proc.pid, signal.SIGKILL)
         a.proc.wait(5)
         t_kill = time.monotonic()
-        while ida in await _live(sb):
-            assert time.monotonic() - t_kill < 8.0, "the dead node's room is still listed"
+
+        def adopted(live: dict[str, Any]) -> bool:
+            room = live.get(ida)
+            return room is not None and room["node_id"] == "node-b" and not room.get("remote")
+
+        while not adopted(live := await _live(sb)):
+            assert time.monotonic() - t_kill < 10.0, f"the dead node's room was not adopted: {live}"
             await asyncio.sleep(0.2)
-        assert idb in await _live(sb)
+        assert idb in live and live[idb]["node_id"] == "node-b"
         trials = (await (await sb.get(f"/api/rooms/{ida}/trials")).json())["trials"]
         assert [t["status"] for t in trials] == ["complete"]
     finally:

@@ -8,6 +8,10 @@
 //
 // Reconnects with exponential backoff (0.5 s doubling to 8 s) after an unexpected close; never
 // after an error the server meant (auth, version, room_closed, replaced, …) or after close().
+// In a cluster (docs/protocol.md): a `redirect` is followed at once to its `url`; after
+// `unavailable` (the room is moving off a dead node) the same server is asked again in 0.5 s;
+// and the page learns the cluster's other nodes after its welcome (`nodes` of /api/status), so
+// when its own node cannot be reached it tries them in turn.
 
 export const CLIENT_NAME = "haptinet-web/0.1";
 export const PING_PERIOD_MS = 2000;
@@ -19,6 +23,7 @@ export const ERROR_TEXT = {
   replaced: "This page was opened somewhere else, so it stopped here.",
   version: "This page is out of date. Reload it, or ask your therapist for a new link.",
   server_shutdown: "The server is restarting. Reconnecting…",
+  unavailable: "Moving your session to another server. One moment…",
 };
 
 /** Codes after which reconnecting cannot help (the same token would be refused again). */
@@ -35,6 +40,8 @@ export class ViewSocket {
   constructor(wsUrl, token, { onWelcome = null, onFrame = null, onEvent = null, onError = null,
     onClose = null, onStatus = null } = {}) {
     this.url = wsUrl || viewSocketUrl();
+    this.urls = [this.url];   // every server to try, this one first (others learnt: _learnNodes)
+    this.retryNowMs = null;   // the next retry's delay when the server said when (redirect…)
     this.token = token;
     this.handlers = { onWelcome, onFrame, onEvent, onError, onClose, onStatus };
     this.welcome = null;
@@ -106,6 +113,7 @@ export class ViewSocket {
       }
       if (!this.closed) {
         if (wasConnected) this.backoffMs = 500;
+        else if (this.retryNowMs === null) this._nextServer();
         this._status("Connection lost. Reconnecting…", "warn");
         this._scheduleRetry();
       }
@@ -116,9 +124,33 @@ export class ViewSocket {
   _scheduleRetry() {
     if (this.closed) return;
     clearTimeout(this.retryTimer);
-    const delay = this.backoffMs;
-    this.backoffMs = Math.min(8000, this.backoffMs * 2);
+    let delay = this.retryNowMs;
+    if (delay === null) {
+      delay = this.backoffMs;
+      this.backoffMs = Math.min(8000, this.backoffMs * 2);
+    }
+    this.retryNowMs = null;
     this.retryTimer = setTimeout(() => this._connect(), delay);
+  }
+
+  /** A server that could not be reached: the next one of the cluster's (if known). */
+  _nextServer() {
+    const i = this.urls.indexOf(this.url);
+    this.url = this.urls[(i + 1) % this.urls.length];
+  }
+
+  /** The cluster's nodes, from the node that just welcomed us (none when not clustered). */
+  async _learnNodes() {
+    try {
+      const http = this.url.replace(/^ws/, "http").replace(/\/ws\/view$/, "");
+      const r = await fetch(`${http}/api/status?token=${encodeURIComponent(this.token)}`);
+      if (!r.ok) return;
+      const nodes = (await r.json()).nodes;
+      if (!Array.isArray(nodes)) return;
+      const ws = nodes.filter((n) => typeof n === "string")
+        .map((n) => `${n.replace(/^http/, "ws").replace(/\/$/, "")}/ws/view`);
+      this.urls = [...new Set([this.url, ...ws])];
+    } catch (_) { /* another node's page, or the node going away: keep what we know */ }
   }
 
   _dispatch(msg) {
@@ -134,6 +166,7 @@ export class ViewSocket {
           this.offset = msg.t - ViewSocket.localNow();
         }
         this._startPing();
+        this._learnNodes();
         if (h.onWelcome) h.onWelcome(msg);
         break;
       case "frame":
@@ -147,6 +180,14 @@ export class ViewSocket {
         break;
       case "error": {
         const code = String(msg.code || "");
+        if (code === "redirect" && typeof msg.url === "string" && msg.url) {
+          this.url = msg.url;   // the node that hosts the room now: at once
+          this.retryNowMs = 0;
+        } else if (code === "redirect") {
+          this.retryNowMs = 0;  // the room moved: ask this node again, it knows where
+        } else if (code === "unavailable") {
+          this.retryNowMs = 500;
+        }
         const text = ERROR_TEXT[code] || msg.message || "The server refused this page.";
         if (FATAL.has(code)) {
           this.closed = true;

@@ -18,6 +18,7 @@ require_modules("redis")
 from server.cluster.directory import (  # noqa: E402 (after the dependency check)
     RoomDirectory,
     RoomLocation,
+    SavedRoom,
     TokenLocation,
 )
 from server.records import TokenRecord  # noqa: E402
@@ -161,6 +162,91 @@ async def test_a_node_without_heartbeat_is_forgotten_within_seconds(
         assert await b.locate_room("ra") is None
         assert await b.node_alive("node-b")
         assert [n.node_id for n in await b.nodes()] == ["node-b"]
+
+
+@pytest.mark.asyncio
+async def test_a_dead_nodes_room_is_claimed_by_exactly_one_node_and_rebuilt_from_what_was_kept(
+    redis_srv: RedisService, ns: str
+) -> None:
+    async with (
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as a,
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as b,
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as c,
+    ):
+        await a.register_node("node-a", "http://a:8080", 1.0, heartbeat_s=0.2)
+        await b.register_node("node-b", "http://b:8080", 1.0, heartbeat_s=0.2)
+        await c.register_node("node-c", "http://c:8080", 1.0, heartbeat_s=0.2)
+        assert await a.add_room("ra", "node-a", {"state": "running"})
+        plan0 = {"index": 0, "complete": 0, "done": [0], "answered": {}}
+        await a.save_room("ra", "node-a", "A's room", {"users": 2}, 7, 1.5, 0, plan0)
+        expires = time.time() + 60
+        await a.add_tokens(
+            "node-a",
+            {
+                _h("t0"): TokenRecord("ra", "terminal", 0, expires),
+                _h("soon"): TokenRecord("ra", "patient", 1, time.time() + 0.2),
+            },
+        )
+        plan1 = {"index": 0, "complete": 1, "done": [1], "answered": {}}
+        assert await a.save_progress("ra", "node-a", 2, plan1)
+        assert not await b.save_progress("ra", "node-b", 9, plan0)  # only the host writes
+        assert not await b.claim_room("ra", "node-a", "node-b")  # node A is alive
+        assert await b.orphans() == [] and not await b.token_in_transit(_h("t0"))
+
+        await a.stop_heartbeat("node-a")  # as if node A had crashed
+
+        async def a_dead() -> bool:
+            return not await b.node_alive("node-a")
+
+        await _wait_until(a_dead, timeout_s=5.0)
+        await asyncio.sleep(0.3)  # the short-lived patient token expires meanwhile
+        assert await b.orphans() == [("ra", "node-a")]
+        # Its tokens now say "wait": the room is known and has an owner, but no live host.
+        assert await b.locate_token(_h("t0")) is None and await b.token_in_transit(_h("t0"))
+        assert not await b.token_in_transit(_h("unknown"))
+        # B and C both try: exactly one wins, whatever the order their scripts run in.
+        won = await asyncio.gather(
+            b.claim_room("ra", "node-a", "node-b"), c.claim_room("ra", "node-a", "node-c")
+        )
+        assert sorted(won) == [False, True]
+        winner, loser = (b, c) if won[0] else (c, b)
+        wid = "node-b" if won[0] else "node-c"
+        assert await winner.orphans() == []  # it left the dead node's list
+        assert await winner.token_in_transit(_h("t0"))  # claimed, not listed by the winner yet
+        saved = await winner.saved_room("ra")
+        assert saved == SavedRoom(
+            "ra", "A's room", {"users": 2}, 7, 1.5, 2, plan1,
+            {_h("t0"): TokenRecord("ra", "terminal", 0, expires)},
+        )  # fmt: skip
+        assert await winner.add_room("ra", wid, {"state": "lobby"})
+        assert not await loser.add_room("ra", "node-a", {"state": "running"})  # A, back: refused
+        assert await a.listed_by("node-a") == []
+        loc = await loser.locate_token(_h("t0"))
+        assert loc is not None and loc.node_id == wid and not await loser.token_in_transit(_h("t0"))
+        assert await winner.save_progress("ra", wid, 3, plan1)
+        assert (await winner.saved_room("ra")).trials_done == 3  # type: ignore[union-attr]
+        await winner.remove_room("ra", wid)
+        assert await winner.saved_room("ra") is None
+        assert not await winner.token_in_transit(_h("t0"))
+
+
+@pytest.mark.asyncio
+async def test_a_node_that_leaves_hands_its_rooms_on_at_once(
+    redis_srv: RedisService, ns: str
+) -> None:
+    async with (
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as a,
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as b,
+    ):
+        await a.register_node("node-a", "http://a:8080", ttl_s=60)
+        await a.add_room("r1", "node-a", {})
+        await a.add_token(_h("t"), "r1", "node-a", "viewer", -1, time.time() + 60)
+        await a.leave("node-a")
+        assert not await b.node_alive("node-a")  # now, not after its 60-s TTL
+        assert await b.orphans() == [("r1", "node-a")] and await b.token_in_transit(_h("t"))
+        # Its former incarnation's list is what a restart under the same id takes back.
+        assert await b.listed_by("node-a") == ["r1"]
+        assert await b.claim_room("r1", "node-a", "node-a")  # its own: alive or not
 
 
 @pytest.mark.asyncio

@@ -1,0 +1,109 @@
+"""Failover: a live node adopts the rooms of a node that stopped heartbeating.
+
+Every :data:`WATCH_PERIOD_S` each node asks the directory for the rooms still listed by dead
+nodes (``RoomDirectory.orphans``) and tries to claim each one; the claim is an atomic
+compare-and-set in Redis, so exactly one node wins a room however many try. The winner rebuilds
+the room from what the directory kept (config, hashed tokens, trials started, the plan's
+position) through the hub's ``reopen_room`` — the same path a restarted lone server takes: the
+interrupted trial is recorded as aborted at its last flush in the shared records, and the room
+waits between trials for its terminals and a Start. Then it lists the room as its own, and the
+dead node's join links lead here (terminals and pages that knew only the dead node come back
+through any live one, which redirects them).
+
+A node restarted under the same id first takes back what its former incarnation listed (a whole
+cluster restarted on the same Redis keeps its rooms).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Awaitable, Callable, Mapping
+from typing import Any
+
+from redis.exceptions import RedisError
+
+from server.cluster.directory import RoomDirectory, SavedRoom
+from server.records import OpenRoomRecord, RoomRecord
+
+log = logging.getLogger("haptinet.cluster")
+
+#: How often a node looks for rooms to adopt; with the 3-s node TTL a dead node's rooms are open
+#: again elsewhere within about 4 s of its last heartbeat.
+WATCH_PERIOD_S = 0.5
+
+#: The hub's ``reopen_room``: the rebuilt room, or None if it cannot be.
+Reopen = Callable[[OpenRoomRecord], Awaitable[object | None]]
+Summaries = Callable[[], Mapping[str, dict[str, Any]]]
+
+
+def open_room_record(saved: SavedRoom) -> OpenRoomRecord:
+    """The directory's copy of a room in the shape the records give a restarted server."""
+    room = RoomRecord(
+        saved.room_id, saved.name, saved.config, saved.therapist_id, saved.created_s, None
+    )
+    return OpenRoomRecord(room, saved.trials_done, saved.plan, saved.tokens)
+
+
+class Adopter:
+    def __init__(
+        self, directory: RoomDirectory, node_id: str, reopen: Reopen, summaries: Summaries
+    ) -> None:
+        self.directory = directory
+        self.node_id = node_id
+        self._reopen = reopen
+        self._summaries = summaries
+
+    async def adopt_orphans(self) -> list[str]:
+        """Claim and reopen what dead nodes left; the room ids this node adopted."""
+        adopted = []
+        for room_id, dead in await self.directory.orphans():
+            if await self.adopt(room_id, dead):
+                adopted.append(room_id)
+        return adopted
+
+    async def adopt(self, room_id: str, dead_node: str) -> bool:
+        """Take one room over from ``dead_node``; False if another node got it first (or the
+        room could not be rebuilt: it is then unlisted, its tokens refused from now on)."""
+        if not await self.directory.claim_room(room_id, dead_node, self.node_id):
+            return False
+        saved = await self.directory.saved_room(room_id)
+        room = None
+        if saved is not None:
+            try:
+                room = await self._reopen(open_room_record(saved))
+            except Exception:
+                # The records were away (the shared PostgreSQL): the hub may hold the room
+                # already, and the announcer lists it within a second if so.
+                log.exception(
+                    "cluster: room %s adopted from %s, reopening failed", room_id, dead_node
+                )
+                return True
+        if room is None:
+            log.error(
+                "cluster: room %s of node %s cannot be rebuilt from the directory: unlisted",
+                room_id,
+                dead_node,
+            )
+            await self.directory.remove_room(room_id, self.node_id)
+            return False
+        summary = self._summaries().get(room_id)
+        if summary is not None:
+            await self.directory.add_room(room_id, self.node_id, summary)
+        log.warning("cluster: node %s adopted room %s of node %s", self.node_id, room_id, dead_node)
+        return True
+
+    async def watch(self, former: list[str]) -> None:
+        """Take back ``former`` (this node id's rooms before a restart), then adopt orphans
+        every :data:`WATCH_PERIOD_S` until cancelled."""
+        for room_id in former:
+            try:
+                await self.adopt(room_id, self.node_id)
+            except (RedisError, OSError):
+                log.warning("cluster: could not take back room %s", room_id, exc_info=True)
+        while True:
+            try:
+                await self.adopt_orphans()
+            except (RedisError, OSError):  # Redis away for a moment: the next round tries again
+                log.warning("cluster: could not look for rooms to adopt", exc_info=True)
+            await asyncio.sleep(WATCH_PERIOD_S)
