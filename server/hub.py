@@ -8,7 +8,9 @@ method here; the state itself lives in parts with one job each:
   expired sessions purged); the queries the API awaits are ``server.record_queries``;
 * ``server.transport`` — frames onto the sockets, never blocking the relay;
 * ``server.ticker`` — the 100 Hz tick and the per-room relay timers;
-* ``server.clock`` — the server clock every wire time refers to.
+* ``server.clock`` — the server clock every wire time refers to;
+* ``server.dash_stream`` — the dashboards' push stream of room-list events, which
+  ``server.dash_events.ListingWatch`` finds four times a second (or a cluster's directory tells).
 
 Rooms (``server.room``) are sans-IO; the hub calls their hooks with the server clock and then
 :meth:`Hub.drain` moves what they produced onto sockets and into the records. Every call into a
@@ -31,6 +33,8 @@ from aiohttp import web
 from server import auth, room_views
 from server.clock import ServerClock
 from server.config import RoomConfig
+from server.dash_events import ListingWatch, RoomClosed
+from server.dash_stream import DashStream
 from server.record_ops import RecordOp, TrialEnded
 from server.record_queries import RecordQueries
 from server.records import OpenRoomRecord, Store, TokenRecord
@@ -47,6 +51,14 @@ __all__ = ["ClusterNodeLike", "Conn", "Hub", "Tokens", "tune_gc"]
 
 log = logging.getLogger("haptinet.server")
 T = TypeVar("T")
+
+#: How often the rooms' summaries are compared with what was last listed: a change reaches the
+#: dashboards within this (a summary is a few fields read from the room: cheap).
+LISTING_WATCH_S = 0.25
+#: Clustered, every this many rounds each live room is listed again whether or not it changed:
+#: a Redis that restarted without its data gets the room list back within a second (the
+#: directory then tells every node's dashboards the rooms as created).
+RELIST_ROUNDS = 4
 
 
 def tune_gc() -> None:
@@ -79,6 +91,10 @@ class ClusterNodeLike(Protocol):
         tokens: Mapping[str, TokenRecord],
     ) -> None: ...
 
+    async def room_listed(self, room_id: str, summary: dict[str, Any]) -> None:
+        """List (again) a room whose summary may have changed; never raises."""
+        ...
+
     async def room_closed(self, room_id: str) -> None: ...
 
     def saw_records(self, ops: Sequence[RecordOp]) -> None: ...
@@ -102,11 +118,22 @@ class Hub(RecordQueries):
         self.writer = RecordsWriter(store, self.clock.wall)
         self.transport = Transport()
         self.ticker = Ticker(self._tick)
+        #: Room id → the ticker slice it ticks in (assigned at its first tick, to the emptiest).
+        self._tick_slice: dict[str, int] = {}
+        self._slice_load = [0] * self.ticker.slices
         self.relay_timers = RelayTimers(self.clock, self._relay_due)
         #: Rooms closed by an exception in one of their hooks.
         self.crashes = 0
         #: Set when the server runs as a node of a cluster (``serve --redis-url``).
         self.cluster: ClusterNodeLike | None = None
+        #: The connected dashboards; what they are told of this server's rooms is ``listing``.
+        self.dashboards = DashStream()
+        self.listing = ListingWatch()
+        # One writer of the listings at a time, so a room's close is never overtaken by an older
+        # listing of it (which would list a closed room again, in the directory too).
+        self._listing_lock = asyncio.Lock()
+        self._listing_task: asyncio.Task[None] | None = None
+        self._background: set[asyncio.Task[None]] = set()
 
     def now(self) -> float:
         """The server clock (seconds; every wire time refers to it)."""
@@ -122,10 +149,16 @@ class Hub(RecordQueries):
         return room, tokens
 
     async def open_room(self, config: RoomConfig, therapist_id: int | None) -> tuple[Room, Tokens]:
-        """:meth:`create_room`, announced to the cluster's directory when there is one."""
+        """:meth:`create_room`, listed for the dashboards at once; clustered, announced to the
+        directory with its tokens before this returns (so a join link works on any node)."""
         room, tokens = self.create_room(config, therapist_id)
-        if self.cluster is not None:
-            summary = self.room_summaries()[room.id]
+        if self.cluster is None:
+            await self.sync_listings()
+            return room, tokens
+        async with self._listing_lock:
+            # The directory tells every node's dashboards (room_created), and keeps what an
+            # adopter needs if this node dies.
+            summary = self.listing.mark(room.id, room_views.summary(room))
             records = self.registry.token_records(room.id)
             await self.cluster.room_created(room, therapist_id, time.time(), summary, records)
         return room, tokens
@@ -177,6 +210,17 @@ class Hub(RecordQueries):
         is not serving it yet)? False when not clustered."""
         return self.cluster is not None and await self.cluster.in_transit(auth.token_hash(token))
 
+    async def adopt_room(self, rec: OpenRoomRecord) -> Room | None:
+        """A cluster node adopting a dead node's room (server.cluster.adoption): rebuilt as
+        :meth:`reopen_room` does, then listed at once, as this node's, so its join links lead
+        here. A room already live here (an earlier attempt got that far) is only listed."""
+        room = self.registry.get(rec.room.id)
+        if room is None:
+            room = await self.reopen_room(rec)
+        if room is not None:
+            await self.sync_listings()
+        return room
+
     def release_room(self, room_id: str) -> None:
         """Another node of the cluster hosts this room now (this one was taken for dead and the
         room adopted): motors off, its connections told to go there, and it is forgotten here
@@ -188,8 +232,7 @@ class Hub(RecordQueries):
             room.close(self.clock.now(), "the room moved to another node", "redirect")
         room.records.clear()
         self.drain(room)
-        self.registry.forget(room_id)
-        self.relay_timers.cancel(room_id)
+        self._forget_room(room, closed=False)
 
     async def locate_elsewhere(self, token: str) -> TokenLocation | None:
         """The node of the cluster that hosts this token's room (None: not clustered, or no
@@ -223,14 +266,49 @@ class Hub(RecordQueries):
             node = self.cluster.node_id
             for r in live:
                 r["node_id"] = node
-            live += [
-                {**r, "remote": True} for r in await self.cluster.rooms() if r["id"] not in here
-            ]
+            try:
+                remote = await self.cluster.rooms()
+            except Exception:  # Redis away: this node's own rooms are still worth listing
+                log.warning("cannot read the cluster's room directory", exc_info=True)
+                remote = []
+            live += [{**r, "remote": True} for r in remote if r["id"] not in here]
         return live
 
     def room_summaries(self) -> dict[str, dict[str, Any]]:
-        """What the cluster directory lists for each live room (any node's dashboard shows it)."""
-        return self.registry.summaries(self.clock.now())
+        """Each live room's entry in the dashboards' room list (and the cluster directory)."""
+        return self.registry.summaries()
+
+    # -- the dashboards' room list ---------------------------------------------------------------
+
+    async def sync_listings(self, relist: bool = False) -> None:
+        """Tell what changed in this server's room list since the last call: a lone server
+        tells its dashboards; a node writes the directory, which tells every node's dashboards
+        (``relist``: every room, changed or not)."""
+        async with self._listing_lock:
+            events = self.listing.diff(self.room_summaries())
+            if self.cluster is None:
+                for event in events:
+                    self.dashboards.publish(event)
+                return
+            listed = self.listing.listed()
+            for event in events:
+                if isinstance(event, RoomClosed):
+                    await self.cluster.room_closed(event.room_id)
+                elif not relist:
+                    await self.cluster.room_listed(event.room_id, listed[event.room_id])
+            if relist:
+                for room_id, summary in listed.items():
+                    await self.cluster.room_listed(room_id, summary)
+
+    async def _watch_listings(self) -> None:
+        rounds = 0
+        while True:
+            await asyncio.sleep(LISTING_WATCH_S)
+            rounds += 1
+            try:
+                await self.sync_listings(relist=rounds % RELIST_ROUNDS == 0)
+            except Exception:  # a bug here must not stop the room list for good
+                log.exception("the dashboards' room list could not be brought up to date")
 
     # -- therapist actions on a room (RoomError: not now, and why) -------------------------------
 
@@ -298,13 +376,22 @@ class Hub(RecordQueries):
         self.drain(room)
         self._forget_room(room)
 
-    def _forget_room(self, room: Room) -> None:
+    def _forget_room(self, room: Room, closed: bool = True) -> None:
+        """The room is gone from this server; ``closed``: in the records too (not when another
+        node took it over, where it lives on)."""
         self.registry.forget(room.id)
         self.relay_timers.cancel(room.id)
-        rid = room.id
-        self.writer.close_room(rid)
-        if self.cluster is not None:
-            asyncio.get_running_loop().create_task(self.cluster.room_closed(rid))
+        s = self._tick_slice.pop(room.id, None)
+        if s is not None:
+            self._slice_load[s] -= 1
+        if closed:
+            self.writer.close_room(room.id)
+        # The dashboards hear it now (and clustered, the directory unlists it), not at the next
+        # round of the watch. (Without a running loop, as in a sans-IO test, the watch would.)
+        with contextlib.suppress(RuntimeError):
+            task = asyncio.get_running_loop().create_task(self.sync_listings())
+            self._background.add(task)  # held: the loop keeps only a weak reference
+            task.add_done_callback(self._background.discard)
 
     def drain(self, room: Room) -> None:
         """Move what the room produced onto the sockets and into the records; set its relay
@@ -335,10 +422,19 @@ class Hub(RecordQueries):
         if self.registry.is_live(room):
             self.guard(room, room.poll, self.clock.now())
 
-    def _tick(self) -> None:
+    def _tick(self, k: int) -> None:
+        """Slice ``k`` of the 100 Hz tick: the rooms of that slice (server.ticker.TICK_SLICES)."""
         now = self.clock.now()
+        slices = self._tick_slice
         for room in self.registry.live():
-            self.guard(room, room.tick, now)
+            s = slices.get(room.id)
+            if s is None:
+                load = self._slice_load
+                s = load.index(min(load))
+                load[s] += 1
+                slices[room.id] = s
+            if s == k:
+                self.guard(room, room.tick, now)
         # After shutdown() the DB thread takes no work; the rooms' ticks must not die of it.
         with contextlib.suppress(RuntimeError):
             self.writer.purge_if_due(time.time())
@@ -388,9 +484,14 @@ class Hub(RecordQueries):
     def start(self) -> None:
         tune_gc()
         self.ticker.start()
+        self._listing_task = asyncio.get_running_loop().create_task(
+            self._watch_listings(), name="listing-watch"
+        )
 
     async def shutdown(self) -> None:
         self.ticker.cancel()
+        if self._listing_task is not None:
+            self._listing_task.cancel()
         now = self.clock.now()
         for room in self.registry.live():
             if room.trial is not None:
@@ -398,5 +499,6 @@ class Hub(RecordQueries):
                 self.guard(room, room.stop, now, "server shutting down")
         err = b'{"type":"error","code":"server_shutdown","message":"the server is stopping"}'
         await self.transport.close_all(1001, err, 2.0)
+        await self.dashboards.close_all(1.0)
         await self.flush_records()
         self.writer.shutdown()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 from dataclasses import dataclass, field
+from typing import Protocol, cast
 
 from aiohttp import WSMsgType, web
 
@@ -21,6 +22,35 @@ MAX_QUEUED_FRAMES = 2000
 #: unsent (and nothing is queued before it); beyond, frames wait in the connection's queue for its
 #: writer task, which honours aiohttp's flow control.
 DIRECT_WRITE_MAX_BUFFERED = 65536
+
+
+class Closer(Protocol):
+    """The close handshake of a connection whose reads aiohttp no longer sees."""
+
+    @property
+    def done(self) -> asyncio.Future[None]: ...
+
+    def close(self, code: int, reason: str = "") -> None: ...
+
+
+class WriteTarget(Protocol):
+    """What the direct-write path needs of a socket's transport. A protocol, not
+    ``asyncio.WriteTransport``: uvloop's transports have these methods without that base."""
+
+    def write(self, data: bytes) -> None: ...
+
+    def is_closing(self) -> bool: ...
+
+    def get_write_buffer_size(self) -> int: ...
+
+
+def _write_target(transport: object) -> WriteTarget | None:
+    if all(
+        callable(getattr(transport, name, None))
+        for name in ("write", "is_closing", "get_write_buffer_size")
+    ):
+        return cast(WriteTarget, transport)
+    return None
 
 
 @dataclass
@@ -35,9 +65,12 @@ class Conn:
     closing: bool = False
     #: The socket's transport, for the direct-write fast path of :meth:`Transport.send` (None:
     #: always through the queue).
-    transport: asyncio.WriteTransport | None = None
+    transport: WriteTarget | None = None
     #: Framed bytes for the transport, written together at the end of this loop iteration.
     pending: list[bytes] = field(default_factory=list)
+    #: Who closes the connection when it does its own framing (server.terminal_wire); None:
+    #: aiohttp's ``ws.close``.
+    closer: Closer | None = None
 
 
 def _ws_text_header(n: int) -> bytes:
@@ -127,8 +160,7 @@ class Transport:
         self, ws: web.WebSocketResponse, transport: asyncio.BaseTransport | None = None
     ) -> Conn:
         c = Conn(next(self._keys), ws)
-        if isinstance(transport, asyncio.WriteTransport):
-            c.transport = transport
+        c.transport = _write_target(transport)
         c.writer = asyncio.get_running_loop().create_task(self._writer(c))
         self.conns[c.key] = c
         return c
@@ -162,7 +194,11 @@ class Transport:
             while True:
                 frame, close_code = await q.get()
                 if close_code is not None:
-                    await ws.close(code=close_code)
+                    if c.closer is not None:
+                        c.closer.close(close_code)
+                        await c.closer.done
+                    else:
+                        await ws.close(code=close_code)
                     return
                 await ws.send_frame(frame, WSMsgType.TEXT)
         except (ConnectionError, RuntimeError, asyncio.CancelledError):

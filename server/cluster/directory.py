@@ -2,22 +2,26 @@
 
 A room lives in the memory of exactly one node; the directory tells every node which rooms exist,
 which node hosts each, and where a join token leads, so a dashboard on any node lists all rooms
-and a join link opened on the wrong node can be redirected to the right one.
+and a join link opened on the wrong node can be redirected to the right one. Every change to the
+room list is also published on one pub/sub channel, so the nodes can push it to their dashboards
+instead of having them poll (:mod:`server.cluster.subscriber`).
 
 Presence: a node writes ``haptinet:node:<id>`` with a TTL and refreshes it every ~1 s (the
 heartbeat task that :meth:`RoomDirectory.register_node` starts). A node that dies stops
 refreshing, its key expires within ``ttl_s``, and from then on no reader leads anyone to it.
-Registering a node id again starts a new incarnation with no rooms listed.
+Registering a node id again starts a new incarnation with no rooms listed (what its former
+incarnation listed can be read first, :meth:`RoomDirectory.listed_by`, and taken back).
 
 Failover: each room's config, its progress (trials started, the plan's position) and its tokens'
-hashes are kept here too, so a dead node's rooms can be rebuilt elsewhere. Its rooms stay in its
-``node:<node>:rooms`` list (:meth:`RoomDirectory.orphans` finds them); a live node takes one over
-with :meth:`RoomDirectory.claim_room`, an atomic compare-and-set of ``room:<room>`` from the dead
-node to itself (a Lua script), so exactly one node adopts each room. A token whose room is
-waiting for its adopter says so (:meth:`RoomDirectory.token_in_transit`) instead of leading
-nowhere. Only the room's host writes its listing and progress (:meth:`RoomDirectory.add_room`
-and :meth:`RoomDirectory.save_progress` refuse a node that no longer holds ``room:<room>``), so
-a node taken for dead that comes back finds out, and cannot overwrite its adopter.
+hashes are kept here too, so a dead node's rooms can be rebuilt elsewhere. They stay in the dead
+node's ``node:<node>:rooms`` list; once the node is declared dead (:meth:`declare_dead_nodes`,
+its ``node_dead`` event told first) :meth:`RoomDirectory.orphans` finds them, and a live node
+takes one over with :meth:`RoomDirectory.claim_room`, an atomic compare-and-set of
+``room:<room>`` from the dead node to itself (a Lua script), so exactly one node adopts each
+room. A token whose room waits for its adopter says so (:meth:`RoomDirectory.token_in_transit`)
+instead of leading nowhere. Only the room's owner (``room:<room>``) lists, unlists or saves the
+progress of a room (:meth:`add_room`, :meth:`remove_room` and :meth:`save_progress` refuse any
+other node), so a node taken for dead that comes back finds out, and cannot undo its adopter.
 
 Keys (all under ``<namespace>:``, ``haptinet`` by default):
 
@@ -38,17 +42,42 @@ Keys (all under ``<namespace>:``, ``haptinet`` by default):
                                        "expires_s"}``, expiring when the token does;
                                        ``node_id`` is the node that created it (the host is
                                        ``room:<room>``, which an adoption moves)
+``node:<node>:dead``           string  set (NX) by the live node that declares the node dead, so
+                                       it is declared once; deleted when the node beats again
+``events``                     pubsub  one JSON event per change of the room list (below)
 =============================  ======  =========================================================
+
+Events on ``<namespace>:events``, JSON objects whose ``type`` is one of (payloads in full in
+:mod:`server.dash_events`; ``t_s`` is the publisher's wall clock):
+
+* ``room_created`` / ``room_changed`` ``{"room": listing}``: published by :meth:`add_room` when
+  the room was not listed before / when its summary differs from the one listed (compared in
+  Redis, in the same script that writes it, so re-announcing an unchanged room is silent and a
+  Redis that lost its data hears every room again as created). A listing is the summary plus
+  ``id`` and ``node_id``. A room adopted from a dead node is ``room_created`` by its adopter
+  (after the dead node's ``node_dead``, which dropped it from the lists): it is the adopter's.
+* ``room_closed`` ``{"room_id", "node_id"}``: :meth:`remove_room`, if the room was listed.
+* ``node_joined`` ``{"node_id", "base_url", "rooms": [listing]}``: :meth:`register_node` (rooms
+  empty), or a heartbeat of a node that had been declared dead (the rooms it still lists).
+* ``node_dead`` ``{"node_id"}``: :meth:`declare_dead_nodes`, which every node runs about once a
+  second: a node whose key has expired is declared dead once, by whichever node gets there first.
+* ``node_left`` ``{"node_id"}``: :meth:`unregister_node`, after its rooms' ``room_closed``; or
+  :meth:`leave`, a clean stop that hands its rooms on (no ``room_closed``: their adopter lists
+  them next).
+
+Each event is published in the same script or transaction as the write it reports. Pub/sub keeps
+nothing: a subscriber that was disconnected must read the list again (:meth:`rooms`).
 
 Only token *hashes* (server.auth.token_hash) are stored, as in the records.
 
 Everything is ``async`` on ``redis.asyncio``; a client must be made with
 ``decode_responses=True`` (:meth:`RoomDirectory.from_url` does that).
 
-Why one module of ~600 lines: it is one class over the one key layout above, whose writers
-(registration, heartbeat, rooms, saved state, claims, tokens) and readers must change together
-with that layout. What a node does with them (when to adopt, how to rebuild a room) is
-``server.cluster.adoption``.
+Why one module of ~750 lines: it is one class over the one key layout above, whose writers
+(registration, heartbeat, rooms, saved state, claims, tokens), readers and events must change
+together with that layout. Reading the events (subscribing, reconnecting) is
+:mod:`server.cluster.subscriber`; what a node does with a dead node's rooms (when to adopt, how
+to rebuild a room) is :mod:`server.cluster.adoption`.
 """
 
 from __future__ import annotations
@@ -65,8 +94,11 @@ from types import TracebackType
 from typing import Any, NamedTuple
 
 import redis.asyncio as aioredis
+from redis.asyncio.client import PubSub
 from redis.exceptions import RedisError
 
+from server.dash_events import DashEvent, NodeGone, NodeJoined, RoomClosed, RoomListed, encode
+from server.dash_events import listing as room_listing
 from server.records import TokenRecord
 
 log = logging.getLogger(__name__)
@@ -86,6 +118,75 @@ class NodeInfo(NamedTuple):
     node_id: str
     base_url: str
     registered_s: float  # wall clock (time.time()) of the node's register_node
+
+
+# The scripts write and publish in one step, so an event is never told without its write (or the
+# other way round), and whether a room "changed" is decided against what Redis holds.
+
+#: KEYS: the node's rooms hash, room:<room>. ARGV: room id, summary JSON, the hash's TTL (ms),
+#: node id, channel, the room_created event, the room_changed event. -1, nothing written: another
+#: node owns the room (it adopted it while this one was taken for dead).
+_LIST_ROOM = """
+local owner = redis.call('GET', KEYS[2])
+if owner and owner ~= ARGV[4] then return -1 end
+local old = redis.call('HGET', KEYS[1], ARGV[1])
+redis.call('HSET', KEYS[1], ARGV[1], ARGV[2])
+redis.call('PEXPIRE', KEYS[1], ARGV[3])
+redis.call('SET', KEYS[2], ARGV[4])
+if not old then
+  redis.call('PUBLISH', ARGV[5], ARGV[6])
+  return 1
+end
+if old ~= ARGV[2] then
+  redis.call('PUBLISH', ARGV[5], ARGV[7])
+  return 2
+end
+return 0
+"""
+
+#: KEYS: the node's rooms hash, room:<room>, then the other keys to delete (the room's saved
+#: state, its token set, its tokens). ARGV: room id, channel, the room_closed event, node id.
+#: A node that no longer owns the room only drops it from its own list: the room, its tokens
+#: and its saved state are its adopter's.
+_UNLIST_ROOM = """
+local owner = redis.call('GET', KEYS[2])
+if owner and owner ~= ARGV[4] then
+  redis.call('HDEL', KEYS[1], ARGV[1])
+  return -1
+end
+local n = redis.call('HDEL', KEYS[1], ARGV[1])
+for i = 2, #KEYS do redis.call('DEL', KEYS[i]) end
+if n == 1 then redis.call('PUBLISH', ARGV[2], ARGV[3]) end
+return n
+"""
+
+#: KEYS: node:<node>, node:<node>:dead. ARGV: the claim's TTL (ms), channel, the node_dead
+#: event. Checking the key and claiming in one step: a node that beats in between is not dead.
+_DECLARE_DEAD = """
+if redis.call('EXISTS', KEYS[1]) == 1 then return 0 end
+if not redis.call('SET', KEYS[2], '1', 'NX', 'PX', ARGV[1]) then return 0 end
+redis.call('PUBLISH', ARGV[2], ARGV[3])
+return 1
+"""
+
+#: KEYS: room:<room>, node:<dead>, node:<dead>:rooms. ARGV: the dead node id, the claiming node
+#: id, room id. Moves the room's owner from the dead node to the claimant (0: the node is alive,
+#: or the room is not its); a node may claim its own former incarnation's rooms, alive or not.
+_CLAIM_ROOM = """
+if ARGV[1] ~= ARGV[2] and redis.call('EXISTS', KEYS[2]) == 1 then return 0 end
+if redis.call('GET', KEYS[1]) ~= ARGV[1] then return 0 end
+redis.call('SET', KEYS[1], ARGV[2])
+redis.call('HDEL', KEYS[3], ARGV[3])
+return 1
+"""
+
+#: KEYS: room:<room>, room:<room>:progress. ARGV: node id, the progress JSON. Only the room's
+#: owner writes it (0: refused).
+_SAVE_PROGRESS = """
+if redis.call('GET', KEYS[1]) ~= ARGV[1] then return 0 end
+redis.call('SET', KEYS[2], ARGV[2])
+return 1
+"""
 
 
 class RoomLocation(NamedTuple):
@@ -118,33 +219,6 @@ class SavedRoom:
     trials_done: int
     plan: dict[str, Any]
     tokens: dict[str, TokenRecord]
-
-
-# Lua scripts: Redis runs each atomically, so no other client's command falls between its reads
-# and its writes.
-#: add_room: list the room for ARGV[1] unless another node holds it (0: refused).
-_LIST_ROOM = """
-local owner = redis.call('GET', KEYS[1])
-if owner and owner ~= ARGV[1] then return 0 end
-redis.call('HSET', KEYS[2], ARGV[2], ARGV[3])
-redis.call('PEXPIRE', KEYS[2], ARGV[4])
-redis.call('SET', KEYS[1], ARGV[1])
-return 1
-"""
-#: claim_room: move room:<room> from the dead node ARGV[1] to ARGV[2] (0: alive, or not its).
-_CLAIM_ROOM = """
-if ARGV[1] ~= ARGV[2] and redis.call('EXISTS', KEYS[2]) == 1 then return 0 end
-if redis.call('GET', KEYS[1]) ~= ARGV[1] then return 0 end
-redis.call('SET', KEYS[1], ARGV[2])
-redis.call('HDEL', KEYS[3], ARGV[3])
-return 1
-"""
-#: save_progress: only the room's owner ARGV[1] writes it (0: refused).
-_SAVE_PROGRESS = """
-if redis.call('GET', KEYS[1]) ~= ARGV[1] then return 0 end
-redis.call('SET', KEYS[2], ARGV[2])
-return 1
-"""
 
 
 def _str(value: Any) -> str:
@@ -194,6 +268,8 @@ class RoomDirectory:
         self._owns_client = owns_client
         self._nodes: dict[str, _Heartbeat] = {}
         self._list_room = client.register_script(_LIST_ROOM)
+        self._unlist_room = client.register_script(_UNLIST_ROOM)
+        self._declare_dead = client.register_script(_DECLARE_DEAD)
         self._claim_room = client.register_script(_CLAIM_ROOM)
         self._save_progress = client.register_script(_SAVE_PROGRESS)
 
@@ -232,6 +308,21 @@ class RoomDirectory:
     def _rooms_key(self, node_id: str) -> str:
         return self._k("node", node_id, "rooms")
 
+    def _dead_key(self, node_id: str) -> str:
+        return self._k("node", node_id, "dead")
+
+    @property
+    def events_channel(self) -> str:
+        """The pub/sub channel of the room list's events (``<namespace>:events``)."""
+        return self._k("events")
+
+    def pubsub(self) -> PubSub:
+        """A pub/sub reader on a connection of its own (subscribe it to :attr:`events_channel`).
+
+        A client made by :meth:`from_url` does not retry, so a lost connection reaches the
+        reader as an error rather than being re-made quietly while events go by unheard."""
+        return self._r.pubsub()
+
     # --- nodes --------------------------------------------------------------------------------
 
     async def register_node(
@@ -256,6 +347,7 @@ class RoomDirectory:
             # Rooms live in memory: whatever an earlier process with this id listed is gone.
             pipe.delete(self._rooms_key(node_id))
             self._beat(pipe, node_id, beat)
+            pipe.publish(self.events_channel, encode(NodeJoined(node_id, base_url)))
             await pipe.execute()
         beat.task = asyncio.create_task(
             self._heartbeat_forever(node_id, interval), name=f"directory-heartbeat-{node_id}"
@@ -267,15 +359,27 @@ class RoomDirectory:
         pipe.set(self._node_key(node_id), json.dumps(info), px=max(1, int(beat.ttl_s * 1000)))
         pipe.sadd(self._k("nodes"), node_id)
         pipe.pexpire(self._rooms_key(node_id), self._stale_ms)
+        pipe.delete(self._dead_key(node_id))  # last: heartbeat() reads whether it was there
 
     async def heartbeat(self, node_id: str) -> None:
-        """Refresh a node registered through this object once (the background task does this)."""
+        """Refresh a node registered through this object once (the background task does this).
+        A node that had been declared dead announces itself again, with the rooms it lists."""
         beat = self._nodes.get(node_id)
         if beat is None:
             raise KeyError(f"node {node_id!r} is not registered through this directory")
         async with self._r.pipeline(transaction=True) as pipe:
             self._beat(pipe, node_id, beat)
-            await pipe.execute()
+            replies = await pipe.execute()
+        if replies[-1]:
+            # The others dropped its rooms from their lists when it was declared dead.
+            rooms = await self._r.hgetall(self._rooms_key(node_id))
+            listed = tuple(
+                room_listing(_str(room_id), summary, node_id)
+                for room_id, summary in _summaries(rooms)
+            )
+            event = NodeJoined(node_id, beat.base_url, listed)
+            await self._r.publish(self.events_channel, encode(event))
+            log.warning("directory: node %s was declared dead and is back", node_id)
 
     async def _heartbeat_forever(self, node_id: str, interval_s: float) -> None:
         while True:
@@ -302,16 +406,43 @@ class RoomDirectory:
         for room_id in rooms:
             await self.remove_room(_str(room_id), node_id)
         async with self._r.pipeline(transaction=True) as pipe:
-            pipe.delete(self._node_key(node_id), self._rooms_key(node_id))
+            pipe.delete(self._node_key(node_id), self._rooms_key(node_id), self._dead_key(node_id))
             pipe.srem(self._k("nodes"), node_id)
+            pipe.publish(self.events_channel, encode(NodeGone("node_left", node_id)))
             await pipe.execute()
 
     async def leave(self, node_id: str) -> None:
-        """A clean shutdown that hands the node's rooms on: stop its heartbeat and end its
-        presence now, its rooms still listed, so that a live node adopts them at once (where a
-        crash waits for the TTL)."""
+        """A clean stop that hands the node's rooms on: its heartbeat stops and its presence
+        ends now, declared dead at once (``node_left``), its rooms still listed, so that a live
+        node adopts them now (where a crash waits for the TTL)."""
         await self.stop_heartbeat(node_id)
-        await self._r.delete(self._node_key(node_id))
+        async with self._r.pipeline(transaction=True) as pipe:
+            pipe.delete(self._node_key(node_id))
+            pipe.set(self._dead_key(node_id), "1", px=self._stale_ms)
+            pipe.publish(self.events_channel, encode(NodeGone("node_left", node_id)))
+            await pipe.execute()
+
+    async def declare_dead_nodes(self) -> list[str]:
+        """Declare dead, once each, the registered nodes whose heartbeat key has expired
+        (``node_dead`` events); the ids declared by this call. Every node calls this about once
+        a second; the claim key makes one of them the one that tells. Nodes registered through
+        this object are alive by definition (this process runs them) and are never declared."""
+        ids = sorted(_str(n) for n in await self._r.smembers(self._k("nodes")))
+        if not ids:
+            return []
+        raws = await self._r.mget([self._node_key(n) for n in ids])
+        declared = []
+        for node_id, raw in zip(ids, raws, strict=True):
+            if raw is not None or node_id in self._nodes:
+                continue
+            event = encode(NodeGone("node_dead", node_id))
+            told = await self._declare_dead(
+                keys=[self._node_key(node_id), self._dead_key(node_id)],
+                args=[self._stale_ms, self.events_channel, event],
+            )
+            if told:
+                declared.append(node_id)
+        return declared
 
     async def node_alive(self, node_id: str) -> bool:
         return bool(await self._r.exists(self._node_key(node_id)))
@@ -333,14 +464,27 @@ class RoomDirectory:
 
     async def add_room(self, room_id: str, node_id: str, summary: Mapping[str, Any]) -> bool:
         """List (or update the listing of) a room hosted by ``node_id``. ``summary`` is what
-        the dashboard shows for it (e.g. Room.status()): JSON data. False, and nothing
-        changed, if another node holds the room (it adopted it: this node was taken for dead)."""
+        the dashboard shows for it (e.g. Room.status()): JSON data. False, and nothing written,
+        if another node owns the room (it adopted it while this one was taken for dead)."""
         _check_id(room_id, "room_id")
         _check_id(node_id, "node_id")
         data = json.dumps(dict(summary), allow_nan=False)
-        keys = [self._k("room", room_id), self._rooms_key(node_id)]
-        done = await self._list_room(keys=keys, args=[node_id, room_id, data, self._stale_ms])
-        return bool(done)
+        entry = room_listing(room_id, summary, node_id)
+        created: DashEvent = RoomListed("room_created", entry)
+        changed: DashEvent = RoomListed("room_changed", entry, created.t_s)
+        done = await self._list_room(
+            keys=[self._rooms_key(node_id), self._k("room", room_id)],
+            args=[
+                room_id,
+                data,
+                self._stale_ms,
+                node_id,
+                self.events_channel,
+                encode(created),
+                encode(changed),
+            ],
+        )
+        return int(done) >= 0
 
     async def save_room(
         self,
@@ -372,7 +516,7 @@ class RoomDirectory:
         self, room_id: str, node_id: str, trials_done: int, plan: Mapping[str, Any]
     ) -> bool:
         """Where the room's session stands now; False (nothing written) unless ``node_id``
-        holds the room."""
+        owns the room."""
         data = json.dumps({"trials_done": int(trials_done), "plan": dict(plan)}, allow_nan=False)
         keys = [self._k("room", room_id), self._k("room", room_id, "progress")]
         return bool(await self._save_progress(keys=keys, args=[node_id, data]))
@@ -418,20 +562,24 @@ class RoomDirectory:
             return None
 
     async def orphans(self) -> list[tuple[str, str]]:
-        """``(room id, node id)`` of every room still listed by a node that is dead: the rooms
-        waiting for an adopter, by node, then room id."""
+        """``(room id, node id)`` of every room still listed by a node declared dead (not one
+        registered through this object): the rooms waiting for an adopter, by node, then room
+        id. A node whose key lapsed but that nobody declared dead yet is left for the next
+        round, so its ``node_dead`` is told before its rooms are listed elsewhere."""
         ids = sorted(_str(n) for n in await self._r.smembers(self._k("nodes")))
+        ids = [n for n in ids if n not in self._nodes]
         if not ids:
             return []
         async with self._r.pipeline(transaction=False) as pipe:
             for n in ids:
                 pipe.exists(self._node_key(n))
+                pipe.exists(self._dead_key(n))
                 pipe.hkeys(self._rooms_key(n))
             replies = await pipe.execute()
         out: list[tuple[str, str]] = []
         for i, node_id in enumerate(ids):
-            alive, listed = replies[2 * i], replies[2 * i + 1]
-            if not alive:
+            alive, declared, listed = replies[3 * i : 3 * i + 3]
+            if not alive and declared:
                 out += [(_str(r), node_id) for r in sorted(listed, key=_str)]
         return out
 
@@ -446,30 +594,30 @@ class RoomDirectory:
         leaves the dead node's list; the caller rebuilds it and lists it with add_room."""
         _check_id(room_id, "room_id")
         _check_id(node_id, "node_id")
+        _check_id(dead_node, "dead_node")
         keys = [self._k("room", room_id), self._node_key(dead_node), self._rooms_key(dead_node)]
         return bool(await self._claim_room(keys=keys, args=[dead_node, node_id, room_id]))
 
-    async def remove_room(self, room_id: str, node_id: str | None = None) -> None:
-        """Unlist a room and forget its tokens (the room closed). ``node_id`` defaults to the
-        node the directory has for the room."""
+    async def remove_room(self, room_id: str, node_id: str | None = None) -> bool:
+        """Unlist a room and forget its tokens and saved state (the room closed). ``node_id``
+        defaults to the node the directory has for the room. False if another node owns the
+        room: only ``node_id``'s own list is changed then."""
         _check_id(room_id, "room_id")
         if node_id is None:
             found = await self._r.get(self._k("room", room_id))
             if found is None:
-                return
+                return True
             node_id = _str(found)
         hashes = [_str(h) for h in await self._r.smembers(self._k("room", room_id, "tokens"))]
-        async with self._r.pipeline(transaction=True) as pipe:
-            pipe.hdel(self._rooms_key(node_id), room_id)
-            pipe.delete(
-                self._k("room", room_id),
-                self._k("room", room_id, "tokens"),
-                self._k("room", room_id, "config"),
-                self._k("room", room_id, "progress"),
-            )
-            if hashes:
-                pipe.delete(*(self._k("token", h) for h in hashes))
-            await pipe.execute()
+        gone = [self._k("room", room_id)]
+        gone += [self._k("room", room_id, part) for part in ("tokens", "config", "progress")]
+        gone += [self._k("token", h) for h in hashes]
+        closed = encode(RoomClosed(room_id, node_id))
+        done = await self._unlist_room(
+            keys=[self._rooms_key(node_id), *gone],
+            args=[room_id, self.events_channel, closed, node_id],
+        )
+        return int(done) >= 0
 
     async def rooms(self) -> list[dict[str, Any]]:
         """The rooms of all live nodes: each its summary plus ``id``, ``node_id`` and
@@ -491,13 +639,7 @@ class RoomDirectory:
                     gone.append(node_id)  # dead and its rooms expired: nothing left to revive
                 continue
             base_url = _node_info(raw).base_url
-            for room_id in sorted(listed, key=_str):
-                try:
-                    summary = json.loads(listed[room_id])
-                except ValueError:
-                    continue
-                if not isinstance(summary, dict):
-                    continue
+            for room_id, summary in _summaries(listed):
                 out.append(
                     {**summary, "id": _str(room_id), "node_id": node_id, "base_url": base_url}
                 )
@@ -601,6 +743,19 @@ class RoomDirectory:
 def _node_info(raw: Any) -> NodeInfo:
     data = json.loads(raw)
     return NodeInfo(str(data["node_id"]), str(data["base_url"]), float(data["registered_s"]))
+
+
+def _summaries(listed: Mapping[Any, Any]) -> list[tuple[Any, dict[str, Any]]]:
+    """A rooms hash's (room id, summary) pairs by room id, unreadable entries left out."""
+    out = []
+    for room_id in sorted(listed, key=_str):
+        try:
+            summary = json.loads(listed[room_id])
+        except ValueError:
+            continue
+        if isinstance(summary, dict):
+            out.append((room_id, summary))
+    return out
 
 
 __all__ = [

@@ -3,15 +3,21 @@
 Only imported when ``haptinet serve --redis-url …`` is given; the embedded default (one process,
 SQLite, no Redis) never touches it.
 
-* At start the node takes back the rooms its former incarnation listed (a restart under the
-  same id), registers itself (a heartbeat with a short TTL, so a dead node is noticed within a
-  few seconds), and every second re-announces its live rooms' summaries. A room another node has
-  adopted in the meantime (this node was taken for dead) is refused to it: it lets the room go.
-* A room created here is announced with its tokens, its config and its progress, so a join link
-  that lands on another node can be resolved there and sent here, and so that another node can
-  rebuild the room if this one dies; each change of a room's progress follows, in order.
-* :mod:`server.cluster.adoption` runs beside: it adopts the rooms of nodes that died.
-* A node that stops cleanly leaves at once, its rooms listed: another node adopts them.
+* At start the node subscribes to the directory's events (server.cluster.subscriber), which it
+  hands to its dashboards, reads what its former incarnation listed (a restart under the same
+  id), then registers itself (a heartbeat with a short TTL, so a dead node is noticed within a
+  few seconds) and takes those rooms back.
+* The hub lists its rooms through it: a room created here is announced with its tokens, its
+  config and its progress, so a join link that lands on another node can be resolved there and
+  sent here, and so that another node can rebuild the room if this one dies; each change of a
+  room's progress follows, in order. A changed room is listed again (the directory publishes the
+  change); every second every room is listed again, for a Redis that lost its data
+  (server.hub.RELIST_ROUNDS). A room another node has adopted in the meantime (this node was
+  taken for dead) is refused to it: the node lets the room go (the hub's ``release_room``).
+* Twice a second the node looks for nodes whose heartbeat lapsed, declares them dead (the
+  directory makes sure one node tells, once) and adopts the rooms of dead nodes
+  (:mod:`server.cluster.adoption`).
+* A node that stops cleanly leaves at once, its rooms still listed: another node adopts them.
 """
 
 from __future__ import annotations
@@ -27,6 +33,8 @@ from redis.exceptions import RedisError
 
 from server.cluster.adoption import Adopter, Reopen
 from server.cluster.directory import RoomDirectory, TokenLocation
+from server.cluster.subscriber import EventSubscriber
+from server.dash_events import DashEvent
 from server.record_ops import ProgressSaved, RecordOp
 from server.records import TokenRecord
 
@@ -37,7 +45,11 @@ log = logging.getLogger("haptinet.cluster")
 
 #: A node silent for this long is dead to the others (its heartbeat runs every TTL/3).
 NODE_TTL_S = 3.0
-ANNOUNCE_PERIOD_S = 1.0
+#: How often this node looks for dead nodes and rooms to adopt: with the TTL, a killed node's
+#: rooms are open again elsewhere within about TTL + this + the time to rebuild them.
+SWEEP_PERIOD_S = 0.5
+#: How long a progress that Redis refused to take waits before it is tried again.
+RETRY_PROGRESS_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -53,8 +65,13 @@ class ClusterNode:
         self.config = config
         self.directory = RoomDirectory.from_url(config.redis_url)
         self._tasks: list[asyncio.Task[None]] = []
+        self._subscriber: EventSubscriber | None = None
+        self._release: Callable[[str], None] = lambda room_id: None
         #: Progress to write to the directory, in the order the rooms made it.
         self._progress: asyncio.Queue[ProgressSaved] = asyncio.Queue()
+        # A Redis outage is logged when listing first fails and when it works again, not at
+        # every attempt (the hub lists four times a second).
+        self._listing_failed = False
 
     @property
     def node_id(self) -> str:
@@ -62,20 +79,25 @@ class ClusterNode:
 
     async def start(
         self,
-        summaries: Callable[[], Mapping[str, dict[str, Any]]],
+        deliver: Callable[[DashEvent], None],
+        on_live: Callable[[bool], None],
         reopen: Reopen,
         release: Callable[[str], None],
     ) -> None:
-        """Join the cluster. ``summaries``: the live rooms' listings; ``reopen``: rebuild a room
-        (the hub's ``reopen_room``); ``release``: let go of a room another node now hosts."""
+        """Subscribe (events to ``deliver``, whether subscribed to ``on_live``), register, and
+        start looking for dead nodes and their rooms. ``reopen``: rebuild a room and list it
+        (the hub's ``adopt_room``); ``release``: let go of a room another node now hosts."""
+        self._release = release
+        self._subscriber = EventSubscriber(self.directory, deliver, on_live)
+        self._subscriber.start()
+        # Read before registering, which starts the new incarnation with an empty list.
         former = await self.directory.listed_by(self.node_id)
         await self.directory.register_node(self.node_id, self.config.public_url, NODE_TTL_S)
-        adopter = Adopter(self.directory, self.node_id, reopen, summaries)
+        adopter = Adopter(self.directory, self.node_id, reopen)
         loop = asyncio.get_running_loop()
         self._tasks = [
-            loop.create_task(self._announce(summaries, release)),
-            loop.create_task(self._write_progress()),
-            loop.create_task(adopter.watch(former)),
+            loop.create_task(self._sweep(adopter, former), name="cluster-sweep"),
+            loop.create_task(self._write_progress(), name="cluster-progress"),
         ]
 
     async def stop(self) -> None:
@@ -88,24 +110,20 @@ class ClusterNode:
         # too), as a lone server's rooms survive its restart.
         with contextlib.suppress(Exception):
             await self.directory.leave(self.node_id)
+        if self._subscriber is not None:
+            await self._subscriber.stop()
         await self.directory.close()
 
-    async def _announce(
-        self, summaries: Callable[[], Mapping[str, dict[str, Any]]], release: Callable[[str], None]
-    ) -> None:
+    async def _sweep(self, adopter: Adopter, former: list[str]) -> None:
+        await adopter.take_back(former)
         while True:
-            await asyncio.sleep(ANNOUNCE_PERIOD_S)
             try:
-                for room_id, summary in summaries().items():
-                    if not await self.directory.add_room(room_id, self.node_id, summary):
-                        log.error(
-                            "cluster: room %s is hosted by another node now (this one was "
-                            "taken for dead): letting it go",
-                            room_id,
-                        )
-                        release(room_id)
-            except Exception:  # Redis away for a moment: the next round tries again
-                log.warning("cluster: could not announce rooms", exc_info=True)
+                for node_id in await self.directory.declare_dead_nodes():
+                    log.warning("cluster: node %s stopped beating and is declared dead", node_id)
+                await adopter.adopt_orphans()
+            except (RedisError, OSError):  # Redis away for a moment: the next round tries again
+                log.debug("cluster: could not look for dead nodes", exc_info=True)
+            await asyncio.sleep(SWEEP_PERIOD_S)
 
     def saw_records(self, ops: Sequence[RecordOp]) -> None:
         """What a room handed to the records: its progress goes to the directory too."""
@@ -123,7 +141,7 @@ class ClusterNode:
                 except (RedisError, OSError):
                     # Keep the order: a later progress must not be overtaken by this one.
                     log.warning("cluster: could not save room %s's progress", op.room_id)
-                    await asyncio.sleep(ANNOUNCE_PERIOD_S)
+                    await asyncio.sleep(RETRY_PROGRESS_S)
 
     async def room_created(
         self,
@@ -147,6 +165,25 @@ class ClusterNode:
             progress.plan,
         )
         await self.directory.add_tokens(self.node_id, tokens)
+
+    async def room_listed(self, room_id: str, summary: dict[str, Any]) -> None:
+        try:
+            mine = await self.directory.add_room(room_id, self.node_id, summary)
+        except Exception:  # Redis away for a moment: the next round lists it again
+            if not self._listing_failed:
+                log.warning("cluster: could not list rooms in the directory", exc_info=True)
+            self._listing_failed = True
+            return
+        if self._listing_failed:
+            log.warning("cluster: listing rooms in the directory works again")
+            self._listing_failed = False
+        if not mine:
+            log.error(
+                "cluster: room %s is hosted by another node now (this one was taken for dead): "
+                "letting it go",
+                room_id,
+            )
+            self._release(room_id)
 
     async def room_closed(self, room_id: str) -> None:
         with contextlib.suppress(Exception):

@@ -76,7 +76,7 @@ class TokenRecord:
 
 @dataclass(frozen=True)
 class OpenRoomRecord:
-    """A room the records say is still open, with what reopening it needs (schema v5): its
+    """A room the records say is still open, with what reopening it needs (schema v6): its
     config, its join tokens (hash → record, unexpired), the trials it has started (the highest
     of its saved progress and its recorded trials' numbers) and its session plan's position."""
 

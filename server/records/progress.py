@@ -1,4 +1,4 @@
-"""Where each live room's session stands (schema v5), so that the room can be reopened.
+"""Where each live room's session stands (schema v6), so that the room can be reopened.
 
 A server restarted on its records, or a cluster node adopting the rooms of a node that died,
 rebuilds each open room from what is here: the room's config and join tokens (hashes) were

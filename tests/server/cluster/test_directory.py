@@ -200,6 +200,9 @@ async def test_a_dead_nodes_room_is_claimed_by_exactly_one_node_and_rebuilt_from
 
         await _wait_until(a_dead, timeout_s=5.0)
         await asyncio.sleep(0.3)  # the short-lived patient token expires meanwhile
+        # Not an orphan before a live node declared node A dead (its node_dead told first).
+        assert await b.orphans() == []
+        assert await b.declare_dead_nodes() == ["node-a"]
         assert await b.orphans() == [("ra", "node-a")]
         # Its tokens now say "wait": the room is known and has an owner, but no live host.
         assert await b.locate_token(_h("t0")) is None and await b.token_in_transit(_h("t0"))
