@@ -82,16 +82,44 @@ class RecordsWriter:
         self._db.submit(lambda: self.store.close_room(room_id, time.time()))
 
     def _apply_records(self, ops: list[RecordOp]) -> None:
+        # A flush (server.trial_run.flush_ops: the log block, the frames, then TrialFlushed) is
+        # held back until its TrialFlushed and written in one transaction with it, so that a
+        # kill between them cannot leave rows past the trial's last recorded flush.
+        held: dict[tuple[str, int], list[LogAppended | FramesAppended]] = {}
         for op in ops:
-            try:
-                self._apply_record(op)
-            except Exception:  # a records failure must not kill the DB thread for everyone
-                log.exception(
-                    "records: %s for room %s trial %s failed",
-                    type(op).__name__,
-                    op.room_id,
-                    op.number,
-                )
+            key = (op.room_id, op.number)
+            if isinstance(op, LogAppended | FramesAppended):
+                held.setdefault(key, []).append(op)
+                continue
+            parts = held.pop(key, [])
+            if isinstance(op, TrialFlushed) and self._safely(op, self._apply_flush, op, parts):
+                continue
+            for part in parts:  # not a flush's, or the flush was refused: one by one, as ever
+                self._safely(part, self._apply_record, part)
+            self._safely(op, self._apply_record, op)
+        for parts in held.values():
+            for part in parts:
+                self._safely(part, self._apply_record, part)
+
+    def _safely(self, op: RecordOp, apply: Callable[..., None], *args: Any) -> bool:
+        """``apply(*args)``; False, and logged, if it failed."""
+        try:
+            apply(*args)
+        except Exception:  # a records failure must not kill the DB thread for everyone
+            log.exception(
+                "records: %s for room %s trial %s failed",
+                type(op).__name__,
+                op.room_id,
+                op.number,
+            )
+            return False
+        return True
+
+    def _apply_flush(self, op: TrialFlushed, parts: list[LogAppended | FramesAppended]) -> None:
+        blocks = [p.block for p in parts if isinstance(p, LogAppended)]
+        frames = [row for p in parts if isinstance(p, FramesAppended) for row in p.rows]
+        trial_id = self._trial_ids[(op.room_id, op.number)]
+        self.store.append_flush(trial_id, b"".join(blocks), frames, self._wall(op.flushed_s))
 
     def _apply_record(self, op: RecordOp) -> None:
         key = (op.room_id, op.number)

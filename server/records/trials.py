@@ -135,24 +135,54 @@ class TrialRecords(StoreCore):
         if not block:
             return
         with self._tx(write=True) as c:
-            users = self._trial_users(c, trial_id)
-            n_rows = log_block.validate(block, users, trial_id)
-            c.execute(
-                f"INSERT INTO trial_log_blocks (trial_id, n_rows, data) VALUES ({marks(c, 3)})",
-                (trial_id, n_rows, block),
-            )
+            self._insert_block(c, trial_id, block)
 
     def append_frames(self, trial_id: int, rows: Sequence[FrameRow]) -> None:
         """Append referee ticks to a trial, all in one transaction."""
         if not rows:
             return
-        values = [v.row_values(row, FrameRow, v.FRAME_INT_FIELDS, i) for i, row in enumerate(rows)]
+        values = self._frame_values(rows)
         with self._tx(write=True) as c:
             self._trial_users(c, trial_id)
-            c.executemany(
-                f"INSERT INTO trial_frames (trial_id, {FRAME_COLUMNS}) VALUES ({marks(c, 6)})",
-                [(trial_id, *row) for row in values],
-            )
+            self._insert_frames(c, trial_id, values)
+
+    def append_flush(
+        self, trial_id: int, block: bytes, frames: Sequence[FrameRow], flushed_s: float
+    ) -> None:
+        """One flush of a running trial in one transaction: its log block and frames
+        (append_log_block, append_frames) and its time (mark_flushed). Together, so that a
+        server killed in the middle leaves either all of it or none: a trial it leaves running
+        is aborted at its last flush (abort_unfinished), and that must be where its records
+        end. Nothing is written if the block or a frame is refused."""
+        at = v.as_real(flushed_s, "flushed_s")
+        values = self._frame_values(frames)
+        with self._tx(write=True) as c:
+            if block:
+                self._insert_block(c, trial_id, block)
+            else:
+                self._trial_users(c, trial_id)
+            if values:
+                self._insert_frames(c, trial_id, values)
+            self._mark_flushed(c, trial_id, at)
+
+    def _insert_block(self, c: Tx, trial_id: int, block: bytes) -> None:
+        users = self._trial_users(c, trial_id)
+        n_rows = log_block.validate(block, users, trial_id)
+        c.execute(
+            f"INSERT INTO trial_log_blocks (trial_id, n_rows, data) VALUES ({marks(c, 3)})",
+            (trial_id, n_rows, block),
+        )
+
+    @staticmethod
+    def _frame_values(rows: Sequence[FrameRow]) -> list[tuple[Any, ...]]:
+        return [v.row_values(row, FrameRow, v.FRAME_INT_FIELDS, i) for i, row in enumerate(rows)]
+
+    @staticmethod
+    def _insert_frames(c: Tx, trial_id: int, values: list[tuple[Any, ...]]) -> None:
+        c.executemany(
+            f"INSERT INTO trial_frames (trial_id, {FRAME_COLUMNS}) VALUES ({marks(c, 6)})",
+            [(trial_id, *row) for row in values],
+        )
 
     def finish_trial(
         self,
@@ -207,11 +237,15 @@ class TrialRecords(StoreCore):
         server dies before the trial ends, it is aborted at this time."""
         at = v.as_real(flushed_s, "flushed_s")
         with self._tx(write=True) as c:
-            p = c.placeholder
-            c.execute(
-                f"UPDATE trials SET flushed_s = {p} WHERE id = {p} AND status = 'running'",
-                (at, trial_id),
-            )
+            self._mark_flushed(c, trial_id, at)
+
+    @staticmethod
+    def _mark_flushed(c: Tx, trial_id: int, at: float) -> None:
+        p = c.placeholder
+        c.execute(
+            f"UPDATE trials SET flushed_s = {p} WHERE id = {p} AND status = 'running'",
+            (at, trial_id),
+        )
 
     def abort_unfinished(self, ended_s: float, room_id: str | None = None) -> list[int]:
         """Mark every trial still 'running' (of every room, or of ``room_id``) as 'aborted':

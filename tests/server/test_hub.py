@@ -112,6 +112,43 @@ async def test_a_trial_s_states_are_stored_as_blocks_and_read_back_as_received(
 
 
 @pytest.mark.asyncio
+async def test_each_flush_reaches_the_records_in_one_call(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The records writer hands a flush (block, frames, its time) to the store as one call, one
+    transaction (Store.append_flush), never piece by piece."""
+    store = Store(tmp_path / "records.sqlite")
+    calls: list[str] = []
+    for name in ("append_flush", "append_log_block", "append_frames", "mark_flushed"):
+        real = getattr(store, name)
+
+        def spy(*args: Any, _name: str = name, _real: Any = real) -> Any:
+            calls.append(_name)
+            return _real(*args)
+
+        monkeypatch.setattr(store, name, spy)
+    hub = Hub(store)
+    try:
+        config = RoomConfig(users=1, countdown_s=0.0, seconds=5.0, predictor="cvmp")
+        room, _tokens = hub.create_room(config, None)
+        now = hub.now()
+        room.on_join(0, 1, now)
+        room.start_trial(now)
+        for k in range(250):  # 2.5 s: flushed at 1 s and 2 s
+            t = now + 0.01 * (k + 1)
+            room.on_state(0, p.State(k + 1, t, 0.0, 0.0, 0.0, 0.0, 1.0, 0), t)
+            room.tick(t)
+            hub.drain(room)
+        await hub.flush_records()
+        assert calls == ["append_flush", "append_flush"]
+        [trial] = store.list_trials(room_id=room.id)
+        assert len(store.trial_log(trial.id)) == 200  # the rows up to the second flush
+    finally:
+        await hub.shutdown()
+        store.close()
+
+
+@pytest.mark.asyncio
 async def test_expired_sessions_and_tokens_are_purged_once_a_period(tmp_path: Path) -> None:
     store = Store(tmp_path / "records.sqlite")
     t = store.add_therapist("ana", "scrypt$hash", 1.0)

@@ -1031,3 +1031,21 @@ def test_an_unfinished_trial_is_aborted_at_its_last_flush(store: Store) -> None:
     assert store.abort_unfinished(100.0) == [other.id]
     ended = [store.trial(t.id) for t in (flushed, other)]
     assert [(t.status, t.ended_s) for t in ended if t] == [("aborted", 42.0), ("aborted", 100.0)]
+
+
+def test_a_flush_is_written_whole_or_not_at_all(store: Store) -> None:
+    """A trial's flush — log block, frames, its time — is one transaction: a server killed
+    during it cannot leave rows past the flush a later abort ends the trial at."""
+    _room(store)
+    trial = _start(store)
+    rows = _log_rows(90)
+    frames = [FrameRow(k / 100, 0.1, 0.2, 0, 0) for k in range(30)]
+    store.append_flush(trial.id, log_block.encode(rows), frames, 41.0)
+    bad = [FrameRow(0.5, math.nan, 0.2, 0, 0)]  # refused: a NaN frame
+    with pytest.raises(RecordsError):
+        store.append_flush(trial.id, log_block.encode(_log_rows(10, start_seq=90)), bad, 42.0)
+    assert _bits(store.trial_log(trial.id)) == _bits(rows)  # the refused flush's block is not
+    assert len(store.trial_frames(trial.id)) == 30
+    assert store.abort_unfinished(99.0) == [trial.id]
+    ended = store.trial(trial.id)
+    assert ended is not None and ended.ended_s == 41.0  # not 42.0: that flush never was
