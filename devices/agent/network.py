@@ -16,9 +16,11 @@ A server that is gone (killed, restarting, a cluster node that died) is tried ag
 backoff; each new reason is said once, then once a minute. Given several servers (the nodes of a
 cluster), each failed attempt moves on to the next, and a round through them all waits the
 backoff; a node that answers ``unavailable`` (the room is moving off a dead node) is asked again
-every 0.5 s. A restarted server reopens its rooms and a cluster adopts a dead node's, so the same
-token is taken again (docs/protocol.md). After ``give_up_after_s`` (10 min by default) without a
-server the agent gives up, saying so.
+every 0.5 s. A ``redirect`` is followed at once, unless it names the server that just failed (a
+node that has not yet noticed another died, for up to its TTL): then after 0.5 s. A restarted
+server reopens its rooms and a cluster adopts a dead node's, so the same token is taken again
+(docs/protocol.md). After ``give_up_after_s`` (10 min by default) without a server — counted from
+the loss of the last welcomed link, or from the first try — the agent gives up, saying so.
 
 Exit codes of :meth:`NetworkAgent.run`: 0 asked to stop (signal, enough trials); 1 the loop
 process died; 2 the server refused the agent (``auth``, ``version``: the token or the program is
@@ -150,6 +152,8 @@ class NetworkAgent:
         self._seq = 0
         #: (room, slot) of the last welcome: a new seat numbers its states from 1 again.
         self._seat: tuple[str, int] | None = None
+        #: Whether the current connection attempt was welcomed (however it ended since).
+        self._welcomed = False
         self._ping_id = 0
         self._last_rx = 0.0
         self._last_ping = 0.0
@@ -362,20 +366,22 @@ class NetworkAgent:
         #: Since when there has been no server (the last welcome's link, or the first try).
         down_since = time.monotonic()
         give_up = self.config.give_up_after_s
+        #: The server of the last attempt that failed (None after a welcome).
+        last_failed: str | None = None
         while True:
-            welcomed = False
-            unavailable = False
+            self._welcomed = False
+            redirected = unavailable = False
             reason = "?"
             tried = self.url
             try:
-                welcomed = await self._connect_once()
+                await self._connect_once()
                 reason = "closed"
             except FatalServerError:
                 self._link_down("refused")
                 self._request_exit(2)
                 return
             except Redirected:
-                continue  # at once, to the node that hosts the room
+                redirected = True
             except Unavailable as exc:
                 unavailable = True
                 reason = str(exc)
@@ -383,13 +389,26 @@ class NetworkAgent:
                 reason = _describe(exc)
             except Exception as exc:  # e.g. a refused handshake: retry regardless
                 reason = f"{type(exc).__name__}: {_describe(exc)}"
+            # A session that was welcomed counts as a server found, however it ended (a
+            # dropped link ends it with an exception): the give-up bound starts again now.
+            welcomed = self._welcomed
+            if redirected:
+                # At once to the node that hosts the room; unless that is the server that just
+                # failed: the redirecting node has not noticed it died yet (it will within its
+                # TTL), so not round the two at full speed, but after a pause (still to it: it
+                # may be back).
+                if self.url == last_failed:
+                    await asyncio.sleep(UNAVAILABLE_RETRY_S)
+                continue
             self._link_down(reason)
             if welcomed:
                 backoff = BACKOFF_FIRST_S
                 failures = 0
                 said.clear()
                 down_since = time.monotonic()
+                last_failed = None
             else:
+                last_failed = tried
                 down = time.monotonic() - down_since
                 if give_up is not None and down >= give_up:
                     self._error(
@@ -401,11 +420,12 @@ class NetworkAgent:
                 # One line per new reason, then one a minute: a server down for an hour must
                 # not bury the log.
                 if (tried, reason) not in said or failures % 30 == 0:
-                    bound = f", giving up after {give_up:g} s" if give_up is not None else ""
+                    counts = [f"{failures} attempts in {down:.0f} s"] if failures > 1 else []
+                    if give_up is not None:
+                        counts.append(f"giving up after {give_up:g} s")
                     self._status(
                         f"no connection to {tried} ({reason}); retrying every ≤ "
-                        f"{BACKOFF_MAX_S:g} s"
-                        + (f" ({failures} attempts in {down:.0f} s{bound})" if failures > 1 else "")
+                        f"{BACKOFF_MAX_S:g} s" + (f" ({', '.join(counts)})" if counts else "")
                     )
                     said.add((tried, reason))
             if unavailable:
@@ -466,6 +486,7 @@ class NetworkAgent:
             if reply.role != "terminal":
                 raise FatalServerError("auth", f"the token is for a {reply.role}, not a terminal")
             self._welcome(reply, t3)
+            self._welcomed = True
             self._status(
                 f"connected to {self.url}: room {reply.room}, slot {reply.slot} of {reply.users}"
             )

@@ -61,14 +61,17 @@ class FakeServer:
         room: str = "R1",
         slot: int = 0,
         users: int = 1,
-        refuse: tuple[str, str] | None = None,
+        refuse: tuple[str, str] | tuple[str, str, str] | None = None,
     ) -> None:
         self.offset_s = offset_s
         self.room = room
         self.slot = slot
         self.users = users
-        #: (code, message) of an ``error`` sent in reply to every hello, then closed.
+        #: (code, message[, url]) of an ``error`` sent in reply to every hello, then closed (a
+        #: test may set or clear it at any time).
         self.refuse = refuse
+        #: The server-clock time of each hello.
+        self.hello_times: list[float] = []
         self.port = 0
         self.hellos: list[Hello] = []
         self.received: list[tuple[float, Message]] = []
@@ -114,9 +117,10 @@ class FakeServer:
             return
         assert isinstance(hello, Hello), hello
         self.hellos.append(hello)
+        self.hello_times.append(self.now())
         if self.refuse is not None:
-            code, message = self.refuse
-            await ws.send(encode(Error(code, message)))
+            code, message, *url = self.refuse
+            await ws.send(encode(Error(code, message, *url)))
             await ws.close(1008, code)
             return
         self.connections += 1

@@ -12,6 +12,7 @@ import contextlib
 import itertools
 import os
 import re
+import socket
 import sys
 import time
 from collections.abc import AsyncIterator, Callable
@@ -58,13 +59,17 @@ class Agent:
 async def agents(tmp_path: Path) -> AsyncIterator[Callable[..., object]]:
     started: list[Agent] = []
 
-    async def start(server: FakeServer, *args: str, token: str = "tok-1") -> Agent:
+    async def start(
+        server: FakeServer, *args: str, token: str = "tok-1", url: str | None = None
+    ) -> Agent:
+        """An agent for ``server`` (``url``: for another first server than it, e.g. a dead
+        one; ``args`` may add more ``--server``)."""
         proc = await asyncio.create_subprocess_exec(
             sys.executable,
             "-m",
             "devices.agent",
             "--server",
-            server.url,
+            server.url if url is None else url,
             "--token",
             token,
             "--log-dir",
@@ -251,9 +256,79 @@ async def test_a_server_gone_for_good_is_retried_with_backoff_then_given_up(agen
     # so, and then said why it stopped; it never took the lost server for a refusal.
     assert waited >= 2.0
     assert "link lost" in agent.stderr and "retrying every ≤ 2 s" in agent.stderr
-    assert re.search(r"\(\d+ attempts in \d+ s, giving up after 2 s\)", agent.stderr), agent.stderr
+    said = r"retrying every ≤ 2 s \((\d+ attempts in \d+ s, )?giving up after 2 s\)"
+    assert re.search(said, agent.stderr), agent.stderr
     assert re.search(r"no server for \d+ s \(.*\): giving up", agent.stderr), agent.stderr
     assert "[auth]" not in agent.stderr
+
+
+async def test_the_give_up_bound_counts_from_the_loss_not_from_the_welcome(agents) -> None:
+    # A link that lived longer than the bound, then lost: the agent still tries for the whole
+    # bound after the loss (it does not count the time it was connected).
+    server = FakeServer()
+    await server.start()
+    try:
+        agent = await agents(server, "--give-up-after", "2")
+        await server.wait_for(lambda: server.ws is not None, STARTUP_S)
+        await asyncio.sleep(3.0)
+        await server.stop()
+        t_gone = time.monotonic()
+        code = await agent.wait(STARTUP_S)
+        waited = time.monotonic() - t_gone
+    finally:
+        await server.stop()
+    assert code == 4, agent.stderr
+    assert waited >= 2.0, agent.stderr
+
+
+def _dead_url() -> str:
+    """A loopback address where nothing listens (a cluster node that died)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return f"ws://127.0.0.1:{port}"
+
+
+async def test_several_servers_are_tried_in_turn_and_unavailable_is_asked_again_shortly(
+    agents,
+) -> None:
+    # The first server is dead; the second has the token but not the room yet (a cluster moving
+    # it off a dead node): asked again every 0.5 s, not after a growing backoff, until it
+    # welcomes.
+    dead = _dead_url()
+    async with FakeServer(refuse=("unavailable", "the room is moving")) as server:
+        agent = await agents(FakeServer(), "--server", server.url, url=dead)
+        await server.wait_for(lambda: len(server.hellos) >= 4, STARTUP_S)
+        server.refuse = None
+        await server.wait_for(lambda: server.ws is not None, 5.0)
+        gaps = [b - a for a, b in itertools.pairwise(server.hello_times)]
+        agent.proc.terminate()
+        assert await agent.wait(STARTUP_S) == 0
+    assert f"no connection to {dead}/ws/terminal" in agent.stderr
+    assert "[unavailable] the room is moving" in agent.stderr
+    # Every 0.5 s while unavailable (the dead server tried in between), never faster, and not
+    # backing off to 2 s either.
+    assert all(0.5 <= g < 1.5 for g in gaps), gaps
+
+
+async def test_a_redirect_to_the_server_that_just_failed_is_followed_after_a_pause(
+    agents,
+) -> None:
+    # A node that has not noticed yet that the room's node died keeps naming it: the agent
+    # goes round the two every 0.5 s, not as fast as the sockets allow.
+    dead = _dead_url()
+    async with FakeServer(refuse=("redirect", "hosted by node a", f"{dead}/ws/terminal")) as s:
+        agent = await agents(FakeServer(), "--server", s.url, url=dead)
+        await s.wait_for(lambda: len(s.hellos) >= 1, STARTUP_S)
+        t0 = s.now()
+        await asyncio.sleep(3.0)
+        asked = [t for t in s.hello_times if t0 <= t < t0 + 3.0]
+        s.refuse = None  # the node learnt the room is its own now
+        await s.wait_for(lambda: s.ws is not None, 5.0)
+        agent.proc.terminate()
+        assert await agent.wait(STARTUP_S) == 0
+    assert 3 <= len(asked) <= 7, asked  # ~6 in 3 s at one round each 0.5 s
+    assert "redirected: hosted by node a" in agent.stderr
 
 
 async def test_auth_error_is_fatal_with_the_servers_message(agents) -> None:
