@@ -213,9 +213,20 @@ class Hub(RecordQueries):
     async def adopt_room(self, rec: OpenRoomRecord) -> Room | None:
         """A cluster node adopting a dead node's room (server.cluster.adoption): rebuilt as
         :meth:`reopen_room` does, then listed at once, as this node's, so its join links lead
-        here. A room already live here (an earlier attempt got that far) is only listed."""
+        here. A room already live here (an earlier attempt got that far) is only listed. None
+        if these records do not hold the room open (they are not the dead node's)."""
         room = self.registry.get(rec.room.id)
         if room is None:
+            recorded = await self.writer.call(self.writer.store.room, rec.room.id)
+            if recorded is None or recorded.closed_s is not None:
+                # Its trials would be recorded nowhere (or it was closed after all): a node
+                # adopts only what its records hold open, i.e. records shared with the dead node.
+                log.error(
+                    "room %s cannot be adopted: these records do not hold it open (the nodes "
+                    "of a cluster must share their records: --records postgresql://…)",
+                    rec.room.id,
+                )
+                return None
             room = await self.reopen_room(rec)
         if room is not None:
             await self.sync_listings()

@@ -1,7 +1,8 @@
 """What a patient page does on /ws/view, as a plain WebSocket client (no browser): hello with
 its token, keep the frames it is sent, and when the server is lost, come back as the page's
-``ViewSocket`` does — follow a ``redirect``, ask again after ``unavailable``, try the next
-server when one cannot be reached."""
+``ViewSocket`` does (clients/web/js/view_socket.js) — follow a ``redirect`` (after 0.5 s if it
+names the server that just failed), ask again after ``unavailable``, try the next server when
+one cannot be reached."""
 
 from __future__ import annotations
 
@@ -41,12 +42,14 @@ class PatientPage:
         deadline = time.monotonic() + timeout_s
         urls = [f"{b}/ws/view" for b in ws_bases]
         url = urls[0]
+        failed: str | None = None  # the server of the last attempt that could not connect
         answers: list[str] = []
         while time.monotonic() < deadline:
             try:
                 first = await self._hello(url)
             except (aiohttp.ClientError, OSError, TimeoutError) as exc:
                 answers.append(f"{url}: {type(exc).__name__}")
+                failed = url
                 url = urls[(urls.index(url) + 1) % len(urls)] if url in urls else urls[0]
                 await asyncio.sleep(0.1)
                 continue
@@ -54,6 +57,8 @@ class PatientPage:
             if first["type"] == "welcome":
                 return first
             if first.get("code") == "redirect" and first.get("url"):
+                if first["url"] == failed:  # the redirecting node does not know it died yet
+                    await asyncio.sleep(0.5)
                 url = first["url"]
             elif first.get("code") == "unavailable":
                 await asyncio.sleep(0.5)

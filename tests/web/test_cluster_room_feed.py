@@ -101,7 +101,9 @@ def test_a_room_created_on_node_b_is_pushed_to_node_a_s_dashboard(
         assert status == 200
         page.wait_for_selector(link, state="detached", timeout=5_000)
 
-        # B dies without a goodbye: A declares it dead and its page drops B's rooms.
+        # B dies without a goodbye: A declares it dead and its page drops B's rooms. (Each node
+        # here has its own SQLite records, so A cannot adopt them: tests/web/
+        # test_patient_failover.py has a room adopted on shared records, listed as A's.)
         other = api_b.room(users=1, condition="solo", seconds=5, name="B's last")["room"]["id"]
         page.wait_for_selector(f"#rooms-list a[data-room-id='{other}']", timeout=5_000)
         os.kill(b.proc.pid, signal.SIGKILL)

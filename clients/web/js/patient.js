@@ -40,6 +40,9 @@ class PatientPage {
       onError: (e) => this.error(e),
       onClose: (c) => this.closed(c),
       onStatus: (text) => this.setStatus(text),
+      // Its room is on another node now (this page's died, or the link named the wrong one):
+      // the page is that node's from here on, so its answers are posted where the room is.
+      onMoved: (base) => window.location.replace(`${base}${window.location.pathname}${window.location.search}`),
     });
     $("game").hidden = false;
     this.canvas.start();

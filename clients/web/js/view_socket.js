@@ -8,10 +8,14 @@
 //
 // Reconnects with exponential backoff (0.5 s doubling to 8 s) after an unexpected close; never
 // after an error the server meant (auth, version, room_closed, replaced, …) or after close().
-// In a cluster (docs/protocol.md): a `redirect` is followed at once to its `url`; after
-// `unavailable` (the room is moving off a dead node) the same server is asked again in 0.5 s;
-// and the page learns the cluster's other nodes after its welcome (`nodes` of /api/status), so
-// when its own node cannot be reached it tries them in turn.
+// In a cluster (docs/protocol.md): a `redirect` is followed at once to its `url` (after 0.5 s if
+// that is the server that just could not be reached: the redirecting node has not noticed yet
+// that it died); after `unavailable` (the room is moving off a dead node) the same server is
+// asked again in 0.5 s; and the page learns the cluster's other nodes after a welcome from its
+// own node (`nodes` of /api/status), so when that node cannot be reached it tries them in turn.
+// Welcomed by another node than the page's own, it calls `onMoved(httpBase)` if given (the
+// patient page then reloads itself from that node, so its API calls reach the room too: the
+// page's CSP lets it fetch only from its own origin).
 
 export const CLIENT_NAME = "haptinet-web/0.1";
 export const PING_PERIOD_MS = 2000;
@@ -38,12 +42,13 @@ export function viewSocketUrl(loc = window.location) {
 
 export class ViewSocket {
   constructor(wsUrl, token, { onWelcome = null, onFrame = null, onEvent = null, onError = null,
-    onClose = null, onStatus = null } = {}) {
+    onClose = null, onStatus = null, onMoved = null } = {}) {
     this.url = wsUrl || viewSocketUrl();
     this.urls = [this.url];   // every server to try, this one first (others learnt: _learnNodes)
     this.retryNowMs = null;   // the next retry's delay when the server said when (redirect…)
+    this.lastFailed = null;   // the server of the last attempt that was not welcomed
     this.token = token;
-    this.handlers = { onWelcome, onFrame, onEvent, onError, onClose, onStatus };
+    this.handlers = { onWelcome, onFrame, onEvent, onError, onClose, onStatus, onMoved };
     this.welcome = null;
     this.ws = null;
     this.closed = false;      // close() was called, or a fatal error arrived
@@ -113,7 +118,10 @@ export class ViewSocket {
       }
       if (!this.closed) {
         if (wasConnected) this.backoffMs = 500;
-        else if (this.retryNowMs === null) this._nextServer();
+        else if (this.retryNowMs === null) {
+          this.lastFailed = this.url;
+          this._nextServer();
+        }
         this._status("Connection lost. Reconnecting…", "warn");
         this._scheduleRetry();
       }
@@ -139,11 +147,26 @@ export class ViewSocket {
     this.url = this.urls[(i + 1) % this.urls.length];
   }
 
-  /** The cluster's nodes, from the node that just welcomed us (none when not clustered). */
-  async _learnNodes() {
+  /** The http(s) base of the server in use, e.g. http://node-b:8080. */
+  httpBase() {
+    return this.url.replace(/^ws/, "http").replace(/\/ws\/view$/, "");
+  }
+
+  /** Is the server in use the page's own (the one it was loaded from)? */
+  _onPageOrigin() {
     try {
-      const http = this.url.replace(/^ws/, "http").replace(/\/ws\/view$/, "");
-      const r = await fetch(`${http}/api/status?token=${encodeURIComponent(this.token)}`);
+      return new URL(this.url).host === window.location.host;
+    } catch (_) {
+      return false;
+    }
+  }
+
+  /** The cluster's nodes, from the page's own node that just welcomed us (none when not
+   * clustered; another node's /api/status is not the page's to fetch). */
+  async _learnNodes() {
+    if (!this._onPageOrigin()) return;
+    try {
+      const r = await fetch(`/api/status?token=${encodeURIComponent(this.token)}`);
       if (!r.ok) return;
       const nodes = (await r.json()).nodes;
       if (!Array.isArray(nodes)) return;
@@ -165,6 +188,13 @@ export class ViewSocket {
           // Crude until the first pong: assume zero transit.
           this.offset = msg.t - ViewSocket.localNow();
         }
+        this.lastFailed = null;
+        if (h.onMoved && !this._onPageOrigin()) {
+          // The room is on another node than the page's: the page moves there.
+          this.close();
+          h.onMoved(this.httpBase());
+          break;
+        }
         this._startPing();
         this._learnNodes();
         if (h.onWelcome) h.onWelcome(msg);
@@ -181,8 +211,9 @@ export class ViewSocket {
       case "error": {
         const code = String(msg.code || "");
         if (code === "redirect" && typeof msg.url === "string" && msg.url) {
-          this.url = msg.url;   // the node that hosts the room now: at once
-          this.retryNowMs = 0;
+          // The node that hosts the room: at once, unless it is the one that just failed.
+          this.url = msg.url;
+          this.retryNowMs = msg.url === this.lastFailed ? 500 : 0;
         } else if (code === "redirect") {
           this.retryNowMs = 0;  // the room moved: ask this node again, it knows where
         } else if (code === "unavailable") {

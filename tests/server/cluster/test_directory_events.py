@@ -217,3 +217,66 @@ async def test_a_clean_shutdown_closes_the_rooms_then_says_the_node_left(
         # Gone cleanly: not declared dead later.
         async with RoomDirectory.from_url(redis_srv.url, namespace=ns) as b:
             assert await b.declare_dead_nodes() == []
+
+
+@pytest.mark.asyncio
+async def test_an_adopted_room_is_told_as_its_adopters_after_the_dead_nodes_death(
+    redis_srv: RedisService, ns: str
+) -> None:
+    """What the dashboards hear of a failover: the dead node's death (which drops its rooms
+    from their lists), then its room created as the adopter's; the dead node, back, cannot
+    list or close it any more, and says nothing trying."""
+    async with (
+        channel(redis_srv, ns) as ch,
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as a,
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as b,
+    ):
+        await a.register_node("node-a", "http://a:8080", ttl_s=0.5, heartbeat_s=0.1)
+        await b.register_node("node-b", "http://b:8080", ttl_s=60.0)
+        summary = {"name": "morning", "state": "running", "trials_done": 1}
+        await a.add_room("r1", "node-a", summary)
+        for _ in range(3):  # the two joins and the room
+            await ch.next()
+        await a.stop_heartbeat("node-a")  # as if it were killed
+        deadline = time.monotonic() + WAIT_S
+        while await b.node_alive("node-a"):
+            assert time.monotonic() < deadline
+            await asyncio.sleep(0.05)
+        assert await b.orphans() == []  # not before it is declared dead ...
+        assert await b.declare_dead_nodes() == ["node-a"]
+        assert _no_t(await ch.next()) == {"type": "node_dead", "node_id": "node-a"}
+        assert await b.orphans() == [("r1", "node-a")]  # ... and then it is B's to take
+        assert await b.claim_room("r1", "node-a", "node-b")
+        await ch.marker("a claim is silent: the room is not anybody's listing yet")
+        reopened = {**summary, "state": "ready"}
+        assert await b.add_room("r1", "node-b", reopened)
+        assert _no_t(await ch.next()) == {
+            "type": "room_created",
+            "room": {**reopened, "id": "r1", "node_id": "node-b"},
+        }
+        # Node A was only stalled: back, it cannot list the room, nor close it for B.
+        assert not await a.add_room("r1", "node-a", summary)
+        assert not await a.remove_room("r1", "node-a")
+        await ch.marker("the old host's attempts are silent")
+        assert [r["node_id"] for r in await b.rooms()] == ["node-b"]
+
+
+@pytest.mark.asyncio
+async def test_a_node_that_leaves_its_rooms_to_the_cluster_is_told_as_left(
+    redis_srv: RedisService, ns: str
+) -> None:
+    async with (
+        channel(redis_srv, ns) as ch,
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as a,
+        RoomDirectory.from_url(redis_srv.url, namespace=ns) as b,
+    ):
+        await a.register_node("node-a", "http://a:8080", ttl_s=60.0)
+        await a.add_room("r1", "node-a", {"state": "ready"})
+        for _ in range(2):
+            await ch.next()
+        await a.leave("node-a")
+        # No room_closed (the room lives on), and declared at once: nobody declares it again.
+        assert _no_t(await ch.next()) == {"type": "node_left", "node_id": "node-a"}
+        assert await b.declare_dead_nodes() == []
+        await ch.marker("left once")
+        assert await b.orphans() == [("r1", "node-a")]
