@@ -119,7 +119,16 @@ class RecordsWriter:
         blocks = [p.block for p in parts if isinstance(p, LogAppended)]
         frames = [row for p in parts if isinstance(p, FramesAppended) for row in p.rows]
         trial_id = self._trial_ids[(op.room_id, op.number)]
-        self.store.append_flush(trial_id, b"".join(blocks), frames, self._wall(op.flushed_s))
+        if not self.store.append_flush(
+            trial_id, b"".join(blocks), frames, self._wall(op.flushed_s)
+        ):
+            # Not refused: dropped on purpose (Store.append_flush). Not retried piece by piece.
+            log.warning(
+                "records: room %s trial %s is no longer running in the records (another node "
+                "took the room over): its flush was dropped",
+                op.room_id,
+                op.number,
+            )
 
     def _apply_record(self, op: RecordOp) -> None:
         key = (op.room_id, op.number)

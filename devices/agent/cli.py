@@ -42,7 +42,7 @@ examples:
   haptinet agent --token T1 --device sim:seed=4 --log-dir logs/
   haptinet agent --token T1 --device serial:/dev/ttyACM0 --spin-us 500
   HAPTINET_TOKEN=T1 haptinet agent --server ws://clinic-server:8080 --exit-after-trials 3
-  haptinet agent --token T1 --server ws://node-a:8080 --server ws://node-b:8080   # a cluster
+  haptinet agent --token T1 --server ws://node-a:8080,ws://node-b:8080   # a cluster's nodes
 
 real-time:
   With --realtime auto (the default) the 1 kHz loop asks for SCHED_FIFO priority 80 (nice -10
@@ -75,8 +75,11 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
         action="append",
         default=None,
         metavar="URL",
-        help="game server; /ws/terminal is added if no path is given; repeat it for the nodes of "
-        f"a cluster, tried in turn when one cannot be reached (default: {DEFAULT_SERVER})",
+        help="game server; /ws/terminal is added if no path is given. A cluster's nodes: repeat "
+        "it or give a comma list (--server ws://a:8080,ws://b:8080); they are tried in turn when "
+        "one cannot be reached, and any node leads the agent to the node hosting its room "
+        "(after a node dies, to the one that adopted it) "
+        f"(default: {DEFAULT_SERVER})",
     )
     p.add_argument(
         "--token", default=None, help="the terminal's room token (required; or set HAPTINET_TOKEN)"
@@ -155,7 +158,12 @@ def main(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    servers = args.server or [DEFAULT_SERVER]
+    # Repeated and comma-separated alike: a URL never holds a comma.
+    servers = [u.strip() for arg in args.server or [DEFAULT_SERVER] for u in arg.split(",")]
+    servers = [u for u in servers if u]
+    if not servers:
+        print("haptinet agent: error: --server is empty", file=sys.stderr)
+        return 2
     try:
         config = AgentConfig(
             token=token,

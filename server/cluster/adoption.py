@@ -24,7 +24,7 @@ from collections.abc import Awaitable, Callable
 
 from redis.exceptions import RedisError
 
-from server.cluster.directory import RoomDirectory, SavedRoom
+from server.cluster.directory import RoomDirectory, SavedRoom, honour_cancel
 from server.records import OpenRoomRecord, RoomRecord
 
 log = logging.getLogger("haptinet.cluster")
@@ -51,6 +51,7 @@ class Adopter:
         """Claim and reopen what dead nodes left; the room ids this node adopted."""
         adopted = []
         for room_id, dead in await self.directory.orphans():
+            honour_cancel()
             if await self.adopt(room_id, dead):
                 adopted.append(room_id)
         return adopted
@@ -86,6 +87,7 @@ class Adopter:
     async def take_back(self, former: list[str]) -> None:
         """Adopt ``former`` (this node id's rooms before a restart) from itself."""
         for room_id in former:
+            honour_cancel()
             try:
                 await self.adopt(room_id, self.node_id)
             except (RedisError, OSError):

@@ -221,6 +221,18 @@ class SavedRoom:
     tokens: dict[str, TokenRecord]
 
 
+def honour_cancel() -> None:
+    """Raise CancelledError if the running task has been asked to stop.
+
+    redis-py's asyncio client (seen with 8.2: more than half of the cancellations that arrive
+    during a command) swallows the cancellation and returns as if nothing happened, so a task
+    looping over Redis calls would never end; each such loop calls this at every turn instead of
+    trusting its awaits to raise. ``Task.cancelling()`` still counts the request."""
+    task = asyncio.current_task()
+    if task is not None and task.cancelling():
+        raise asyncio.CancelledError
+
+
 def _str(value: Any) -> str:
     # Tolerates a client made without decode_responses rather than failing on bytes.
     return value.decode() if isinstance(value, bytes) else str(value)
@@ -383,6 +395,7 @@ class RoomDirectory:
 
     async def _heartbeat_forever(self, node_id: str, interval_s: float) -> None:
         while True:
+            honour_cancel()
             await asyncio.sleep(interval_s)
             try:
                 await self.heartbeat(node_id)
@@ -764,4 +777,5 @@ __all__ = [
     "RoomLocation",
     "SavedRoom",
     "TokenLocation",
+    "honour_cancel",
 ]

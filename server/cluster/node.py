@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 from redis.exceptions import RedisError
 
 from server.cluster.adoption import Adopter, Reopen
-from server.cluster.directory import RoomDirectory, TokenLocation
+from server.cluster.directory import RoomDirectory, TokenLocation, honour_cancel
 from server.cluster.subscriber import EventSubscriber
 from server.dash_events import DashEvent
 from server.record_ops import ProgressSaved, RecordOp
@@ -117,6 +117,7 @@ class ClusterNode:
     async def _sweep(self, adopter: Adopter, former: list[str]) -> None:
         await adopter.take_back(former)
         while True:
+            honour_cancel()
             try:
                 for node_id in await self.directory.declare_dead_nodes():
                     log.warning("cluster: node %s stopped beating and is declared dead", node_id)
@@ -133,8 +134,10 @@ class ClusterNode:
 
     async def _write_progress(self) -> None:
         while True:
+            honour_cancel()
             op = await self._progress.get()
             while True:
+                honour_cancel()
                 try:
                     await self.directory.save_progress(op.room_id, self.node_id, op.number, op.plan)
                     break

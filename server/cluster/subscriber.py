@@ -20,7 +20,7 @@ import contextlib
 import logging
 from collections.abc import Callable
 
-from server.cluster.directory import RoomDirectory
+from server.cluster.directory import RoomDirectory, honour_cancel
 from server.dash_events import DashEvent, decode
 
 log = logging.getLogger("haptinet.cluster")
@@ -77,6 +77,7 @@ class EventSubscriber:
         delay = RETRY_FIRST_S
         told = False  # an outage is logged once, not at every retry
         while True:
+            honour_cancel()
             try:
                 await self._listen()
             except asyncio.CancelledError:
@@ -104,6 +105,7 @@ class EventSubscriber:
             subscribed = False
             heard = pinged = loop.time()
             while True:
+                honour_cancel()
                 msg = await pubsub.get_message(timeout=PING_S)
                 now = loop.time()
                 if msg is None:

@@ -148,22 +148,28 @@ class TrialRecords(StoreCore):
 
     def append_flush(
         self, trial_id: int, block: bytes, frames: Sequence[FrameRow], flushed_s: float
-    ) -> None:
+    ) -> bool:
         """One flush of a running trial in one transaction: its log block and frames
         (append_log_block, append_frames) and its time (mark_flushed). Together, so that a
         server killed in the middle leaves either all of it or none: a trial it leaves running
         is aborted at its last flush (abort_unfinished), and that must be where its records
-        end. Nothing is written if the block or a frame is refused."""
+        end. Nothing is written if the block or a frame is refused (RecordsError), nor if the
+        trial is no longer running (False): in a cluster, another node aborted it, having taken
+        this one for dead, and its records end where that abort put them."""
         at = v.as_real(flushed_s, "flushed_s")
         values = self._frame_values(frames)
         with self._tx(write=True) as c:
+            # The time first: the update locks the trial's row until this commits, so an abort
+            # by another node waits for this flush and ends the trial at it, or came first and
+            # this flush writes nothing — never rows past where the abort ended the trial.
+            if not self._mark_flushed(c, trial_id, at):
+                self._trial_users(c, trial_id)  # RecordsError if there is no such trial
+                return False
             if block:
                 self._insert_block(c, trial_id, block)
-            else:
-                self._trial_users(c, trial_id)
             if values:
                 self._insert_frames(c, trial_id, values)
-            self._mark_flushed(c, trial_id, at)
+        return True
 
     def _insert_block(self, c: Tx, trial_id: int, block: bytes) -> None:
         users = self._trial_users(c, trial_id)
@@ -240,12 +246,14 @@ class TrialRecords(StoreCore):
             self._mark_flushed(c, trial_id, at)
 
     @staticmethod
-    def _mark_flushed(c: Tx, trial_id: int, at: float) -> None:
+    def _mark_flushed(c: Tx, trial_id: int, at: float) -> bool:
+        """Whether the trial was running (and now has ``at`` as its last flush)."""
         p = c.placeholder
-        c.execute(
+        cur = c.execute(
             f"UPDATE trials SET flushed_s = {p} WHERE id = {p} AND status = 'running'",
             (at, trial_id),
         )
+        return cur.rowcount == 1
 
     def abort_unfinished(self, ended_s: float, room_id: str | None = None) -> list[int]:
         """Mark every trial still 'running' (of every room, or of ``room_id``) as 'aborted':

@@ -1049,3 +1049,20 @@ def test_a_flush_is_written_whole_or_not_at_all(store: Store) -> None:
     assert store.abort_unfinished(99.0) == [trial.id]
     ended = store.trial(trial.id)
     assert ended is not None and ended.ended_s == 41.0  # not 42.0: that flush never was
+
+
+def test_a_flush_of_a_trial_no_longer_running_writes_nothing(store: Store) -> None:
+    """Another node aborted the trial (it took this one for dead): what this node still hands
+    over of it is dropped, so its records end where the abort put them."""
+    _room(store)
+    trial = _start(store)
+    rows = _log_rows(30)
+    assert store.append_flush(trial.id, log_block.encode(rows), [], 41.0)
+    assert store.abort_unfinished(99.0, room_id="r1") == [trial.id]
+    late = log_block.encode(_log_rows(30, start_seq=30))
+    assert not store.append_flush(trial.id, late, [FrameRow(0.3, 0.1, 0.2, 0, 0)], 42.0)
+    assert _bits(store.trial_log(trial.id)) == _bits(rows) and store.trial_frames(trial.id) == []
+    ended = store.trial(trial.id)
+    assert ended is not None and (ended.status, ended.ended_s) == ("aborted", 41.0)
+    with pytest.raises(RecordsError, match="unknown trial"):
+        store.append_flush(trial.id + 1, b"", [], 43.0)

@@ -80,6 +80,48 @@ def test_options_and_the_environment_token_reach_the_agent(
     assert str(config.log_dir) == "logs"
 
 
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--server", "ws://a:8080", "--server", "b:8081", "--server", "ws://c:8082/ws/terminal"],
+        ["--server", "ws://a:8080,b:8081", "--server", "ws://c:8082/ws/terminal"],
+        ["--server", "ws://a:8080, b:8081,,ws://c:8082/ws/terminal,ws://a:8080"],
+    ],
+)
+def test_a_clusters_nodes_repeated_or_as_a_comma_list(
+    monkeypatch: pytest.MonkeyPatch, argv: list[str]
+) -> None:
+    seen: list[AgentConfig] = []
+    monkeypatch.setattr(devices.agent.runner, "run_agent", lambda c: seen.append(c) or 0)
+    assert main(parser().parse_args(["--token", "t", *argv])) == 0
+    (config,) = seen
+    # In the order given, each once: the first is where the agent starts.
+    assert config.urls == (
+        "ws://a:8080/ws/terminal",
+        "ws://b:8081/ws/terminal",
+        "ws://c:8082/ws/terminal",
+    )
+
+
+def test_the_help_says_how_to_give_a_clusters_nodes(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        parser().parse_args(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "repeat it or give a comma list" in text
+    assert "--server ws://node-a:8080,ws://node-b:8080" in text
+
+
+@pytest.mark.parametrize(
+    ("argv", "said"),
+    [(["--server", ","], "--server is empty"), (["--server", "ws://a,ftp://b"], "server URL")],
+)
+def test_a_bad_server_list_is_refused(
+    argv: list[str], said: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(parser().parse_args(["--token", "t", *argv])) == 2
+    assert said in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("bad", ["-1", "1000", "x"])
 def test_spin_is_bounded(bad: str) -> None:
     with pytest.raises(SystemExit):

@@ -20,6 +20,7 @@ from server.cluster.directory import (  # noqa: E402 (after the dependency check
     RoomLocation,
     SavedRoom,
     TokenLocation,
+    honour_cancel,
 )
 from server.records import TokenRecord  # noqa: E402
 from tests.server.cluster.services import (  # noqa: E402
@@ -292,3 +293,28 @@ async def test_ids_cannot_reach_into_other_keys(redis_srv: RedisService, ns: str
             await a.add_room("r:1", "node-a", {})
         with pytest.raises(ValueError, match="positive"):
             await a.register_node("node-a", "http://a", ttl_s=0)
+
+
+@pytest.mark.asyncio
+async def test_a_loop_over_a_client_that_swallows_its_cancellation_still_stops() -> None:
+    """redis-py's asyncio client sometimes returns normally from a command its task was
+    cancelled in; the node's loops call honour_cancel at each turn, so they stop anyway."""
+    turns = 0
+
+    async def swallowing_command() -> None:
+        with contextlib.suppress(asyncio.CancelledError):  # as the client library does
+            await asyncio.sleep(0.01)
+
+    async def loop() -> None:
+        nonlocal turns
+        while True:
+            honour_cancel()
+            turns += 1
+            await swallowing_command()
+
+    task = asyncio.create_task(loop())
+    await asyncio.sleep(0.05)
+    task.cancel()
+    done, _ = await asyncio.wait([task], timeout=1.0)
+    assert done == {task} and task.cancelled()
+    assert turns >= 2
