@@ -42,8 +42,14 @@ class ServerProcess:
     (:data:`BENCH_USER`, :data:`BENCH_PASSWORD`; also ``.user`` and ``.password``)."""
 
     def __init__(
-        self, data_dir: Path, records: str | None = None, extra_args: Sequence[str] = ()
+        self,
+        data_dir: Path,
+        records: str | None = None,
+        extra_args: Sequence[str] = (),
+        port: int | None = None,
     ) -> None:
+        """``port``: listen there (a server restarted where its clients knew it); default a
+        free one."""
         self.user, self.password = BENCH_USER, BENCH_PASSWORD
         hashed = auth.hash_password(self.password, n=2**12)
         store = open_records(data_dir, records)
@@ -56,7 +62,7 @@ class ServerProcess:
                 store.set_password(self.user, hashed)
         finally:
             store.close()
-        self.port = _free_port()
+        self.port = port if port is not None else _free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.ws_base = f"ws://127.0.0.1:{self.port}"
         self.proc = subprocess.Popen(
@@ -153,8 +159,10 @@ def start_agent(
     quiet: bool = True,
     stderr: int | IO[bytes] | None = subprocess.DEVNULL,
     cpu: int | None = None,
+    more_servers: Sequence[str] = (),
 ) -> subprocess.Popen[bytes]:
-    """``haptinet agent`` as a child process (``cpu``: pin its loop to that core)."""
+    """``haptinet agent`` as a child process (``cpu``: pin its loop to that core;
+    ``more_servers``: the other nodes of a cluster, tried in turn after ``ws_base``)."""
     cmd = [
         sys.executable,
         "-m",
@@ -162,6 +170,7 @@ def start_agent(
         "agent",
         "--server",
         ws_base,
+        *(arg for url in more_servers for arg in ("--server", url)),
         f"--token={token}",
         "--device",
         device,

@@ -24,7 +24,7 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 from aiohttp import web
@@ -35,9 +35,9 @@ from server.config import RoomConfig
 from server.dash_events import ListingWatch, RoomClosed
 from server.dash_stream import DashStream
 from server.gc_policy import Collections, tune_gc
-from server.record_ops import TrialEnded
+from server.record_ops import RecordOp, TrialEnded
 from server.record_queries import RecordQueries
-from server.records import Store, TokenRecord
+from server.records import OpenRoomRecord, Store, TokenRecord
 from server.records_writer import RecordsWriter
 from server.registry import RoomRegistry, Tokens
 from server.room import Room, RoomError
@@ -69,7 +69,12 @@ class ClusterNodeLike(Protocol):
     def node_id(self) -> str: ...
 
     async def room_created(
-        self, room_id: str, summary: dict[str, Any], tokens: Mapping[str, TokenRecord]
+        self,
+        room: Room,
+        therapist_id: int | None,
+        created_s: float,
+        summary: dict[str, Any],
+        tokens: Mapping[str, TokenRecord],
     ) -> None: ...
 
     async def room_listed(self, room_id: str, summary: dict[str, Any]) -> None:
@@ -78,9 +83,15 @@ class ClusterNodeLike(Protocol):
 
     async def room_closed(self, room_id: str) -> None: ...
 
+    def saw_records(self, ops: Sequence[RecordOp]) -> None: ...
+
     async def locate(self, token_hash: str) -> TokenLocation | None: ...
 
+    async def in_transit(self, token_hash: str) -> bool: ...
+
     async def rooms(self) -> list[dict[str, Any]]: ...
+
+    async def node_urls(self) -> list[str]: ...
 
 
 class Hub(RecordQueries):
@@ -122,6 +133,7 @@ class Hub(RecordQueries):
         """A new live room on this server (recorded, with its join tokens, on the DB thread)."""
         room, tokens, records = self.registry.create(config, self.clock.now(), time.time())
         self.writer.add_room(room.id, config.name, config.to_json(), therapist_id, records)
+        self.writer.write([room.progress()])  # from now on the room can be reopened
         return room, tokens
 
     async def open_room(self, config: RoomConfig, therapist_id: int | None) -> tuple[Room, Tokens]:
@@ -132,10 +144,43 @@ class Hub(RecordQueries):
             await self.sync_listings()
             return room, tokens
         async with self._listing_lock:
-            # The directory tells every node's dashboards (room_created).
+            # The directory tells every node's dashboards (room_created), and keeps what an
+            # adopter needs if this node dies.
             summary = self.listing.mark(room.id, room_views.summary(room))
-            await self.cluster.room_created(room.id, summary, self.registry.token_records(room.id))
+            records = self.registry.token_records(room.id)
+            await self.cluster.room_created(room, therapist_id, time.time(), summary, records)
         return room, tokens
+
+    async def reopen_rooms(self) -> list[Room]:
+        """Reopen the rooms these records say are open (the server was killed, or restarted,
+        while they were live): each between trials, with its join tokens."""
+        found = await self.writer.call(self.writer.store.open_rooms, time.time())
+        return [room for rec in found if (room := await self.reopen_room(rec)) is not None]
+
+    async def reopen_room(self, rec: OpenRoomRecord) -> Room | None:
+        """A room rebuilt from its saved state: a trial the records still have running (its
+        server died in it) is recorded as aborted at its last flush. None, and logged, if the
+        saved state does not make a room (the records are left as they are)."""
+        # The trial counter goes on after the last trial the records have (a saved progress
+        # may be a step behind them), so no number is used twice.
+        trials = await self.writer.call(self.writer.store.list_trials, rec.room.id)
+        done = max([rec.trials_done, *(t.number for t in trials)])
+        try:
+            config = RoomConfig.from_json(rec.room.config)
+            room = self.registry.reopen(
+                rec.room.id, config, self.clock.now(), done, rec.plan, rec.tokens
+            )
+        except (ValueError, KeyError, TypeError) as exc:  # ConfigError is a ValueError
+            log.error("room %s cannot be reopened from its saved state: %s", rec.room.id, exc)
+            return None
+        aborted = await self.writer.call(self.writer.store.abort_unfinished, time.time(), room.id)
+        log.warning(
+            "room %s reopened after trial %d%s; it waits for its terminals and a Start",
+            room.id,
+            room.trials_done,
+            f" (trial(s) {aborted} recorded as aborted)" if aborted else "",
+        )
+        return room
 
     def live_room(self, room_id: str) -> Room | None:
         return self.registry.get(room_id)
@@ -147,6 +192,46 @@ class Hub(RecordQueries):
     def lookup_token(self, token: str) -> TokenRecord | None:
         """The record of a live room's join token on this server (None: unknown or expired)."""
         return self.registry.lookup(token, time.time())
+
+    async def in_transit(self, token: str) -> bool:
+        """Is this token's room between cluster nodes (its node died, and the node adopting it
+        is not serving it yet)? False when not clustered."""
+        return self.cluster is not None and await self.cluster.in_transit(auth.token_hash(token))
+
+    async def adopt_room(self, rec: OpenRoomRecord) -> Room | None:
+        """A cluster node adopting a dead node's room (server.cluster.adoption): rebuilt as
+        :meth:`reopen_room` does, then listed at once, as this node's, so its join links lead
+        here. A room already live here (an earlier attempt got that far) is only listed. None
+        if these records do not hold the room open (they are not the dead node's)."""
+        room = self.registry.get(rec.room.id)
+        if room is None:
+            recorded = await self.writer.call(self.writer.store.room, rec.room.id)
+            if recorded is None or recorded.closed_s is not None:
+                # Its trials would be recorded nowhere (or it was closed after all): a node
+                # adopts only what its records hold open, i.e. records shared with the dead node.
+                log.error(
+                    "room %s cannot be adopted: these records do not hold it open (the nodes "
+                    "of a cluster must share their records: --records postgresql://…)",
+                    rec.room.id,
+                )
+                return None
+            room = await self.reopen_room(rec)
+        if room is not None:
+            await self.sync_listings()
+        return room
+
+    def release_room(self, room_id: str) -> None:
+        """Another node of the cluster hosts this room now (this one was taken for dead and the
+        room adopted): motors off, its connections told to go there, and it is forgotten here
+        without a record — the room and its records go on at its new host."""
+        room = self.registry.get(room_id)
+        if room is None:
+            return
+        with contextlib.suppress(Exception):
+            room.close(self.clock.now(), "the room moved to another node", "redirect")
+        room.records.clear()
+        self.drain(room)
+        self._forget_room(room, closed=False)
 
     async def locate_elsewhere(self, token: str) -> TokenLocation | None:
         """The node of the cluster that hosts this token's room (None: not clustered, or no
@@ -290,13 +375,16 @@ class Hub(RecordQueries):
         self.drain(room)
         self._forget_room(room)
 
-    def _forget_room(self, room: Room) -> None:
+    def _forget_room(self, room: Room, closed: bool = True) -> None:
+        """The room is gone from this server; ``closed``: in the records too (not when another
+        node took it over, where it lives on)."""
         self.registry.forget(room.id)
         self.relay_timers.cancel(room.id)
         s = self._tick_slice.pop(room.id, None)
         if s is not None:
             self._slice_load[s] -= 1
-        self.writer.close_room(room.id)
+        if closed:
+            self.writer.close_room(room.id)
         # The dashboards hear it now (and clustered, the directory unlists it), not at the next
         # round of the watch. (Without a running loop, as in a sans-IO test, the watch would.)
         with contextlib.suppress(RuntimeError):
@@ -323,6 +411,8 @@ class Hub(RecordQueries):
                     self.transport.close_conn(c, code, frame)
             room.to_close.clear()
         if room.records:
+            if self.cluster is not None:
+                self.cluster.saw_records(room.records)  # progress goes to the directory too
             self.writer.write(room.records)
             room.records = []
         self.relay_timers.schedule(room)

@@ -20,8 +20,10 @@ from server.record_ops import (
     DeviceReported,
     FramesAppended,
     LogAppended,
+    ProgressSaved,
     RecordOp,
     TrialEnded,
+    TrialFlushed,
     TrialStarted,
 )
 from server.records import Store, TokenRecord
@@ -80,16 +82,53 @@ class RecordsWriter:
         self._db.submit(lambda: self.store.close_room(room_id, time.time()))
 
     def _apply_records(self, ops: list[RecordOp]) -> None:
+        # A flush (server.trial_run.flush_ops: the log block, the frames, then TrialFlushed) is
+        # held back until its TrialFlushed and written in one transaction with it, so that a
+        # kill between them cannot leave rows past the trial's last recorded flush.
+        held: dict[tuple[str, int], list[LogAppended | FramesAppended]] = {}
         for op in ops:
-            try:
-                self._apply_record(op)
-            except Exception:  # a records failure must not kill the DB thread for everyone
-                log.exception(
-                    "records: %s for room %s trial %s failed",
-                    type(op).__name__,
-                    op.room_id,
-                    op.number,
-                )
+            key = (op.room_id, op.number)
+            if isinstance(op, LogAppended | FramesAppended):
+                held.setdefault(key, []).append(op)
+                continue
+            parts = held.pop(key, [])
+            if isinstance(op, TrialFlushed) and self._safely(op, self._apply_flush, op, parts):
+                continue
+            for part in parts:  # not a flush's, or the flush was refused: one by one, as ever
+                self._safely(part, self._apply_record, part)
+            self._safely(op, self._apply_record, op)
+        for parts in held.values():
+            for part in parts:
+                self._safely(part, self._apply_record, part)
+
+    def _safely(self, op: RecordOp, apply: Callable[..., None], *args: Any) -> bool:
+        """``apply(*args)``; False, and logged, if it failed."""
+        try:
+            apply(*args)
+        except Exception:  # a records failure must not kill the DB thread for everyone
+            log.exception(
+                "records: %s for room %s trial %s failed",
+                type(op).__name__,
+                op.room_id,
+                op.number,
+            )
+            return False
+        return True
+
+    def _apply_flush(self, op: TrialFlushed, parts: list[LogAppended | FramesAppended]) -> None:
+        blocks = [p.block for p in parts if isinstance(p, LogAppended)]
+        frames = [row for p in parts if isinstance(p, FramesAppended) for row in p.rows]
+        trial_id = self._trial_ids[(op.room_id, op.number)]
+        if not self.store.append_flush(
+            trial_id, b"".join(blocks), frames, self._wall(op.flushed_s)
+        ):
+            # Not refused: dropped on purpose (Store.append_flush). Not retried piece by piece.
+            log.warning(
+                "records: room %s trial %s is no longer running in the records (another node "
+                "took the room over): its flush was dropped",
+                op.room_id,
+                op.number,
+            )
 
     def _apply_record(self, op: RecordOp) -> None:
         key = (op.room_id, op.number)
@@ -127,6 +166,10 @@ class RecordsWriter:
                     op.room_metrics,
                     op.user_metrics,
                 )
+            case TrialFlushed():
+                self.store.mark_flushed(self._trial_ids[key], self._wall(op.flushed_s))
+            case ProgressSaved():
+                self.store.save_progress(op.room_id, op.number, dict(op.plan), time.time())
             case _:
                 assert_never(op)
 

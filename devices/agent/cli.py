@@ -7,7 +7,7 @@ import os
 import sys
 from pathlib import Path
 
-from devices.agent.config import DEFAULT_SERVER, AgentConfig
+from devices.agent.config import DEFAULT_SERVER, GIVE_UP_AFTER_S, AgentConfig
 from devices.agent.device_spec import SIM_KEYS, DeviceSpec, parse_device_spec
 from devices.agent.realtime import REALTIME_MODES
 from devices.argtypes import cpu_core, positive_int, spin_us
@@ -15,7 +15,8 @@ from devices.argtypes import cpu_core, positive_int, spin_us
 DESCRIPTION = """\
 Run one device agent: the robot terminal's 1 kHz haptic loop (in a process of its own) and its
 WebSocket link to the game server. It connects, waits in the room's lobby, plays every trial the
-server starts, and reconnects on its own (backoff 0.1 s doubling to 2 s) until Ctrl-C.
+server starts, and reconnects on its own (backoff 0.1 s doubling to 2 s) until Ctrl-C, or until
+there has been no server for --give-up-after seconds.
 """
 
 EPILOG = f"""\
@@ -41,6 +42,7 @@ examples:
   haptinet agent --token T1 --device sim:seed=4 --log-dir logs/
   haptinet agent --token T1 --device serial:/dev/ttyACM0 --spin-us 500
   HAPTINET_TOKEN=T1 haptinet agent --server ws://clinic-server:8080 --exit-after-trials 3
+  haptinet agent --token T1 --server ws://node-a:8080,ws://node-b:8080   # a cluster's nodes
 
 real-time:
   With --realtime auto (the default) the 1 kHz loop asks for SCHED_FIFO priority 80 (nice -10
@@ -52,7 +54,8 @@ real-time:
 
 exit codes: 0 stopped (Ctrl-C, SIGTERM, --exit-after-trials); 1 the loop process died;
             2 bad arguments or the server refused the agent (auth, version, replaced);
-            3 a real robot without SCHED_FIFO or locked memory (see --allow-no-realtime)
+            3 a real robot without SCHED_FIFO or locked memory (see --allow-no-realtime);
+            4 no server for --give-up-after seconds
 """
 
 
@@ -69,9 +72,14 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument(
         "--server",
-        default=DEFAULT_SERVER,
+        action="append",
+        default=None,
         metavar="URL",
-        help=f"game server; /ws/terminal is added if no path is given (default: {DEFAULT_SERVER})",
+        help="game server; /ws/terminal is added if no path is given. A cluster's nodes: repeat "
+        "it or give a comma list (--server ws://a:8080,ws://b:8080); they are tried in turn when "
+        "one cannot be reached, and any node leads the agent to the node hosting its room "
+        "(after a node dies, to the one that adopted it) "
+        f"(default: {DEFAULT_SERVER})",
     )
     p.add_argument(
         "--token", default=None, help="the terminal's room token (required; or set HAPTINET_TOKEN)"
@@ -128,6 +136,14 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
         "stalled tick holds a stale force on the patient)",
     )
     p.add_argument(
+        "--give-up-after",
+        type=float,
+        default=GIVE_UP_AFTER_S,
+        metavar="S",
+        help="exit 4 after S seconds without a server, lost or never reached; 0: never give up "
+        f"(default {GIVE_UP_AFTER_S:g}: a restart or a cluster failover takes seconds)",
+    )
+    p.add_argument(
         "--quiet",
         action="store_true",
         help="no status lines (errors and the final lateness line still print)",
@@ -142,10 +158,17 @@ def main(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    # Repeated and comma-separated alike: a URL never holds a comma.
+    servers = [u.strip() for arg in args.server or [DEFAULT_SERVER] for u in arg.split(",")]
+    servers = [u for u in servers if u]
+    if not servers:
+        print("haptinet agent: error: --server is empty", file=sys.stderr)
+        return 2
     try:
         config = AgentConfig(
             token=token,
-            server=args.server,
+            server=servers[0],
+            more_servers=tuple(servers[1:]),
             device=args.device,
             spin_us=args.spin_us,
             log_dir=args.log_dir,
@@ -154,6 +177,7 @@ def main(args: argparse.Namespace) -> int:
             realtime=args.realtime,
             cpu=args.cpu,
             allow_no_realtime=args.allow_no_realtime,
+            give_up_after_s=args.give_up_after if args.give_up_after > 0 else None,
         )
     except ValueError as exc:
         print(f"haptinet agent: error: {exc}", file=sys.stderr)

@@ -12,10 +12,20 @@ frame from the server for 1 s during a trial (a quiet solo trial is probed with 
 after 0.5 s, so only a dead link stays quiet for 1 s) — and gets a heartbeat every 25 ms, so a
 crashed or hung network process is noticed there within 200 ms.
 
+A server that is gone (killed, restarting, a cluster node that died) is tried again with the same
+backoff; each new reason is said once, then once a minute. Given several servers (the nodes of a
+cluster), each failed attempt moves on to the next, and a round through them all waits the
+backoff; a node that answers ``unavailable`` (the room is moving off a dead node) is asked again
+every 0.5 s. A ``redirect`` is followed at once, unless it names the server that just failed (a
+node that has not yet noticed another died, for up to its TTL): then after 0.5 s. A restarted
+server reopens its rooms and a cluster adopts a dead node's, so the same token is taken again
+(docs/protocol.md). After ``give_up_after_s`` (10 min by default) without a server — counted from
+the loss of the last welcomed link, or from the first try — the agent gives up, saying so.
+
 Exit codes of :meth:`NetworkAgent.run`: 0 asked to stop (signal, enough trials); 1 the loop
 process died; 2 the server refused the agent (``auth``, ``version``: the token or the program is
 wrong, retrying cannot help; ``replaced``: another agent holds this slot, and two agents taking it
-from each other in turn would toggle a patient's forces).
+from each other in turn would toggle a patient's forces); 4 no server for ``give_up_after_s``.
 
 Why one module of ~555 lines: it is one class, :class:`NetworkAgent`, whose handlers (hello,
 clock sync, relay both ways, silence probes, reconnects) share one connection's state.
@@ -63,6 +73,8 @@ from game.protocol import (
 from game.state import TerminalState
 
 FATAL_CODES: Final = frozenset({"auth", "version", "replaced"})
+#: Exit code after ``AgentConfig.give_up_after_s`` without a server.
+EXIT_NO_SERVER: Final = 4
 #: Largest server frame accepted (server frames are small; this only bounds a broken server).
 SERVER_FRAME_MAX: Final = 1 << 20
 HEARTBEAT_S: Final = 0.025
@@ -74,6 +86,8 @@ SILENCE_IDLE_S: Final = 10.0
 PROBE_AFTER_S: Final = 0.5
 BACKOFF_FIRST_S: Final = 0.1
 BACKOFF_MAX_S: Final = 2.0
+#: How soon a server that answered ``unavailable`` is asked again (a failover takes seconds).
+UNAVAILABLE_RETRY_S: Final = 0.5
 OUT_QUEUE_MAX: Final = 256
 #: The loop process normally reports ready within a second or two of its start.
 LOOP_READY_SLOW_S: Final = 20.0
@@ -96,6 +110,11 @@ class LinkError(Exception):
     """The connection is unusable (silence, refusal, a reply out of protocol): reconnect."""
 
 
+class Unavailable(Exception):
+    """The server has our room's token but not the room yet (a cluster is moving it off a dead
+    node): the same server, again shortly."""
+
+
 def _describe(exc: BaseException) -> str:
     if isinstance(exc, ConnectionClosed):
         frame = exc.rcvd
@@ -114,6 +133,8 @@ class NetworkAgent:
         error: Callable[[str], None] | None = None,
     ) -> None:
         self.config = config
+        #: The servers to try in turn (``--server``, repeated); ``url`` is the one in use.
+        self._urls = config.urls
         self.url = config.url
         self._conn = conn
         self._proc = proc
@@ -131,6 +152,8 @@ class NetworkAgent:
         self._seq = 0
         #: (room, slot) of the last welcome: a new seat numbers its states from 1 again.
         self._seat: tuple[str, int] | None = None
+        #: Whether the current connection attempt was welcomed (however it ended since).
+        self._welcomed = False
         self._ping_id = 0
         self._last_rx = 0.0
         self._last_ping = 0.0
@@ -338,40 +361,91 @@ class NetworkAgent:
             await self._loop_ready.wait()
         backoff = BACKOFF_FIRST_S
         failures = 0
-        last_said = ""
+        #: The (server, reason) pairs said since the last welcome: each is said once.
+        said: set[tuple[str, str]] = set()
+        #: Since when there has been no server (the last welcome's link, or the first try).
+        down_since = time.monotonic()
+        give_up = self.config.give_up_after_s
+        #: The server of the last attempt that failed (None after a welcome).
+        last_failed: str | None = None
         while True:
-            welcomed = False
+            self._welcomed = False
+            redirected = unavailable = False
             reason = "?"
+            tried = self.url
             try:
-                welcomed = await self._connect_once()
+                await self._connect_once()
                 reason = "closed"
             except FatalServerError:
                 self._link_down("refused")
                 self._request_exit(2)
                 return
             except Redirected:
-                continue  # at once, to the node that hosts the room
+                redirected = True
+            except Unavailable as exc:
+                unavailable = True
+                reason = str(exc)
             except (OSError, TimeoutError, ConnectionClosed, LinkError, ProtocolError) as exc:
                 reason = _describe(exc)
             except Exception as exc:  # e.g. a refused handshake: retry regardless
                 reason = f"{type(exc).__name__}: {_describe(exc)}"
+            # A session that was welcomed counts as a server found, however it ended (a
+            # dropped link ends it with an exception): the give-up bound starts again now.
+            welcomed = self._welcomed
+            if redirected:
+                # At once to the node that hosts the room; unless that is the server that just
+                # failed: the redirecting node has not noticed it died yet (it will within its
+                # TTL), so not round the two at full speed, but after a pause (still to it: it
+                # may be back).
+                if self.url == last_failed:
+                    await asyncio.sleep(UNAVAILABLE_RETRY_S)
+                continue
             self._link_down(reason)
             if welcomed:
                 backoff = BACKOFF_FIRST_S
                 failures = 0
-                last_said = ""
+                said.clear()
+                down_since = time.monotonic()
+                last_failed = None
             else:
+                last_failed = tried
+                down = time.monotonic() - down_since
+                if give_up is not None and down >= give_up:
+                    self._error(
+                        f"no server for {down:.0f} s ({reason}): giving up (the motors are off)"
+                    )
+                    self._request_exit(EXIT_NO_SERVER)
+                    return
                 failures += 1
                 # One line per new reason, then one a minute: a server down for an hour must
                 # not bury the log.
-                if reason != last_said or failures % 30 == 0:
+                if (tried, reason) not in said or failures % 30 == 0:
+                    counts = [f"{failures} attempts in {down:.0f} s"] if failures > 1 else []
+                    if give_up is not None:
+                        counts.append(f"giving up after {give_up:g} s")
                     self._status(
-                        f"no connection ({reason}); retrying every ≤ {BACKOFF_MAX_S:g} s"
-                        + (f" ({failures} attempts)" if failures > 1 else "")
+                        f"no connection to {tried} ({reason}); retrying every ≤ "
+                        f"{BACKOFF_MAX_S:g} s" + (f" ({', '.join(counts)})" if counts else "")
                     )
-                    last_said = reason
+                    said.add((tried, reason))
+            if unavailable:
+                # The server is there and the room is coming (its cluster node is being replaced):
+                # ask it again soon, not after a growing backoff.
+                await asyncio.sleep(UNAVAILABLE_RETRY_S)
+                continue
+            if not welcomed:
+                # The next server of the list; a round through them all waits the backoff.
+                self.url = self._next_url(tried)
+                if self.url != self._urls[0]:
+                    continue
             await asyncio.sleep(backoff)
             backoff = min(BACKOFF_MAX_S, backoff * 2.0)
+
+    def _next_url(self, url: str) -> str:
+        """The server to try after ``url`` failed (a redirect's target is not in the list:
+        the list from its start)."""
+        urls = self._urls
+        return urls[(urls.index(url) + 1) % len(urls)] if url in urls else urls[0]
 
     def _link_down(self, reason: str) -> None:
         self._out = None
@@ -402,6 +476,8 @@ class NetworkAgent:
                 self._status(f"redirected: {reply.message} ({reply.url})")
                 self.url = reply.url
                 raise Redirected(reply.url)
+            if isinstance(reply, Error) and reply.code == "unavailable":
+                raise Unavailable(f"[unavailable] {reply.message}")
             if isinstance(reply, Error):
                 self._server_error(reply)
                 raise LinkError(f"server error [{reply.code}]")
@@ -410,6 +486,7 @@ class NetworkAgent:
             if reply.role != "terminal":
                 raise FatalServerError("auth", f"the token is for a {reply.role}, not a terminal")
             self._welcome(reply, t3)
+            self._welcomed = True
             self._status(
                 f"connected to {self.url}: room {reply.room}, slot {reply.slot} of {reply.users}"
             )

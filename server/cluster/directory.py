@@ -8,9 +8,20 @@ instead of having them poll (:mod:`server.cluster.subscriber`).
 
 Presence: a node writes ``haptinet:node:<id>`` with a TTL and refreshes it every ~1 s (the
 heartbeat task that :meth:`RoomDirectory.register_node` starts). A node that dies stops
-refreshing, its key expires within ``ttl_s``, and from then on its rooms and tokens are ignored
-by every reader: nobody has to clean up after a crash. Registering a node id again starts a new
-incarnation with no rooms, because rooms live in memory and do not survive a restart.
+refreshing, its key expires within ``ttl_s``, and from then on no reader leads anyone to it.
+Registering a node id again starts a new incarnation with no rooms listed (what its former
+incarnation listed can be read first, :meth:`RoomDirectory.listed_by`, and taken back).
+
+Failover: each room's config, its progress (trials started, the plan's position) and its tokens'
+hashes are kept here too, so a dead node's rooms can be rebuilt elsewhere. They stay in the dead
+node's ``node:<node>:rooms`` list; once the node is declared dead (:meth:`declare_dead_nodes`,
+its ``node_dead`` event told first) :meth:`RoomDirectory.orphans` finds them, and a live node
+takes one over with :meth:`RoomDirectory.claim_room`, an atomic compare-and-set of
+``room:<room>`` from the dead node to itself (a Lua script), so exactly one node adopts each
+room. A token whose room waits for its adopter says so (:meth:`RoomDirectory.token_in_transit`)
+instead of leading nowhere. Only the room's owner (``room:<room>``) lists, unlists or saves the
+progress of a room (:meth:`add_room`, :meth:`remove_room` and :meth:`save_progress` refuse any
+other node), so a node taken for dead that comes back finds out, and cannot undo its adopter.
 
 Keys (all under ``<namespace>:``, ``haptinet`` by default):
 
@@ -20,10 +31,17 @@ Keys (all under ``<namespace>:``, ``haptinet`` by default):
 ``node:<node>:rooms``          hash    room id → the room's summary JSON (what the dashboard
                                        lists); its TTL (``stale_after_s``) is refreshed by the
                                        heartbeat, so a dead node's rooms go away by themselves
-``room:<room>``                string  the hosting node id
+``room:<room>``                string  the hosting node id: the room's one owner, moved only by
+                                       claim_room (compare-and-set) when its node is dead
+``room:<room>:config``         string  JSON ``{"name", "config", "therapist_id", "created_s"}``:
+                                       the room as created (``config``: RoomConfig.to_json())
+``room:<room>:progress``       string  JSON ``{"trials_done", "plan"}``: trials started and the
+                                       plan's position (SessionPlan.snapshot()), on each change
 ``room:<room>:tokens``         set     the token hashes registered for the room
 ``token:<sha256>``             string  JSON ``{"room_id", "node_id", "role", "slot",
-                                       "expires_s"}``, expiring when the token does
+                                       "expires_s"}``, expiring when the token does;
+                                       ``node_id`` is the node that created it (the host is
+                                       ``room:<room>``, which an adoption moves)
 ``node:<node>:dead``           string  set (NX) by the live node that declares the node dead, so
                                        it is declared once; deleted when the node beats again
 ``events``                     pubsub  one JSON event per change of the room list (below)
@@ -36,13 +54,16 @@ Events on ``<namespace>:events``, JSON objects whose ``type`` is one of (payload
   the room was not listed before / when its summary differs from the one listed (compared in
   Redis, in the same script that writes it, so re-announcing an unchanged room is silent and a
   Redis that lost its data hears every room again as created). A listing is the summary plus
-  ``id`` and ``node_id``.
+  ``id`` and ``node_id``. A room adopted from a dead node is ``room_created`` by its adopter
+  (after the dead node's ``node_dead``, which dropped it from the lists): it is the adopter's.
 * ``room_closed`` ``{"room_id", "node_id"}``: :meth:`remove_room`, if the room was listed.
 * ``node_joined`` ``{"node_id", "base_url", "rooms": [listing]}``: :meth:`register_node` (rooms
   empty), or a heartbeat of a node that had been declared dead (the rooms it still lists).
 * ``node_dead`` ``{"node_id"}``: :meth:`declare_dead_nodes`, which every node runs about once a
   second: a node whose key has expired is declared dead once, by whichever node gets there first.
-* ``node_left`` ``{"node_id"}``: :meth:`unregister_node`, after its rooms' ``room_closed``.
+* ``node_left`` ``{"node_id"}``: :meth:`unregister_node`, after its rooms' ``room_closed``; or
+  :meth:`leave`, a clean stop that hands its rooms on (no ``room_closed``: their adopter lists
+  them next).
 
 Each event is published in the same script or transaction as the write it reports. Pub/sub keeps
 nothing: a subscriber that was disconnected must read the list again (:meth:`rooms`).
@@ -52,9 +73,11 @@ Only token *hashes* (server.auth.token_hash) are stored, as in the records.
 Everything is ``async`` on ``redis.asyncio``; a client must be made with
 ``decode_responses=True`` (:meth:`RoomDirectory.from_url` does that).
 
-Why one module of ~530 lines: it is one class over the one key layout above, whose writers
-(registration, heartbeat, rooms, tokens), readers and events must change together with that
-layout. Reading the events (subscribing, reconnecting) is :mod:`server.cluster.subscriber`.
+Why one module of ~750 lines: it is one class over the one key layout above, whose writers
+(registration, heartbeat, rooms, saved state, claims, tokens), readers and events must change
+together with that layout. Reading the events (subscribing, reconnecting) is
+:mod:`server.cluster.subscriber`; what a node does with a dead node's rooms (when to adopt, how
+to rebuild a room) is :mod:`server.cluster.adoption`.
 """
 
 from __future__ import annotations
@@ -101,8 +124,11 @@ class NodeInfo(NamedTuple):
 # other way round), and whether a room "changed" is decided against what Redis holds.
 
 #: KEYS: the node's rooms hash, room:<room>. ARGV: room id, summary JSON, the hash's TTL (ms),
-#: node id, channel, the room_created event, the room_changed event.
+#: node id, channel, the room_created event, the room_changed event. -1, nothing written: another
+#: node owns the room (it adopted it while this one was taken for dead).
 _LIST_ROOM = """
+local owner = redis.call('GET', KEYS[2])
+if owner and owner ~= ARGV[4] then return -1 end
 local old = redis.call('HGET', KEYS[1], ARGV[1])
 redis.call('HSET', KEYS[1], ARGV[1], ARGV[2])
 redis.call('PEXPIRE', KEYS[1], ARGV[3])
@@ -118,9 +144,16 @@ end
 return 0
 """
 
-#: KEYS: the node's rooms hash, then the keys to delete (room:<room>, its token set, its
-#: tokens). ARGV: room id, channel, the room_closed event.
+#: KEYS: the node's rooms hash, room:<room>, then the other keys to delete (the room's saved
+#: state, its token set, its tokens). ARGV: room id, channel, the room_closed event, node id.
+#: A node that no longer owns the room only drops it from its own list: the room, its tokens
+#: and its saved state are its adopter's.
 _UNLIST_ROOM = """
+local owner = redis.call('GET', KEYS[2])
+if owner and owner ~= ARGV[4] then
+  redis.call('HDEL', KEYS[1], ARGV[1])
+  return -1
+end
 local n = redis.call('HDEL', KEYS[1], ARGV[1])
 for i = 2, #KEYS do redis.call('DEL', KEYS[i]) end
 if n == 1 then redis.call('PUBLISH', ARGV[2], ARGV[3]) end
@@ -133,6 +166,25 @@ _DECLARE_DEAD = """
 if redis.call('EXISTS', KEYS[1]) == 1 then return 0 end
 if not redis.call('SET', KEYS[2], '1', 'NX', 'PX', ARGV[1]) then return 0 end
 redis.call('PUBLISH', ARGV[2], ARGV[3])
+return 1
+"""
+
+#: KEYS: room:<room>, node:<dead>, node:<dead>:rooms. ARGV: the dead node id, the claiming node
+#: id, room id. Moves the room's owner from the dead node to the claimant (0: the node is alive,
+#: or the room is not its); a node may claim its own former incarnation's rooms, alive or not.
+_CLAIM_ROOM = """
+if ARGV[1] ~= ARGV[2] and redis.call('EXISTS', KEYS[2]) == 1 then return 0 end
+if redis.call('GET', KEYS[1]) ~= ARGV[1] then return 0 end
+redis.call('SET', KEYS[1], ARGV[2])
+redis.call('HDEL', KEYS[3], ARGV[3])
+return 1
+"""
+
+#: KEYS: room:<room>, room:<room>:progress. ARGV: node id, the progress JSON. Only the room's
+#: owner writes it (0: refused).
+_SAVE_PROGRESS = """
+if redis.call('GET', KEYS[1]) ~= ARGV[1] then return 0 end
+redis.call('SET', KEYS[2], ARGV[2])
 return 1
 """
 
@@ -152,6 +204,33 @@ class TokenLocation(NamedTuple):
     role: str
     slot: int
     expires_s: float  # wall clock, as in server.records.TokenRecord
+
+
+@dataclass(frozen=True)
+class SavedRoom:
+    """What the directory keeps of a room for an adopter to rebuild it: as created, where its
+    session stood last, and its unexpired tokens (hash → record)."""
+
+    room_id: str
+    name: str
+    config: dict[str, Any]
+    therapist_id: int | None
+    created_s: float
+    trials_done: int
+    plan: dict[str, Any]
+    tokens: dict[str, TokenRecord]
+
+
+def honour_cancel() -> None:
+    """Raise CancelledError if the running task has been asked to stop.
+
+    redis-py's asyncio client (seen with 8.2: more than half of the cancellations that arrive
+    during a command) swallows the cancellation and returns as if nothing happened, so a task
+    looping over Redis calls would never end; each such loop calls this at every turn instead of
+    trusting its awaits to raise. ``Task.cancelling()`` still counts the request."""
+    task = asyncio.current_task()
+    if task is not None and task.cancelling():
+        raise asyncio.CancelledError
 
 
 def _str(value: Any) -> str:
@@ -203,6 +282,8 @@ class RoomDirectory:
         self._list_room = client.register_script(_LIST_ROOM)
         self._unlist_room = client.register_script(_UNLIST_ROOM)
         self._declare_dead = client.register_script(_DECLARE_DEAD)
+        self._claim_room = client.register_script(_CLAIM_ROOM)
+        self._save_progress = client.register_script(_SAVE_PROGRESS)
 
     @classmethod
     def from_url(cls, url: str, *, namespace: str = DEFAULT_NAMESPACE) -> RoomDirectory:
@@ -314,6 +395,7 @@ class RoomDirectory:
 
     async def _heartbeat_forever(self, node_id: str, interval_s: float) -> None:
         while True:
+            honour_cancel()
             await asyncio.sleep(interval_s)
             try:
                 await self.heartbeat(node_id)
@@ -339,6 +421,17 @@ class RoomDirectory:
         async with self._r.pipeline(transaction=True) as pipe:
             pipe.delete(self._node_key(node_id), self._rooms_key(node_id), self._dead_key(node_id))
             pipe.srem(self._k("nodes"), node_id)
+            pipe.publish(self.events_channel, encode(NodeGone("node_left", node_id)))
+            await pipe.execute()
+
+    async def leave(self, node_id: str) -> None:
+        """A clean stop that hands the node's rooms on: its heartbeat stops and its presence
+        ends now, declared dead at once (``node_left``), its rooms still listed, so that a live
+        node adopts them now (where a crash waits for the TTL)."""
+        await self.stop_heartbeat(node_id)
+        async with self._r.pipeline(transaction=True) as pipe:
+            pipe.delete(self._node_key(node_id))
+            pipe.set(self._dead_key(node_id), "1", px=self._stale_ms)
             pipe.publish(self.events_channel, encode(NodeGone("node_left", node_id)))
             await pipe.execute()
 
@@ -382,16 +475,17 @@ class RoomDirectory:
 
     # --- rooms --------------------------------------------------------------------------------
 
-    async def add_room(self, room_id: str, node_id: str, summary: Mapping[str, Any]) -> None:
+    async def add_room(self, room_id: str, node_id: str, summary: Mapping[str, Any]) -> bool:
         """List (or update the listing of) a room hosted by ``node_id``. ``summary`` is what
-        the dashboard shows for it (e.g. Room.status()): JSON data."""
+        the dashboard shows for it (e.g. Room.status()): JSON data. False, and nothing written,
+        if another node owns the room (it adopted it while this one was taken for dead)."""
         _check_id(room_id, "room_id")
         _check_id(node_id, "node_id")
         data = json.dumps(dict(summary), allow_nan=False)
         entry = room_listing(room_id, summary, node_id)
         created: DashEvent = RoomListed("room_created", entry)
         changed: DashEvent = RoomListed("room_changed", entry, created.t_s)
-        await self._list_room(
+        done = await self._list_room(
             keys=[self._rooms_key(node_id), self._k("room", room_id)],
             args=[
                 room_id,
@@ -403,23 +497,140 @@ class RoomDirectory:
                 encode(changed),
             ],
         )
+        return int(done) >= 0
 
-    async def remove_room(self, room_id: str, node_id: str | None = None) -> None:
-        """Unlist a room and forget its tokens (the room closed). ``node_id`` defaults to the
-        node the directory has for the room."""
+    async def save_room(
+        self,
+        room_id: str,
+        node_id: str,
+        name: str,
+        config: Mapping[str, Any],
+        therapist_id: int | None,
+        created_s: float,
+        trials_done: int,
+        plan: Mapping[str, Any],
+    ) -> None:
+        """Keep what a room was created with and where it starts, for an adopter (JSON data)."""
+        _check_id(room_id, "room_id")
+        _check_id(node_id, "node_id")
+        created = {
+            "name": name,
+            "config": dict(config),
+            "therapist_id": therapist_id,
+            "created_s": float(created_s),
+        }
+        progress = {"trials_done": int(trials_done), "plan": dict(plan)}
+        async with self._r.pipeline(transaction=True) as pipe:
+            pipe.set(self._k("room", room_id, "config"), json.dumps(created, allow_nan=False))
+            pipe.set(self._k("room", room_id, "progress"), json.dumps(progress, allow_nan=False))
+            await pipe.execute()
+
+    async def save_progress(
+        self, room_id: str, node_id: str, trials_done: int, plan: Mapping[str, Any]
+    ) -> bool:
+        """Where the room's session stands now; False (nothing written) unless ``node_id``
+        owns the room."""
+        data = json.dumps({"trials_done": int(trials_done), "plan": dict(plan)}, allow_nan=False)
+        keys = [self._k("room", room_id), self._k("room", room_id, "progress")]
+        return bool(await self._save_progress(keys=keys, args=[node_id, data]))
+
+    async def saved_room(self, room_id: str) -> SavedRoom | None:
+        """What :meth:`save_room`, :meth:`save_progress` and :meth:`add_tokens` kept of a room
+        (tokens expired by now left out); None if it was not kept, or not as JSON it wrote."""
+        async with self._r.pipeline(transaction=False) as pipe:
+            pipe.get(self._k("room", room_id, "config"))
+            pipe.get(self._k("room", room_id, "progress"))
+            pipe.smembers(self._k("room", room_id, "tokens"))
+            raw_created, raw_progress, hashes = await pipe.execute()
+        if raw_created is None or raw_progress is None:
+            return None
+        hashes = sorted(_str(h) for h in hashes)
+        raws = await self._r.mget([self._k("token", h) for h in hashes]) if hashes else []
+        now = time.time()
+        tokens: dict[str, TokenRecord] = {}
+        try:
+            created, progress = json.loads(raw_created), json.loads(raw_progress)
+            for h, raw in zip(hashes, raws, strict=True):
+                if raw is None:
+                    continue  # expired (its key with it)
+                data = json.loads(raw)
+                rec = TokenRecord(
+                    room_id, str(data["role"]), int(data["slot"]), float(data["expires_s"])
+                )
+                if rec.expires_s >= now:
+                    tokens[h] = rec
+            therapist = created["therapist_id"]
+            return SavedRoom(
+                room_id,
+                str(created["name"]),
+                dict(created["config"]),
+                None if therapist is None else int(therapist),
+                float(created["created_s"]),
+                int(progress["trials_done"]),
+                dict(progress["plan"]),
+                tokens,
+            )
+        except (ValueError, KeyError, TypeError):
+            log.warning("directory: the saved state of room %s is not readable", room_id)
+            return None
+
+    async def orphans(self) -> list[tuple[str, str]]:
+        """``(room id, node id)`` of every room still listed by a node declared dead (not one
+        registered through this object): the rooms waiting for an adopter, by node, then room
+        id. A node whose key lapsed but that nobody declared dead yet is left for the next
+        round, so its ``node_dead`` is told before its rooms are listed elsewhere."""
+        ids = sorted(_str(n) for n in await self._r.smembers(self._k("nodes")))
+        ids = [n for n in ids if n not in self._nodes]
+        if not ids:
+            return []
+        async with self._r.pipeline(transaction=False) as pipe:
+            for n in ids:
+                pipe.exists(self._node_key(n))
+                pipe.exists(self._dead_key(n))
+                pipe.hkeys(self._rooms_key(n))
+            replies = await pipe.execute()
+        out: list[tuple[str, str]] = []
+        for i, node_id in enumerate(ids):
+            alive, declared, listed = replies[3 * i : 3 * i + 3]
+            if not alive and declared:
+                out += [(_str(r), node_id) for r in sorted(listed, key=_str)]
+        return out
+
+    async def listed_by(self, node_id: str) -> list[str]:
+        """The room ids ``node_id``'s list holds (e.g. a restarted node's former incarnation's,
+        read before it registers again)."""
+        return sorted(_str(r) for r in await self._r.hkeys(self._rooms_key(node_id)))
+
+    async def claim_room(self, room_id: str, dead_node: str, node_id: str) -> bool:
+        """Take a room over from ``dead_node`` (dead, or ``node_id``'s own former incarnation):
+        atomically, so of several nodes claiming the room exactly one gets True. The room
+        leaves the dead node's list; the caller rebuilds it and lists it with add_room."""
+        _check_id(room_id, "room_id")
+        _check_id(node_id, "node_id")
+        _check_id(dead_node, "dead_node")
+        keys = [self._k("room", room_id), self._node_key(dead_node), self._rooms_key(dead_node)]
+        return bool(await self._claim_room(keys=keys, args=[dead_node, node_id, room_id]))
+
+    async def remove_room(self, room_id: str, node_id: str | None = None) -> bool:
+        """Unlist a room and forget its tokens and saved state (the room closed). ``node_id``
+        defaults to the node the directory has for the room. False if another node owns the
+        room: only ``node_id``'s own list is changed then."""
         _check_id(room_id, "room_id")
         if node_id is None:
             found = await self._r.get(self._k("room", room_id))
             if found is None:
-                return
+                return True
             node_id = _str(found)
         hashes = [_str(h) for h in await self._r.smembers(self._k("room", room_id, "tokens"))]
-        gone = [self._k("room", room_id), self._k("room", room_id, "tokens")]
+        gone = [self._k("room", room_id)]
+        gone += [self._k("room", room_id, part) for part in ("tokens", "config", "progress")]
         gone += [self._k("token", h) for h in hashes]
         closed = encode(RoomClosed(room_id, node_id))
-        await self._unlist_room(
-            keys=[self._rooms_key(node_id), *gone], args=[room_id, self.events_channel, closed]
+        done = await self._unlist_room(
+            keys=[self._rooms_key(node_id), *gone],
+            args=[room_id, self.events_channel, closed, node_id],
         )
+        return int(done) >= 0
 
     async def rooms(self) -> list[dict[str, Any]]:
         """The rooms of all live nodes: each its summary plus ``id``, ``node_id`` and
@@ -504,22 +715,42 @@ class RoomDirectory:
 
     async def locate_token(self, token_hash: str) -> TokenLocation | None:
         """Where a join token leads, or None if it is unknown, expired, its room is gone or the
-        node hosting the room is dead."""
+        node hosting the room is dead (or has not listed the room it adopted yet)."""
+        found = await self._token(token_hash)
+        if found is None:
+            return None
+        rec, host = found
+        base_url = None if host is None else await self._hosting(host, rec.room_id)
+        if host is None or base_url is None:
+            return None
+        return TokenLocation(rec.room_id, host, base_url, rec.role, rec.slot, rec.expires_s)
+
+    async def token_in_transit(self, token_hash: str) -> bool:
+        """Is this a valid token of a room that no live node serves yet, but whose owner is
+        set: its node died and the room waits for an adopter, or the adopter is rebuilding it?
+        Such a token is worth presenting again in a moment (locate_token says None meanwhile)."""
+        found = await self._token(token_hash)
+        if found is None:
+            return False
+        rec, host = found
+        return host is not None and await self._hosting(host, rec.room_id) is None
+
+    async def _token(self, token_hash: str) -> tuple[TokenRecord, str | None] | None:
+        """An unexpired token's record and its room's owner (None: the room is gone)."""
         raw = await self._r.get(self._k("token", token_hash))
         if raw is None:
             return None
         try:
             data = json.loads(raw)
-            room_id, node_id = str(data["room_id"]), str(data["node_id"])
+            room_id = str(data["room_id"])
             role, slot, expires_s = str(data["role"]), int(data["slot"]), float(data["expires_s"])
         except (ValueError, KeyError, TypeError):
             return None
         if expires_s < time.time():  # Redis expiry is the backstop; the record is the truth
             return None
-        base_url = await self._hosting(node_id, room_id)
-        if base_url is None:
-            return None
-        return TokenLocation(room_id, node_id, base_url, role, slot, expires_s)
+        owner = await self._r.get(self._k("room", room_id))
+        host = None if owner is None else _str(owner)
+        return TokenRecord(room_id, role, slot, expires_s), host
 
 
 def _node_info(raw: Any) -> NodeInfo:
@@ -544,5 +775,7 @@ __all__ = [
     "NodeInfo",
     "RoomDirectory",
     "RoomLocation",
+    "SavedRoom",
     "TokenLocation",
+    "honour_cancel",
 ]

@@ -21,7 +21,7 @@ from server.records.backend import Backend, upsert
 from server.records.model import MOVEMENT_METRICS, RecordsError
 from server.records.schema import TABLES, Column, Index, Table
 
-SCHEMA_VERSION: int = 5
+SCHEMA_VERSION: int = 6
 
 # The bookkeeping table, in SQL both dialects take as it is (its INTEGERs are PostgreSQL's 4-byte
 # ones, as every database created so far has them).
@@ -132,6 +132,11 @@ MIGRATIONS: list[Migration] = [
     # server.records.log_block's format). New logs go there only; the rows already in trial_log
     # stay where they are and are read first (server.records.trials), so nothing is copied.
     Migration(5, schema_steps(5)),
+    # Version 6 (issue 16: rooms survive a restart or the loss of a node): each live room's
+    # progress (room_progress), and when each trial's records were last flushed (a trial left
+    # running is aborted at that time). Rooms and trials recorded before have neither: such a
+    # room is not reopened, such a trial is aborted at the time the server next starts.
+    Migration(6, schema_steps(6)),
 ]
 
 

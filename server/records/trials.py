@@ -135,24 +135,60 @@ class TrialRecords(StoreCore):
         if not block:
             return
         with self._tx(write=True) as c:
-            users = self._trial_users(c, trial_id)
-            n_rows = log_block.validate(block, users, trial_id)
-            c.execute(
-                f"INSERT INTO trial_log_blocks (trial_id, n_rows, data) VALUES ({marks(c, 3)})",
-                (trial_id, n_rows, block),
-            )
+            self._insert_block(c, trial_id, block)
 
     def append_frames(self, trial_id: int, rows: Sequence[FrameRow]) -> None:
         """Append referee ticks to a trial, all in one transaction."""
         if not rows:
             return
-        values = [v.row_values(row, FrameRow, v.FRAME_INT_FIELDS, i) for i, row in enumerate(rows)]
+        values = self._frame_values(rows)
         with self._tx(write=True) as c:
             self._trial_users(c, trial_id)
-            c.executemany(
-                f"INSERT INTO trial_frames (trial_id, {FRAME_COLUMNS}) VALUES ({marks(c, 6)})",
-                [(trial_id, *row) for row in values],
-            )
+            self._insert_frames(c, trial_id, values)
+
+    def append_flush(
+        self, trial_id: int, block: bytes, frames: Sequence[FrameRow], flushed_s: float
+    ) -> bool:
+        """One flush of a running trial in one transaction: its log block and frames
+        (append_log_block, append_frames) and its time (mark_flushed). Together, so that a
+        server killed in the middle leaves either all of it or none: a trial it leaves running
+        is aborted at its last flush (abort_unfinished), and that must be where its records
+        end. Nothing is written if the block or a frame is refused (RecordsError), nor if the
+        trial is no longer running (False): in a cluster, another node aborted it, having taken
+        this one for dead, and its records end where that abort put them."""
+        at = v.as_real(flushed_s, "flushed_s")
+        values = self._frame_values(frames)
+        with self._tx(write=True) as c:
+            # The time first: the update locks the trial's row until this commits, so an abort
+            # by another node waits for this flush and ends the trial at it, or came first and
+            # this flush writes nothing — never rows past where the abort ended the trial.
+            if not self._mark_flushed(c, trial_id, at):
+                self._trial_users(c, trial_id)  # RecordsError if there is no such trial
+                return False
+            if block:
+                self._insert_block(c, trial_id, block)
+            if values:
+                self._insert_frames(c, trial_id, values)
+        return True
+
+    def _insert_block(self, c: Tx, trial_id: int, block: bytes) -> None:
+        users = self._trial_users(c, trial_id)
+        n_rows = log_block.validate(block, users, trial_id)
+        c.execute(
+            f"INSERT INTO trial_log_blocks (trial_id, n_rows, data) VALUES ({marks(c, 3)})",
+            (trial_id, n_rows, block),
+        )
+
+    @staticmethod
+    def _frame_values(rows: Sequence[FrameRow]) -> list[tuple[Any, ...]]:
+        return [v.row_values(row, FrameRow, v.FRAME_INT_FIELDS, i) for i, row in enumerate(rows)]
+
+    @staticmethod
+    def _insert_frames(c: Tx, trial_id: int, values: list[tuple[Any, ...]]) -> None:
+        c.executemany(
+            f"INSERT INTO trial_frames (trial_id, {FRAME_COLUMNS}) VALUES ({marks(c, 6)})",
+            [(trial_id, *row) for row in values],
+        )
 
     def finish_trial(
         self,
@@ -202,21 +238,44 @@ class TrialRecords(StoreCore):
         assert record is not None
         return record
 
-    def abort_unfinished(self, ended_s: float) -> list[int]:
-        """Mark every trial still 'running' as 'aborted' (e.g. at start-up after a crash).
+    def mark_flushed(self, trial_id: int, flushed_s: float) -> None:
+        """The trial's log and frames up to ``flushed_s`` are recorded (schema v6): if the
+        server dies before the trial ends, it is aborted at this time."""
+        at = v.as_real(flushed_s, "flushed_s")
+        with self._tx(write=True) as c:
+            self._mark_flushed(c, trial_id, at)
 
-        Their logs stay as written. Returns the ids of the trials marked.
+    @staticmethod
+    def _mark_flushed(c: Tx, trial_id: int, at: float) -> bool:
+        """Whether the trial was running (and now has ``at`` as its last flush)."""
+        p = c.placeholder
+        cur = c.execute(
+            f"UPDATE trials SET flushed_s = {p} WHERE id = {p} AND status = 'running'",
+            (at, trial_id),
+        )
+        return cur.rowcount == 1
+
+    def abort_unfinished(self, ended_s: float, room_id: str | None = None) -> list[int]:
+        """Mark every trial still 'running' (of every room, or of ``room_id``) as 'aborted':
+        after a crash at start-up, or when a cluster node adopts a dead node's room.
+
+        Each ends at its last flush (mark_flushed), the end of what its records hold; a trial
+        never flushed (or recorded before schema v6) at ``ended_s``. Their logs stay as
+        written. Returns the ids of the trials marked.
         """
         ended = v.as_real(ended_s, "ended_s")
         with self._tx(write=True) as c:
+            p = c.placeholder
+            where = "status = 'running'" + (f" AND room_id = {p}" if room_id is not None else "")
+            params: list[object] = [] if room_id is None else [room_id]
             ids = [
                 int(r[0])
-                for r in c.execute("SELECT id FROM trials WHERE status = 'running' ORDER BY id")
+                for r in c.execute(f"SELECT id FROM trials WHERE {where} ORDER BY id", params)
             ]
             c.execute(
-                "UPDATE trials SET status = 'aborted',"
-                f" ended_s = {c.placeholder} WHERE status = 'running'",
-                (ended,),
+                f"UPDATE trials SET status = 'aborted', ended_s = COALESCE(flushed_s, {p})"
+                f" WHERE {where}",
+                [ended, *params],
             )
         return ids
 

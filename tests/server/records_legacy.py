@@ -1,6 +1,7 @@
 """The records' schema scripts as released: versions 1–2 before server/records/ became a package
-(git 0ea3fba), version 3 with the unique answer index, version 5 with the trial log's blocks
-(version 4 changed data only, no table).
+(git 0ea3fba), version 3 with the unique answer index, version 5 with the trial log's blocks,
+version 6 with the live rooms' progress (version 4 changed data only, no table: a no-op stands
+for it, so that a database made of the first n scripts is at version n).
 
 Recorded verbatim, never regenerated: databases created by these scripts exist on disk (SQLite
 files in --data-dir, a cluster's PostgreSQL), so the one schema of server.records.schema must
@@ -308,6 +309,9 @@ CREATE TABLE trial_devices (
     + _UNIQUE_ANSWER
 )
 
+# Version 4 changed data only (NULL movement metrics), no structure: a no-op script stands for it.
+SQLITE_V4 = PG_V4 = "SELECT 1;"
+
 # Version 5: the trial log in binary blocks (server.records.log_block), one row per flushed batch.
 # Written by hand as the upgrade must run; from here on released, never edited.
 SQLITE_V5 = """
@@ -327,4 +331,24 @@ CREATE TABLE trial_log_blocks (
     data     BYTEA NOT NULL CHECK (length(data) = 88 * n_rows)
 );
 CREATE INDEX trial_log_blocks_trial ON trial_log_blocks(trial_id);
+"""
+
+# Version 6 (issue 16): when each trial was last flushed, and each live room's progress.
+SQLITE_V6 = """
+ALTER TABLE trials ADD COLUMN flushed_s REAL;
+CREATE TABLE room_progress (
+    room_id     TEXT PRIMARY KEY REFERENCES rooms(id),
+    trials_done INTEGER NOT NULL,
+    plan        TEXT NOT NULL,
+    updated_s   REAL NOT NULL
+);
+"""
+PG_V6 = """
+ALTER TABLE trials ADD COLUMN flushed_s DOUBLE PRECISION;
+CREATE TABLE room_progress (
+    room_id     TEXT COLLATE "C" PRIMARY KEY REFERENCES rooms(id),
+    trials_done BIGINT NOT NULL,
+    plan        TEXT COLLATE "C" NOT NULL,
+    updated_s   DOUBLE PRECISION NOT NULL
+);
 """

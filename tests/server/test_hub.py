@@ -4,6 +4,7 @@ records in order, and expired sessions and tokens are purged on the records writ
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -12,8 +13,10 @@ import pytest
 from game import protocol as p
 from server.config import RoomConfig
 from server.hub import Hub
+from server.record_ops import RecordOp
 from server.records import LogRow, Store
 from server.records_writer import PURGE_PERIOD_S, RecordsWriter
+from server.room import Room
 from tests.server.test_records import _bits, _h, _stored_log, _token_row
 
 
@@ -109,6 +112,43 @@ async def test_a_trial_s_states_are_stored_as_blocks_and_read_back_as_received(
 
 
 @pytest.mark.asyncio
+async def test_each_flush_reaches_the_records_in_one_call(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The records writer hands a flush (block, frames, its time) to the store as one call, one
+    transaction (Store.append_flush), never piece by piece."""
+    store = Store(tmp_path / "records.sqlite")
+    calls: list[str] = []
+    for name in ("append_flush", "append_log_block", "append_frames", "mark_flushed"):
+        real = getattr(store, name)
+
+        def spy(*args: Any, _name: str = name, _real: Any = real) -> Any:
+            calls.append(_name)
+            return _real(*args)
+
+        monkeypatch.setattr(store, name, spy)
+    hub = Hub(store)
+    try:
+        config = RoomConfig(users=1, countdown_s=0.0, seconds=5.0, predictor="cvmp")
+        room, _tokens = hub.create_room(config, None)
+        now = hub.now()
+        room.on_join(0, 1, now)
+        room.start_trial(now)
+        for k in range(250):  # 2.5 s: flushed at 1 s and 2 s
+            t = now + 0.01 * (k + 1)
+            room.on_state(0, p.State(k + 1, t, 0.0, 0.0, 0.0, 0.0, 1.0, 0), t)
+            room.tick(t)
+            hub.drain(room)
+        await hub.flush_records()
+        assert calls == ["append_flush", "append_flush"]
+        [trial] = store.list_trials(room_id=room.id)
+        assert len(store.trial_log(trial.id)) == 200  # the rows up to the second flush
+    finally:
+        await hub.shutdown()
+        store.close()
+
+
+@pytest.mark.asyncio
 async def test_expired_sessions_and_tokens_are_purged_once_a_period(tmp_path: Path) -> None:
     store = Store(tmp_path / "records.sqlite")
     t = store.add_therapist("ana", "scrypt$hash", 1.0)
@@ -134,6 +174,35 @@ async def test_expired_sessions_and_tokens_are_purged_once_a_period(tmp_path: Pa
         assert _token_row(store, _h("tok-old")) is None
     finally:
         writer.shutdown()
+        store.close()
+
+
+@pytest.mark.asyncio
+async def test_a_room_another_node_adopted_is_let_go_without_a_record(tmp_path: Path) -> None:
+    """This node was taken for dead and its room adopted elsewhere: the room ends here (motors
+    off, its connections told to go on elsewhere) and writes nothing more — its trial's end is
+    the adopter's to record (it was aborted there)."""
+    store = Store(tmp_path / "records.sqlite")
+    hub = Hub(store)
+    try:
+        config = RoomConfig(users=1, countdown_s=0.0, seconds=5.0, predictor="cvmp")
+        room, tokens = hub.create_room(config, None)
+        now = hub.now()
+        room.on_join(0, 1, now)
+        room.start_trial(now)
+        hub.drain(room)
+        await hub.flush_records()
+        hub.release_room(room.id)
+        await hub.flush_records()
+        assert hub.live_room(room.id) is None and hub.lookup_token(tokens.terminals[0]) is None
+        assert room.closed_reason == "the room moved to another node"
+        [trial] = store.list_trials(room_id=room.id)
+        assert trial.status == "running"  # no "stopped" end written here
+        rec = store.room(room.id)
+        assert rec is not None and rec.closed_s is None  # the room is not closed: it lives on
+        hub.release_room(room.id)  # twice: nothing to do
+    finally:
+        await hub.shutdown()
         store.close()
 
 
@@ -193,6 +262,44 @@ async def test_the_tick_slices_tick_every_room_once_per_period_and_spread_them(
         store.close()
 
 
+@pytest.mark.asyncio
+async def test_a_hub_on_the_records_of_a_killed_one_reopens_its_room(tmp_path: Path) -> None:
+    store = Store(tmp_path / "records.sqlite")
+    first = Hub(store)
+    config = RoomConfig(users=1, countdown_s=0.0, seconds=5.0, predictor="cvmp")
+    room, tokens = first.create_room(config, None)
+    now = first.now()
+    room.on_join(0, 1, now)
+    room.start_trial(now)
+    for k in range(150):  # 1.5 s of states: one flush at 1 s, the rest never handed over
+        t = now + 0.01 * (k + 1)
+        room.on_state(0, p.State(k, t, 0.0, 0.0, 0.0, 0.0, 1.0, 0), t)
+        room.tick(t)
+        first.drain(room)
+    await first.flush_records()
+    first.writer.shutdown()  # the process died here: no STOP, no end, no close
+
+    second = Hub(store)
+    try:
+        [again] = await second.reopen_rooms()
+        assert again.id == room.id and again.config == config and again.trials_done == 1
+        assert again.trial is None and not again.autostart
+        rec = second.lookup_token(tokens.terminals[0])
+        assert rec is not None and (rec.room_id, rec.role, rec.slot) == (room.id, "terminal", 0)
+        assert second.join_tokens(room.id) is None  # only the hashes were kept
+        [trial] = store.list_trials(room_id=room.id)
+        log = store.trial_log(trial.id)
+        assert 95 <= len(log) <= 105  # the first second's rows: up to the flush, no further
+        # Aborted at that flush, which took the rows received up to its tick.
+        assert trial.status == "aborted"
+        assert trial.ended_s == pytest.approx(first.clock.wall(max(r.rx_s for r in log)))
+        again.on_join(0, 7, second.now())
+        assert again.start_trial(second.now()) == 2
+    finally:
+        await second.shutdown()
+        store.close()
+
+
 def test_the_server_event_loop_choice(monkeypatch: pytest.MonkeyPatch) -> None:
     import sys
 
@@ -217,8 +324,11 @@ class _FakeCluster:
     def __init__(self) -> None:
         self.calls: list[tuple[str, str, object]] = []
 
-    async def room_created(self, room_id: str, summary: dict[str, Any], tokens: Any) -> None:
-        self.calls.append(("created", room_id, (summary["state"], len(tokens))))
+    async def room_created(
+        self, room: Room, therapist_id: int | None, created_s: float, summary: dict[str, Any],
+        tokens: Any,
+    ) -> None:  # fmt: skip
+        self.calls.append(("created", room.id, (summary["state"], len(tokens))))
 
     async def room_listed(self, room_id: str, summary: dict[str, Any]) -> None:
         self.calls.append(("listed", room_id, summary["state"]))
@@ -226,10 +336,19 @@ class _FakeCluster:
     async def room_closed(self, room_id: str) -> None:
         self.calls.append(("closed", room_id, None))
 
+    def saw_records(self, ops: Sequence[RecordOp]) -> None:
+        pass
+
     async def locate(self, token_hash: str) -> None:
         return None
 
+    async def in_transit(self, token_hash: str) -> bool:
+        return False
+
     async def rooms(self) -> list[dict[str, Any]]:
+        return []
+
+    async def node_urls(self) -> list[str]:
         return []
 
 

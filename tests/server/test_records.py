@@ -981,3 +981,88 @@ def test_a_version_3_database_gets_null_movement_metrics(
     (count,) = raw.execute("SELECT COUNT(*) FROM metrics WHERE value IS NULL").fetchone()
     raw.close()
     assert count == 2 * 7 + 6  # trial 1's two slots, trial 3's slot but its sparc
+
+
+# --- reopening live rooms (schema v6) -------------------------------------------------------
+
+
+def test_an_open_room_is_found_with_its_progress_unexpired_tokens_and_last_trial(
+    store: Store,
+) -> None:
+    _room(store, "r1")
+    _room(store, "r2", created_s=2.0)
+    _room(store, "r3", created_s=3.0)  # no progress saved: not reopenable (an older server's)
+    store.add_token(_h("t0"), "r1", "terminal", 0, 500.0)
+    store.add_token(_h("v"), "r1", "viewer", -1, 500.0)
+    store.add_token(_h("old"), "r1", "patient", 0, 50.0)  # expired by now (100)
+    plan = {"index": 0, "complete": 1, "done": [1], "answered": {}}
+    store.save_progress("r1", 1, {"index": 0, "complete": 0, "done": [0], "answered": {}}, 4.0)
+    store.save_progress("r1", 2, plan, 5.0)  # the later save replaces the earlier one
+    store.save_progress("r2", 0, plan, 5.0)
+    _start(store, "r1", number=3)  # started, its progress not saved yet: the trial counts
+    store.close_room("r2", 6.0)
+    (found,) = store.open_rooms(100.0)
+    assert found.room.id == "r1" and found.room.config == {"users": 3}
+    assert found.trials_done == 3 and found.plan == plan
+    assert found.tokens == {
+        _h("t0"): TokenRecord("r1", "terminal", 0, 500.0),
+        _h("v"): TokenRecord("r1", "viewer", -1, 500.0),
+    }
+    assert store.open_rooms(100.0, ["r2", "r3"]) == [] and store.open_rooms(100.0, []) == []
+    with pytest.raises(RecordsError, match="unknown room"):
+        store.save_progress("nope", 0, plan, 1.0)
+
+
+def test_an_unfinished_trial_is_aborted_at_its_last_flush(store: Store) -> None:
+    _room(store, "r1")
+    _room(store, "r2")
+    flushed = _start(store, "r1")
+    store.append_log(flushed.id, _log_rows(30))
+    store.mark_flushed(flushed.id, 41.0)
+    store.mark_flushed(flushed.id, 42.0)
+    other = _start(store, "r2")  # never flushed
+    assert store.abort_unfinished(99.0, room_id="r1") == [flushed.id]
+    aborted = store.trial(flushed.id)
+    assert aborted is not None and (aborted.status, aborted.ended_s) == ("aborted", 42.0)
+    assert len(store.trial_log(flushed.id)) == 30
+    still = store.trial(other.id)
+    assert still is not None and still.status == "running"
+    store.mark_flushed(flushed.id, 50.0)  # a finished trial's end is not moved
+    assert store.abort_unfinished(100.0) == [other.id]
+    ended = [store.trial(t.id) for t in (flushed, other)]
+    assert [(t.status, t.ended_s) for t in ended if t] == [("aborted", 42.0), ("aborted", 100.0)]
+
+
+def test_a_flush_is_written_whole_or_not_at_all(store: Store) -> None:
+    """A trial's flush — log block, frames, its time — is one transaction: a server killed
+    during it cannot leave rows past the flush a later abort ends the trial at."""
+    _room(store)
+    trial = _start(store)
+    rows = _log_rows(90)
+    frames = [FrameRow(k / 100, 0.1, 0.2, 0, 0) for k in range(30)]
+    store.append_flush(trial.id, log_block.encode(rows), frames, 41.0)
+    bad = [FrameRow(0.5, math.nan, 0.2, 0, 0)]  # refused: a NaN frame
+    with pytest.raises(RecordsError):
+        store.append_flush(trial.id, log_block.encode(_log_rows(10, start_seq=90)), bad, 42.0)
+    assert _bits(store.trial_log(trial.id)) == _bits(rows)  # the refused flush's block is not
+    assert len(store.trial_frames(trial.id)) == 30
+    assert store.abort_unfinished(99.0) == [trial.id]
+    ended = store.trial(trial.id)
+    assert ended is not None and ended.ended_s == 41.0  # not 42.0: that flush never was
+
+
+def test_a_flush_of_a_trial_no_longer_running_writes_nothing(store: Store) -> None:
+    """Another node aborted the trial (it took this one for dead): what this node still hands
+    over of it is dropped, so its records end where the abort put them."""
+    _room(store)
+    trial = _start(store)
+    rows = _log_rows(30)
+    assert store.append_flush(trial.id, log_block.encode(rows), [], 41.0)
+    assert store.abort_unfinished(99.0, room_id="r1") == [trial.id]
+    late = log_block.encode(_log_rows(30, start_seq=30))
+    assert not store.append_flush(trial.id, late, [FrameRow(0.3, 0.1, 0.2, 0, 0)], 42.0)
+    assert _bits(store.trial_log(trial.id)) == _bits(rows) and store.trial_frames(trial.id) == []
+    ended = store.trial(trial.id)
+    assert ended is not None and (ended.status, ended.ended_s) == ("aborted", 41.0)
+    with pytest.raises(RecordsError, match="unknown trial"):
+        store.append_flush(trial.id + 1, b"", [], 43.0)

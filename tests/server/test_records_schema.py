@@ -16,7 +16,7 @@ from typing import Any
 
 import pytest
 
-from server.records import RecordsError, Store, migrations, schema
+from server.records import RecordsError, Store, log_block, migrations, schema
 from server.records.migrations import Migration, Sql
 from server.records.sqlite import SqliteBackend
 from tests.server import records_legacy as legacy
@@ -69,8 +69,8 @@ def _store_structure(s: Store) -> dict[str, Any]:
     return _structure(s._backend.conn)
 
 
-#: Every released script, in order (version 4 has none: it changed data only).
-RELEASED = (legacy.SQLITE_V1, legacy.SQLITE_V2, legacy.SQLITE_V3, legacy.SQLITE_V5)
+#: Every released script, in order (version 4's a no-op: it changed data only).
+RELEASED = tuple(getattr(legacy, f"SQLITE_V{v}") for v in range(1, migrations.SCHEMA_VERSION + 1))
 
 
 def test_a_new_file_has_the_released_schema(tmp_path: Path) -> None:
@@ -80,7 +80,7 @@ def test_a_new_file_has_the_released_schema(tmp_path: Path) -> None:
     raw.close()
     with Store(tmp_path / "new.db") as s:
         got = _store_structure(s)
-    assert "questionnaires" in expected and len(expected["trials"]["columns"]) == 15
+    assert "questionnaires" in expected and len(expected["trials"]["columns"]) == 16
     assert [c[1:3] for c in expected["trial_log_blocks"]["columns"]] == [
         ("id", "INTEGER"),
         ("trial_id", "INTEGER"),
@@ -152,6 +152,42 @@ def test_a_log_written_before_version_5_reads_back_first_then_its_blocks(tmp_pat
         assert s.trial_log(2) == done  # the other trial's rows, untouched
         seqs = [int(row["seq"]) for row in csv.DictReader(io.StringIO(s.trial_csv(1)))]
         assert seqs == [row.seq for row in old + new + EXTREME_ROWS]
+
+
+def test_a_version_5_file_gets_the_progress_of_its_rooms_and_trials_from_then_on(
+    tmp_path: Path,
+) -> None:
+    # A file of the release before rooms survived a restart: a room with a trial running, its
+    # log in blocks. Version 6 adds what reopening needs; what was recorded before has none of
+    # it, so that room is not reopened and its trial is aborted when the server next starts.
+    path = tmp_path / "v5.db"
+    _legacy_file(path, *RELEASED[:5])
+    rows = _log_rows(90)
+    raw = sqlite3.connect(path)
+    raw.execute("INSERT INTO rooms VALUES ('r1', 'room', '{}', NULL, 1.0, NULL)")
+    raw.execute(
+        "INSERT INTO trials VALUES (1, 'r1', 1, 'haptic', 10.0, 'cvmp', '0ms', 3, 20.0,"
+        " 'multisine', 7, 2.0, NULL, 'running', 'training')"
+    )
+    raw.execute(
+        "INSERT INTO trial_log_blocks (trial_id, n_rows, data) VALUES (1, ?, ?)",
+        (len(rows), log_block.encode(rows)),
+    )
+    raw.commit()
+    raw.close()
+    with Store(path) as s:
+        assert s.schema_version == migrations.SCHEMA_VERSION == 6
+        old = s.trial(1)
+        assert old is not None and old.status == "running"
+        assert s.open_rooms(5.0) == []  # no progress was saved for it
+        assert s.abort_unfinished(30.0) == [1]  # never flushed (as far as v6 knows): at 30.0
+        ended = s.trial(1)
+        assert ended is not None and (ended.status, ended.ended_s) == ("aborted", 30.0)
+        assert _bits(s.trial_log(1)) == _bits(rows)
+        # From now on the room's progress is kept, and it is one to reopen.
+        s.save_progress("r1", 1, {"index": 0}, 31.0)
+        [again] = s.open_rooms(31.0)
+        assert (again.room.id, again.trials_done, again.plan) == ("r1", 1, {"index": 0})
 
 
 @pytest.fixture

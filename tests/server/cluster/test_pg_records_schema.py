@@ -16,7 +16,7 @@ require_modules("psycopg")
 import psycopg  # noqa: E402 (after the dependency check)
 
 from server.cluster.pg_records import PgStore  # noqa: E402
-from server.records import SCHEMA_VERSION, Store  # noqa: E402
+from server.records import SCHEMA_VERSION, Store, log_block  # noqa: E402
 from tests.server import records_legacy as legacy  # noqa: E402
 from tests.server.cluster.services import PostgresService  # noqa: E402
 from tests.server.test_records import EXTREME_ROWS, _bits, _log_rows, _stored_log  # noqa: E402
@@ -165,7 +165,8 @@ def _pg_structure(pg: PostgresService, schema: str) -> dict[str, list[tuple[Any,
 
 
 #: Every released script, in order (version 4 has none: it changed data only).
-RELEASED = (legacy.PG_V1, legacy.PG_V2, legacy.PG_V3, legacy.PG_V5)
+#: Every released script, in order (version 4's a no-op: it changed data only).
+RELEASED = tuple(getattr(legacy, f"PG_V{v}") for v in range(1, SCHEMA_VERSION + 1))
 
 
 def _legacy_schema(pg: PostgresService, schema: str, *scripts: str) -> None:
@@ -187,9 +188,9 @@ def test_a_new_database_has_the_released_schema(pg: PostgresService, schema: str
     expected = _pg_structure(pg, released)
     PgStore(pg.dsn, schema=schema).close()
     got = _pg_structure(pg, schema)
-    # The released scripts ran: 89 columns in 14 tables, the v2 index among the indices, the v5
+    # The released scripts ran: 94 columns in 15 tables, the v2 index among the indices, the v5
     # table's checks among the constraints.
-    assert len(expected["columns"]) == 89
+    assert len(expected["columns"]) == 94
     assert ("trial_log_blocks", "CHECK ((length(data) = (88 * n_rows)))") in [
         (t, definition) for t, _name, definition in expected["constraints"]
     ]
@@ -243,3 +244,33 @@ def test_a_log_written_before_version_5_reads_back_first_then_its_blocks(
         s.append_log(1, EXTREME_ROWS)
         assert _stored_log(s, 1) == ([(60, 60 * 88), (2, 2 * 88)], 250)
         assert _bits(s.trial_log(1)) == _bits(old + new + EXTREME_ROWS)
+
+
+def test_a_version_5_database_gets_the_progress_of_its_rooms_and_trials_from_then_on(
+    pg: PostgresService, schema: str
+) -> None:
+    """The SQLite test's version-5 file (tests/server/test_records_schema.py), on PostgreSQL."""
+    _legacy_schema(pg, schema, *RELEASED[:5])
+    rows = _log_rows(90)
+    with _raw(pg, schema) as raw:
+        raw.execute("INSERT INTO rooms VALUES ('r1', 'room', '{}', NULL, 1.0, NULL)")
+        raw.execute(
+            "INSERT INTO trials (id, room_id, number, condition, resistance_n, predictor,"
+            " latency_profile, users, seconds, trajectory, trajectory_seed, started_s, status)"
+            " VALUES (1, 'r1', 1, 'haptic', 10.0, 'cvmp', '0ms', 3, 20.0, 'multisine', 7, 2.0,"
+            " 'running')"
+        )
+        raw.execute(
+            "INSERT INTO trial_log_blocks (trial_id, n_rows, data) VALUES (1, %s, %s)",
+            (len(rows), log_block.encode(rows)),
+        )
+    with PgStore(pg.dsn, schema=schema) as s:
+        assert s.schema_version == SCHEMA_VERSION == 6
+        assert s.open_rooms(5.0) == []
+        assert s.abort_unfinished(30.0) == [1]
+        ended = s.trial(1)
+        assert ended is not None and (ended.status, ended.ended_s) == ("aborted", 30.0)
+        assert _bits(s.trial_log(1)) == _bits(rows)
+        s.save_progress("r1", 1, {"index": 0}, 31.0)
+        [again] = s.open_rooms(31.0)
+        assert (again.room.id, again.trials_done, again.plan) == ("r1", 1, {"index": 0})
