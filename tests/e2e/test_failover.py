@@ -261,6 +261,7 @@ async def test_a_dead_nodes_rooms_are_adopted_and_the_survivors_room_goes_on(
             assert f"connected to {b.ws_base}" in (tmp_path / f"agent-{name}.err").read_text()
         # The patient page comes back the same way: A is gone, B serves the room.
         await page.closed(5.0)
+        await page.close()
         page = PatientPage(made["a1"]["tokens"]["patients"][0])
         welcome = await page.follow([a.ws_base, b.ws_base], FAILOVER_S)
         assert (welcome["room"], welcome["slot"]) == (ids["a1"], 0)
@@ -280,7 +281,8 @@ async def test_a_dead_nodes_rooms_are_adopted_and_the_survivors_room_goes_on(
             # The flush took every state received by its tick: the last is a few ticks before
             # it (the agents' clock sync to within a tick), and none is after it.
             assert -5 * TICK_S < aborted["ended_s"] - (t0_wall + last) < 10 * TICK_S, name
-            _assert_whole(rows, int(cfg["users"]), last - TICK_S, f"{name}'s aborted trial")
+            # Every slot's states up to there (a slot's next state may have come a tick late).
+            _assert_whole(rows, int(cfg["users"]), last - 10 * TICK_S, f"{name}'s aborted trial")
 
         # The next trial, started on B, is played by A's agents to its end.
         for path in a_rooms:
