@@ -22,14 +22,17 @@ from __future__ import annotations
 import contextlib
 import gc
 import os
+import pickle
 import select
 import signal
+import struct
 import sys
 import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from pathlib import Path
 from types import FrameType
+from typing import Final
 
 from devices.agent import messages as m
 from devices.agent.device_spec import DeviceSpec
@@ -50,6 +53,9 @@ from game.params import T_LOC_S
 
 #: Messages read per wake at most, so a flood cannot starve the ticks.
 MAX_MESSAGES_PER_WAKE = 256
+#: The length before each pickled message on the pipe, as ``multiprocessing.Connection`` frames
+#: it (``_PipeOut``).
+_FRAME_LENGTH: Final = struct.Struct("!i")
 
 
 @dataclass(frozen=True)
@@ -75,12 +81,21 @@ class _PipeOut:
     the last force on the motor. So a message is sent only when the socket is writable (for a unix
     socket that means a quarter of its buffer is free, far more than one tuple) and is otherwise
     dropped and counted; the heartbeat watchdog fades the motor out meanwhile.
+
+    What goes on the wire is what ``Connection.send`` writes, byte for byte (the receiver reads it
+    with ``Connection.recv``): the message pickled, behind its length as a 4-byte big-endian int
+    (multiprocessing's frame for anything under 2 GiB). Both halves are done here because
+    ``send`` costs several times the work: its ForkingPickler copies copyreg's dispatch table on
+    every call (for the reducers of sockets and the like, which a tuple of numbers and strings
+    never needs: 3 µs against 0.4 µs for the same bytes), and ``send_bytes`` goes through five
+    Python calls of checks and slicing before its ``os.write``.
     """
 
     def __init__(self, conn: Connection) -> None:
         self.conn = conn
+        self._fd = conn.fileno()
         self._poll = select.poll()
-        self._poll.register(conn.fileno(), select.POLLOUT)
+        self._poll.register(self._fd, select.POLLOUT)
         self.dropped = 0
         self.broken = False
 
@@ -88,9 +103,16 @@ class _PipeOut:
         if self.broken:
             return
         try:
+            if self.conn.closed:
+                raise OSError("the pipe to the network process is closed")
             if self._poll.poll(0):
                 # As a plain tuple: the same bytes, at a plain tuple's pickling cost (messages).
-                self.conn.send(tuple(msg))
+                data = pickle.dumps(tuple(msg))
+                frame = _FRAME_LENGTH.pack(len(data)) + data
+                fd = self._fd
+                sent = os.write(fd, frame)
+                while sent < len(frame):  # as Connection._send: a write may take only part
+                    sent += os.write(fd, frame[sent:])
             else:
                 self.dropped += 1
         except (OSError, ValueError):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import multiprocessing
+import os
 import pickle
 import typing
 from dataclasses import fields
@@ -95,6 +96,40 @@ def test_the_loop_sends_plain_tuples_the_same_bytes_as_before() -> None:
     assert len(pickle.dumps(tuple(msg))) < len(pickle.dumps(msg))  # a NamedTuple names its class
     rx.close()
     tx.close()
+
+
+def test_the_loops_frames_are_the_bytes_connection_send_writes() -> None:
+    # _PipeOut pickles and frames a message itself: the bytes must be Connection.send's, so
+    # that the network process's recv reads them (here: every message kind, and a long one).
+    msgs = [
+        m.Ready(m.READY, pid=41),
+        m.State(m.STATE, seq=7, t=1000.5, x=0.1, v=-0.2, bx=0.05, bv=0.0, f=1.25, flags=4),
+        m.Stopped(m.STOPPED, t=3.25),
+        m.Report(m.REPORT, 0.1, 0.5, 2.0, 3, -1.0, 16, True),
+        m.Ended(m.ENDED, trial=2, reason="complete"),
+        m.Summary(m.SUMMARY, 0.1, 0.2, 3.0, 60_000, 4, 1, 2, "real-time: SCHED_FIFO 80"),
+        m.Status(m.STATUS, "ü" * 20_000, warning=True),
+        m.Hardware(m.HARDWARE, "haptinet-1d", "SN7", "1.2.0", "2026-01-01"),
+    ]
+    rx, tx = _pipe()
+    ref_rx, ref_tx = _pipe()
+    out = _PipeOut(tx)
+    for msg in msgs:
+        out(msg)
+        ref_tx.send(tuple(msg))
+        frame, ref = b"", b""
+        while len(ref) < 4 or len(ref) < 4 + int.from_bytes(ref[:4], "big"):
+            ref += os.read(ref_rx.fileno(), 1 << 16)
+        while len(frame) < len(ref):
+            frame += os.read(rx.fileno(), 1 << 16)
+        assert frame == ref, msg[0]
+    out(msgs[1])
+    assert rx.recv() == tuple(msgs[1]) and out.dropped == 0 and not out.broken
+    tx.close()
+    out(msgs[1])  # a closed pipe: nothing written, the sender is broken from now on
+    assert out.broken
+    for c in (rx, ref_rx, ref_tx):
+        c.close()
 
 
 def off_the_pipe(msg: tuple[Any, ...]) -> Any:
