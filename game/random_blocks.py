@@ -8,6 +8,7 @@ draws its numbers through one of these. Deterministic: the sequence is the gener
 from __future__ import annotations
 
 from collections.abc import Callable
+from itertools import chain
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,23 +17,28 @@ BLOCK = 4096
 
 
 class _Block:
-    __slots__ = ("_block", "_buf", "_draw", "_i")
+    """The numbers of ``draw(block)``, one block after another, each drawn when the last one is
+    used up (the first at the first number, as a loop over an index would).
+
+    ``next`` is the ``__next__`` of one C iterator over them (``chain.from_iterable`` of a
+    ``callable_iterator`` that draws a block per call): a number costs a C call, not a Python
+    method's index arithmetic and length check — this runs a few times in every 1 ms tick.
+    """
+
+    __slots__ = ("next",)
+
+    next: Callable[[], float]
 
     def __init__(self, draw: Callable[[int], NDArray[np.float64]], block: int) -> None:
         if block < 1:
             raise ValueError("block must be ≥ 1")
-        self._draw = draw
-        self._block = block
-        self._buf: list[float] = []
-        self._i = 0
 
-    def next(self) -> float:
-        i = self._i
-        if i >= len(self._buf):
-            self._buf = self._draw(self._block).tolist()
-            i = 0
-        self._i = i + 1
-        return self._buf[i]
+        def blocks() -> list[float]:
+            out: list[float] = draw(block).tolist()
+            return out
+
+        # iter(f, sentinel) calls f until it returns the sentinel: never, for a list.
+        self.next = chain.from_iterable(iter(blocks, None)).__next__
 
 
 class NormalBlock(_Block):
