@@ -37,6 +37,18 @@ PlanPair = tuple[PlanWire, PlanWire]
 
 
 class Terminal:
+    # Slots: an instance has 30 attributes, and CPython 3.11 keeps an instance's attributes in
+    # its class's shared key table only up to 29 (fewer for each instance made), so every
+    # terminal got a full dict of its own and each of the ~25 attribute reads in a 1 ms step a
+    # dict probe (LOAD_ATTR_WITH_HINT); a slot is a fixed offset.
+    __slots__ = (
+        "_have_delay", "_ilmp", "_last_handle_x", "_n_remotes", "_send_every", "_slot",
+        "_until_send", "box_predictors", "channel", "copy_box_x", "copy_proxy_x", "copy_weight",
+        "deadband", "delay_gain", "delay_s", "device", "dt_s", "fades", "hand", "index",
+        "last_command_n", "last_reading", "n_users", "ports", "proxy_predictors",
+        "rejected_packets", "remotes", "safety", "seq", "world",
+    )  # fmt: skip
+
     def __init__(
         self,
         index: int,
@@ -89,7 +101,8 @@ class Terminal:
         self.fades = [RemoteFade(stale_after_s=stale_after_s, dt_s=dt) for _ in self.remotes]
         self.safety = SafetyLayer(device.limits, dt_s=dt)
         self._send_every = max(1, round(t_net_s / dt))
-        self._tick = 0
+        #: Ticks before the next published state (0: this one).
+        self._until_send = 0
         self.seq = 0
         #: The compensated copies used this tick (x of P_ji and of O_j), for logs and plots.
         self.copy_proxy_x = [0.0] * len(self.remotes)
@@ -221,10 +234,13 @@ class Terminal:
         command = safety.filter(-f_local)
         self.device.command_force(command)
         self.last_command_n = command
-        tick = self._tick
-        self._tick = tick + 1
-        if tick % self._send_every:
+        # Every T_net (from the first tick on): a countdown, where ``tick % every`` cost a generic
+        # integer modulo in every 1 ms tick.
+        until = self._until_send
+        if until:
+            self._until_send = until - 1
             return None
+        self._until_send = self._send_every - 1
         state = TerminalState(
             self.index,
             self.seq + 1,

@@ -25,6 +25,7 @@ Sans-IO and deterministic: time is the argument, randomness comes from ``default
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
@@ -53,6 +54,20 @@ def _seed_words(seed: int, stream: int) -> list[int]:
 class SimulatedHuman:
     """One person: ``step`` once per tick returns the force the arm applies to the handle."""
 
+    # Slots: with its ~50 attributes a person would get a full dict of its own (CPython 3.11
+    # shares an instance's key table only up to 29 attributes), and each of the ~30 attribute
+    # reads in a tick a dict probe; a slot is a fixed offset.
+    __slots__ = (
+        "_adapt", "_b0", "_b_relaxed", "_bank", "_box_buf", "_burst_end", "_burst_force",
+        "_burst_inv_edge", "_burst_start", "_cc0", "_dead_zone", "_delay", "_dt", "_dur",
+        "_evidence", "_evidence_threshold", "_fhat", "_gain_scale", "_inv_v0", "_inv_vb", "_k0",
+        "_k_max", "_k_relaxed", "_m_ff", "_max_f", "_n_buf", "_next_allowed_s", "_next_burst",
+        "_noise", "_onsets", "_opp_u", "_oppose", "_params", "_plan_n", "_pursuit", "_ramp",
+        "_reflex_b", "_reflex_v", "_refractory", "_started", "_t_first", "_target",
+        "_target_state", "_tremor", "_tremor_dphase", "_tremor_force", "_tremor_phase", "_vd",
+        "_w", "_xd", "_xd_buf", "_yield",
+    )  # fmt: skip
+
     def __init__(
         self, params: PersonParams, seed: int, target: TargetLike, dt_s: float = 0.001
     ) -> None:
@@ -61,6 +76,13 @@ class SimulatedHuman:
         p = params
         self._params = p
         self._target = target
+        #: (position, velocity) of the target at a time: one call where the target has one (the
+        #: game's targets' ``position_velocity``: the same two numbers in one pass), two
+        #: otherwise.
+        both = getattr(target, "position_velocity", None)
+        self._target_state: Callable[[float], tuple[float, float]] = (
+            both if both is not None else lambda t: (target.position(t), target.velocity(t))
+        )
         self._dt = float(dt_s)
 
         follow = p.strategy == "follow"
@@ -240,16 +262,16 @@ class SimulatedHuman:
             ts = t_s - delay
             if ts < self._t_first:
                 ts = self._t_first
-            target = self._target
-            seen_x = target.position(ts)
-            seen_v = target.velocity(ts)
+            seen_x, seen_v = self._target_state(ts)
             offset = box_buf[r] - xd_buf[r]
             ramp = self._ramp
             # Will the box, once the running corrections end, be where the target is then?
             t_h = bank.end_s if bank.end_s > ramp.t_end else ramp.t_end
             if t_h < t_s:
                 t_h = t_s
-            planned = bank.endpoint + ramp.position_at(t_h)
+            # ramp.position_at(t_h), written out: t_h ≥ ramp.t_end, where the ramp is the straight
+            # line of its held velocity (a call less on most ticks).
+            planned = bank.endpoint + (ramp.x_end + ramp.v1 * (t_h - ramp.t_end))
             perceived = seen_x + seen_v * (delay + t_h - t_s) - offset - planned
             # Decision by accumulating evidence of error beyond the dead zone (a drift-to-threshold
             # decision, as in event-triggered intermittent control, Gawthrop & Loram 2011): a big
