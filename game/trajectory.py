@@ -121,6 +121,10 @@ class MultiSine:
         self._vterms: tuple[tuple[float, float, float], ...] = tuple(
             (float(a * w), float(w), float(p)) for a, w, p in zip(amps, omegas, phases, strict=True)
         )
+        #: (a, a·w, w, φ) per component: what :meth:`position_velocity` reads.
+        self._pvterms: tuple[tuple[float, float, float, float], ...] = tuple(
+            (a, aw, w, p) for (a, w, p), (aw, _w, _p) in zip(self._terms, self._vterms, strict=True)
+        )
         self._f_max_hz = float(freqs.max())
 
     @property
@@ -145,6 +149,20 @@ class MultiSine:
         for aw, w, p in self._vterms:
             v += aw * cos(w * t_s + p)
         return v
+
+    def position_velocity(self, t_s: float) -> tuple[float, float]:
+        """``(position(t_s), velocity(t_s))``, the same two numbers from one pass over the
+        components (each phase w·t + φ computed once): the simulated person reads both on
+        most 1 ms ticks."""
+        x = 0.0
+        v = 0.0
+        sin = math.sin
+        cos = math.cos
+        for a, aw, w, p in self._pvterms:
+            ph = w * t_s + p
+            x += a * sin(ph)
+            v += aw * cos(ph)
+        return x, v
 
     def sequence(self, t0_s: float, dt_s: float, n: int) -> np.ndarray:
         t = t0_s + dt_s * np.arange(n, dtype=float)
@@ -321,6 +339,24 @@ class Strokes:
         if kind == _REVERSAL:
             return self._dirs[i] * self._v * math.cos(self._w * tau)
         return self._dirs[i] * 0.5 * self._v * (1.0 - math.cos(self._w * tau))
+
+    def position_velocity(self, t_s: float) -> tuple[float, float]:
+        """``(position(t_s), velocity(t_s))``: the same two numbers, the segment found once."""
+        if t_s <= 0.0:
+            return 0.0, 0.0
+        i = self._segment(t_s)
+        tau = t_s - self._starts[i]
+        kind = self._kinds[i]
+        d = self._dirs[i]
+        if kind == _STEADY:
+            return self._x0[i] + d * self._v * tau, d * self._v
+        wt = self._w * tau
+        if kind == _REVERSAL:
+            return self._x0[i] + d * self._excursion * math.sin(wt), d * self._v * math.cos(wt)
+        return (
+            d * 0.5 * self._v * (tau - math.sin(wt) / self._w),
+            d * 0.5 * self._v * (1.0 - math.cos(wt)),
+        )
 
     def is_steady(self, t_s: float) -> bool:
         """True inside the constant-velocity part of a stroke."""
