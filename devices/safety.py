@@ -60,7 +60,10 @@ class SafetyLayer:
         self.output_n = 0.0
         #: ``Flag`` bits, held as a plain int (``Flag(layer.flags)`` names them).
         self.flags: int = 0
-        self._stopped = False
+        #: True from :meth:`stop` until :meth:`reset`, and changed only by them. A plain
+        #: attribute rather than a read-only property: the loop's recorder reads it every 1 ms
+        #: tick, and a property read is a Python call.
+        self.stopped = False
         self._link_gain = 1.0
         self._link_ok = True
         self.clipped_ticks = 0
@@ -70,19 +73,15 @@ class SafetyLayer:
         self._gain_step = dt_s / link_fade_s
         self._max_delta = limits.max_force_rate_n_per_s * dt_s
 
-    @property
-    def stopped(self) -> bool:
-        return self._stopped
-
     def stop(self) -> None:
         """Emergency stop: the motor is off from the next command on, until :meth:`reset`."""
-        self._stopped = True
+        self.stopped = True
         self.output_n = 0.0
         self.flags |= _STOPPED
 
     def reset(self) -> None:
         """Re-arm after a STOP (a therapist's deliberate action). The output restarts from 0."""
-        self._stopped = False
+        self.stopped = False
         self.output_n = 0.0
         self.flags &= ~_STOPPED
 
@@ -96,7 +95,7 @@ class SafetyLayer:
 
     def filter(self, force_n: float) -> float:
         """Return the force to command this tick."""
-        if self._stopped:
+        if self.stopped:
             self.output_n = 0.0
             return 0.0
         flags = self.flags & _KEPT

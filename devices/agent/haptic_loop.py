@@ -379,7 +379,7 @@ class HapticLoop:
                 world.x_m,
                 tr.link_ok,
                 safety.stopped,
-                int(safety.flags),
+                safety.flags,  # a plain int already (devices.safety): no int() per tick
                 term.copy_weight,
                 term.copy_proxy_x,
             )

@@ -4,8 +4,8 @@ The person is ``sample_group(seed, size=group, kind=population)[member]`` (membe
 slot unless the spec names one). At each trial the robot is rebuilt at the start position, as a
 therapist places the handle, and the person is drawn anew for the trial (seeds: the room layout
 of ``game.seeds``); each tick is the headless runner's
-(:class:`~devices.trial_session.PersonOnRobot`): the terminal has stepped, then the arm pushes
-and the plant moves.
+(:class:`~devices.trial_session.PersonOnRobot`, written out in :meth:`SimDriver.advance`): the
+terminal has stepped, then the arm pushes and the plant moves.
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from devices.people.human import SimulatedHuman
 from devices.people.params import PersonParams
 from devices.people.population import sample_group
 from devices.simulated_robot import RobotParams, SimulatedRobot
-from devices.trial_session import PersonOnRobot
 from game.params import T_LOC_S
 from game.seeds import device_human_seed, device_robot_seed
 
@@ -29,7 +28,8 @@ class SimDriver:
         self._group = sample_group(spec.seed, size=spec.group, kind=spec.population)
         self.robot: SimulatedRobot | None = None
         self.human: SimulatedHuman | None = None
-        self._plant: PersonOnRobot | None = None
+        #: This trial's robot and person, as the tick reads them (None before the first trial).
+        self._plant: tuple[SimulatedRobot, SimulatedHuman] | None = None
         self._member: int | None = None
 
     def person(self, slot: int) -> PersonParams:
@@ -61,7 +61,7 @@ class SimDriver:
             dt_s=self.dt_s,
         )
         self.robot, self.human = robot, human
-        self._plant = PersonOnRobot(robot, human)
+        self._plant = (robot, human)
         self._member = member
         return robot
 
@@ -75,7 +75,10 @@ class SimDriver:
     def advance(self, t_game_s: float, box_x_m: float) -> None:
         plant = self._plant
         if plant is not None:
-            plant.advance(t_game_s, box_x_m)
+            # PersonOnRobot.advance written out, a Python call fewer in every 1 ms tick: the arm
+            # pushes on the handle where it is now, then the carriage moves under that force.
+            robot, human = plant
+            robot.physics_step(human.step(t_game_s, robot.x_m, robot.v_m_s, box_x_m))
 
     def hold(self) -> None:
         # The simulated handle rests between trials: no physics, just no force.

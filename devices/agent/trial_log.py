@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import os
 import re
+import struct
 import threading
 from array import array
 from pathlib import Path
@@ -76,9 +77,9 @@ _WEIGHTS_AT = len(_COLUMNS)
 class TrialRecorder:
     """The rows of one trial, appended once per tick into one interleaved float64 array.
 
-    One C call per row (``array.fromlist``) instead of one append per column: a row costs a
-    third of what twelve appends did. The flags and the two booleans are small integers, exact
-    as doubles; :meth:`arrays` hands every column out with the dtype of the table above.
+    One row is one ``struct`` pack of its doubles and one copy into the array, instead of an
+    append per column. The flags and the two booleans are small integers, exact as doubles;
+    :meth:`arrays` hands every column out with the dtype of the table above.
     """
 
     def __init__(self, n_partners: int, meta: dict[str, Any]) -> None:
@@ -86,6 +87,11 @@ class TrialRecorder:
         self.meta = dict(meta)
         self._width = _WEIGHTS_AT + 2 * n_partners
         self._rows = array("d")
+        # A row's doubles packed in one C call, then copied in. ``array.fromlist`` would convert
+        # each item through the generic argument parser (``PyArg_Parse(item, "d")``, ~200 CPU
+        # instructions an item); ``struct`` reads the same doubles with ``PyFloat_AsDouble``.
+        # Native byte order and size ("="), as the array stores them.
+        self._pack = struct.Struct(f"={self._width}d").pack
 
     def __len__(self) -> int:
         return len(self._rows) // self._width
@@ -106,8 +112,8 @@ class TrialRecorder:
         copy_weight: list[float],
         copy_x_m: list[float],
     ) -> None:
-        self._rows.fromlist(
-            [
+        self._rows.frombytes(
+            self._pack(
                 t_game_s,
                 t_server_s,
                 lateness_s,
@@ -121,7 +127,7 @@ class TrialRecorder:
                 flags,
                 *copy_weight,
                 *copy_x_m,
-            ]
+            )
         )
 
     def arrays(self) -> dict[str, np.ndarray]:
