@@ -4,12 +4,25 @@ from __future__ import annotations
 
 import io
 import itertools
+import math
+from array import array
 
 import numpy as np
+import pytest
 
+from devices.agent.device_spec import parse_device_spec
+from devices.agent.sim_driver import SimDriver
 from devices.agent.trial_log import TrialRecorder
+from devices.agent.trial_setup import TrialSetup
 from devices.interface import DeviceLimits
+from devices.people.human import SimulatedHuman
+from devices.people.population import sample_group
 from devices.safety import Flag, RemoteFade, SafetyLayer, smoothstep
+from devices.trial_session import PersonOnRobot
+from game.protocol import Start
+from game.random_blocks import NormalBlock, UniformBlock
+from game.trajectory import make_trajectory
+from game.trial_plan import TrialPlan
 
 
 def test_remote_fade_is_the_smoothstep_of_a_clamped_ramp():
@@ -92,3 +105,95 @@ def test_a_solo_recorder_has_an_empty_weight_column_and_an_empty_one_has_no_rows
     a = rec.arrays()
     assert a["copy_weight"].shape == (1, 0) and a["copy_x_m"].shape == (1, 0)
     assert a["t_server_s"].tolist() == [1.0]
+
+
+def test_a_recorder_row_holds_the_doubles_a_list_of_its_values_would():
+    # The row is packed with struct; array.fromlist of the same values is the plain form.
+    rec = TrialRecorder(2, {})
+    plain = array("d")
+    rng = np.random.default_rng(7)
+    odd = [-0.0, math.inf, -math.inf, math.nan, 5e-324, 1e308]  # zero's sign, subnormal, ...
+    for k in range(40):
+        v = [float(x) for x in rng.normal(size=8)]
+        v[k % 8] = odd[k % len(odd)]
+        cw, cx = [float(k), 0.5], [-0.01 * k, float(rng.normal())]
+        row = (*v, k % 2 == 0, k > 30, (k * 5) % 64)
+        rec.add(*row, cw, cx)  # type: ignore[arg-type]
+        plain.fromlist([*row, *cw, *cx])
+    assert rec._rows.tobytes() == plain.tobytes()
+
+
+@pytest.mark.parametrize("kind", ["multisine", "strokes"])
+def test_a_targets_position_and_velocity_in_one_call_are_its_two_calls_bit_for_bit(kind):
+    target = make_trajectory(kind, seed=11, duration_s=25.0)
+    times = [-0.5, 0.0, *np.linspace(-0.01, 30.0, 20_011).tolist()]
+    for t in times:
+        assert target.position_velocity(t) == (target.position(t), target.velocity(t)), t  # type: ignore[attr-defined]
+
+
+def test_a_person_follows_a_target_without_the_combined_call_exactly_as_with_it():
+    target = make_trajectory("multisine", seed=3, duration_s=10.0)
+
+    class TwoCalls:  # only the TargetLike protocol: position and velocity
+        def position(self, t_s: float) -> float:
+            return target.position(t_s)
+
+        def velocity(self, t_s: float) -> float:
+            return target.velocity(t_s)
+
+    people = sample_group(5, size=2)
+    for person in people:
+        a = SimulatedHuman(person, 9, target)
+        b = SimulatedHuman(person, 9, TwoCalls())
+        x = v = 0.0
+        for k in range(3000):
+            t = k * 1e-3
+            fa = a.step(t, x, v, 0.9 * x)
+            assert fa == b.step(t, x, v, 0.9 * x), k
+            v += fa * 1e-3
+            x += v * 1e-3
+
+
+@pytest.mark.parametrize("block", [1, 3, 4096])
+def test_number_blocks_serve_the_generators_own_sequence_across_block_ends(block):
+    normals = NormalBlock(np.random.default_rng(4), block)
+    uniforms = UniformBlock(np.random.default_rng(4), block)
+    n = 2 * block + 5
+    want_n = np.random.default_rng(4).standard_normal(((n + block - 1) // block) * block)
+    want_u = np.random.default_rng(4).random(((n + block - 1) // block) * block)
+    # Drawn a block at a time, each block when the last one is used up.
+    assert [normals.next() for _ in range(n)] == want_n[:n].tolist()
+    assert [uniforms.next() for _ in range(n)] == want_u[:n].tolist()
+
+
+def test_a_block_is_drawn_only_when_its_first_number_is_asked_for():
+    rng = np.random.default_rng(8)
+    normals = NormalBlock(rng, 16)
+    # The generator is shared (the robot draws its friction error from it first): nothing may
+    # be taken from it before the first number.
+    first = float(np.random.default_rng(8).standard_normal())
+    assert float(rng.standard_normal()) == first
+    assert normals.next() == np.random.default_rng(8).standard_normal(17)[1]
+
+
+def test_the_sim_driver_moves_the_person_and_robot_as_the_headless_plant_does():
+    spec = parse_device_spec("sim:seed=4,member=1,group=3")
+    start = Start(
+        trial=2, t0=0.0, seconds=3.0, condition="haptic", users=3, slot=1, resistance_n=10.0,
+        predictor="cvmp", trajectory="multisine", trajectory_seed=5, x0=0.01,
+    )  # fmt: skip
+    plan = TrialPlan.from_start(start)
+    driver, twin = SimDriver(spec), SimDriver(spec)
+    setup = TrialSetup(2, 1, 0.01, plan, plan.target())
+    robot = driver.prepare(setup)
+    twin.prepare(setup)
+    assert twin.robot is not None and twin.human is not None
+    plant = PersonOnRobot(twin.robot, twin.human)
+    for k in range(2000):
+        t = k * 1e-3
+        force = 3.0 * math.sin(7.0 * t)
+        robot.command_force(force)
+        twin.robot.command_force(force)
+        driver.advance(t, 0.02 * math.cos(t))
+        plant.advance(t, 0.02 * math.cos(t))
+        assert robot.read() == twin.robot.read(), k
