@@ -90,8 +90,9 @@ class TrialRecorder:
         # A row's doubles packed in one C call, then copied in. ``array.fromlist`` would convert
         # each item through the generic argument parser (``PyArg_Parse(item, "d")``, ~200 CPU
         # instructions an item); ``struct`` reads the same doubles with ``PyFloat_AsDouble``.
-        # Native byte order and size ("="), as the array stores them.
-        self._pack = struct.Struct(f"={self._width}d").pack
+        # Native ("@": byte order, size and alignment, which puts no padding between doubles):
+        # the array's own layout, and the C conversion that is a plain copy.
+        self._pack = struct.Struct(f"@{self._width}d").pack
 
     def __len__(self) -> int:
         return len(self._rows) // self._width
