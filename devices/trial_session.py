@@ -119,7 +119,10 @@ class TrialSession(Generic[R]):
     ) -> None:
         """A partner's packet reached terminal ``index`` at game time ``t_s`` (from outside),
         with its ILMP plans if they were made elsewhere (:meth:`Terminal.receive`)."""
-        self.rig.terminals[index].receive(packet, t_s, plans)
+        rig = self._rig  # not the property: a call less for each packet
+        if rig is None:
+            raise RuntimeError("the session has not been reset yet")
+        rig.terminals[index].receive(packet, t_s, plans)
 
     def step(self, t_s: float) -> list[TerminalState | None]:
         """One tick at game time ``t_s``; returns each terminal's published state (or None)."""

@@ -15,8 +15,13 @@ class Channel(StrEnum):
     BOX = "box"
 
 
+#: ``Channel.PROXY`` as a module global: reading it off the enum class is an unspecialised
+#: attribute lookup in CPython 3.11, on every packet.
+_PROXY = Channel.PROXY
+
+
 def channel_state(packet: TerminalState, channel: Channel) -> tuple[float, float]:
-    if channel is Channel.PROXY:
+    if channel is _PROXY:
         return packet.proxy_x_m, packet.proxy_v_m_s
     return packet.box_x_m, packet.box_v_m_s
 

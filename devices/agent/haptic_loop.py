@@ -332,14 +332,15 @@ class HapticLoop:
         # A packet read after a stall arrived some time during it; it is handed over at the
         # first catch-up substep it could have reached (not before it was sent), at the latest
         # at the substep of its reading.
-        horizon = t_local_s + self.period_s
-        while pending:
-            t_rx, pkt, plans = pending[0]
-            if pkt.t_sent_s <= g or t_rx <= horizon:
-                pending.popleft()
-                session.deliver(0, pkt, g, plans)
-            else:
-                break
+        if pending:
+            horizon = t_local_s + self.period_s
+            while pending:
+                t_rx, pkt, plans = pending[0]
+                if pkt.t_sent_s <= g or t_rx <= horizon:
+                    pending.popleft()
+                    session.deliver(0, pkt, g, plans)
+                else:
+                    break
         if g < 0.0:
             tr.stepping = False
             self.driver.hold()  # countdown: zero force (partners are heard already)
