@@ -179,6 +179,8 @@ class RemoteFade:
         live = t_s - self.last_rx_s <= self.stale_after_s
         u = self._u
         if live:
+            if u >= 1.0 and self._live:
+                return 1.0  # settled at full weight: nothing to change (most ticks)
             if u < 1.0:
                 u += self._step
                 if u > 1.0:
