@@ -76,6 +76,8 @@ class TrialSession(Generic[R]):
         #: Per terminal, in order: (its index, the terminal, its outgoing links, its plant) —
         #: looked up once per trial, not on every tick.
         self._slots: list[tuple[int, Terminal, tuple[Link[TerminalState], ...], Plant]] = []
+        #: The terminal and plant of a one-terminal session without links (else None).
+        self._single: tuple[Terminal, Plant] | None = None
         #: The state each terminal published on the last tick (None on ticks it did not).
         self.published: list[TerminalState | None] = []
 
@@ -112,6 +114,7 @@ class TrialSession(Generic[R]):
             for i in range(n)
         ]
         self.published = [None] * n
+        self._single = (rig.terminals[0], rig.plants[0]) if n == 1 and not rig.links else None
         return rig
 
     def deliver(
@@ -134,6 +137,15 @@ class TrialSession(Generic[R]):
                 for arrived in link.deliver(t_s):
                     terminals[dst].receive(arrived, t_s)
         published = self.published
+        single = self._single
+        if single is not None:
+            # The loop below for a session of one terminal without links (the device agent's,
+            # every 1 ms): the same order, without the loop's own work.
+            term, plant = single
+            state = term.step(t_s)
+            plant.advance(t_s, term.world.x_m)
+            published[0] = state
+            return published
         for i, term, outgoing, plant in self._slots:
             state = term.step(t_s)
             if state is not None:

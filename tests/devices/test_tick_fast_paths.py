@@ -18,7 +18,11 @@ from devices.interface import DeviceLimits
 from devices.people.human import SimulatedHuman
 from devices.people.population import sample_group
 from devices.safety import Flag, RemoteFade, SafetyLayer, smoothstep
-from devices.trial_session import PersonOnRobot
+from devices.simulated_robot import SimulatedRobot
+from devices.terminal import Terminal
+from devices.trial_session import PersonOnRobot, Rig, TrialSession
+from game.conditions import Condition
+from game.params import WorldParams
 from game.protocol import Start
 from game.random_blocks import NormalBlock, UniformBlock
 from game.trajectory import make_trajectory
@@ -197,3 +201,28 @@ def test_the_sim_driver_moves_the_person_and_robot_as_the_headless_plant_does():
         driver.advance(t, 0.02 * math.cos(t))
         plant.advance(t, 0.02 * math.cos(t))
         assert robot.read() == twin.robot.read(), k
+
+
+def test_a_one_terminal_session_steps_as_the_general_loop_does():
+    # TrialSession.step's path for one terminal without links against the order written out:
+    # the terminal steps, then its plant moves with the box just stepped; published every T_net.
+    world = WorldParams()
+    target = make_trajectory("multisine", seed=2, duration_s=5.0)
+    person = sample_group(3, size=1)[0]
+
+    def rig() -> tuple[Terminal, PersonOnRobot]:
+        robot = SimulatedRobot(5, hand_mass_kg=person.hand_mass_kg)
+        term = Terminal(0, 1, robot, world, Condition.SOLO, "cvmp", target=target)
+        return term, PersonOnRobot(robot, SimulatedHuman(person, 6, target))
+
+    term, plant = rig()
+    session = TrialSession.of(Rig([term], [plant]))
+    twin, twin_plant = rig()
+    for k in range(1500):
+        t = k * 1e-3
+        got = session.step(t)
+        want = twin.step(t)
+        twin_plant.advance(t, twin.world.x_m)
+        assert got == [want], k
+        assert (k % 10 == 0) == (want is not None), k
+        assert term.device.read() == twin.device.read() and term.world.x_m == twin.world.x_m
