@@ -25,6 +25,7 @@ from predictors.ilmp import ILMPOptions, ILMPredictor, PlanWire, TrajectoryWindo
 from predictors.model_file import ModelBundle
 from predictors.registry import make_predictor
 
+_tuple_new = tuple.__new__
 # The STALE_REMOTE bit as plain ints: ``IntFlag`` arithmetic costs µs on every 1 ms tick.
 _STALE: Final = int(Flag.STALE_REMOTE)
 _NOT_STALE: Final = ~_STALE
@@ -241,17 +242,22 @@ class Terminal:
             self._until_send = until - 1
             return None
         self._until_send = self._send_every - 1
-        state = TerminalState(
-            self.index,
-            self.seq + 1,
-            t_s,
-            reading.position_m,
-            reading.velocity_m_s,
-            world.x_m,
-            world.v_m_s,
-            reading.handle_force_n,
-            int(safety.flags),
-            self.hand.reported_j,
+        # TerminalState(...) with every field, built as the NamedTuple's own __new__ builds it,
+        # without that Python-level call (half the cost of a state, 100 a second per terminal).
+        state = _tuple_new(
+            TerminalState,
+            (
+                self.index,
+                self.seq + 1,
+                t_s,
+                reading.position_m,
+                reading.velocity_m_s,
+                world.x_m,
+                world.v_m_s,
+                reading.handle_force_n,
+                int(safety.flags),
+                self.hand.reported_j,
+            ),
         )
         deadband = self.deadband
         if deadband is not None and not deadband.decide(state):

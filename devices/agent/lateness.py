@@ -7,6 +7,7 @@ the run's p50/p99 are exact to one bin and the maximum is exact.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Final
 
@@ -57,7 +58,9 @@ class LatenessStats:
         if lateness_s < 0.0:
             lateness_s = 0.0
         self._window.append(lateness_s)
-        i = int(lateness_s / BIN_S)
+        # floor, not int(): the same bin for a lateness ≥ 0, without a type call (int() of a
+        # float costs several times math.floor's C call, every tick).
+        i = math.floor(lateness_s / BIN_S)
         self._hist[i if i < N_BINS else N_BINS] += 1
         self.ticks += 1
         if lateness_s > self.max_s:

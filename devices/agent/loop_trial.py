@@ -29,6 +29,8 @@ from game.trial_plan import TrialPlan
 from predictors.model_file import ModelBundle
 from predictors.registry import check_predictor
 
+_tuple_new = tuple.__new__
+_NO_ENERGY: Final[float] = TerminalState._field_defaults["energy_in_j"]
 #: A start received this long after game time 0 is a late join (the handle is placed where the
 #: target is now), not a countdown that the message merely overtook.
 JOIN_AFTER_S: Final = 0.05
@@ -69,7 +71,10 @@ def partner_state(msg: m.PartnerWire, t0_s: float) -> TerminalState:
     process, and the message's shape holds them (no per-field conversion in the 1 kHz loop).
     """
     _tag, slot, seq, t, x, v, bx, bv, f, flags, _plans = msg  # by position: a plain tuple
-    return TerminalState(slot, seq, t - t0_s, x, v, bx, bv, f, flags)
+    # TerminalState(slot, seq, t − t0, x, v, bx, bv, f, flags), its energy field at its default
+    # (a partner message does not carry it), built as the NamedTuple's __new__ builds it,
+    # without that Python-level call (per packet).
+    return _tuple_new(TerminalState, (slot, seq, t - t0_s, x, v, bx, bv, f, flags, _NO_ENERGY))
 
 
 def start_from_wire(msg: m.StartWire) -> Start:

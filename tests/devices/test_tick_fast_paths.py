@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from devices.agent.device_spec import parse_device_spec
+from devices.agent.loop_trial import partner_state
 from devices.agent.sim_driver import SimDriver
 from devices.agent.trial_log import TrialRecorder
 from devices.agent.trial_setup import TrialSetup
@@ -25,6 +26,7 @@ from game.conditions import Condition
 from game.params import WorldParams
 from game.protocol import Start
 from game.random_blocks import NormalBlock, UniformBlock
+from game.state import TerminalState
 from game.trajectory import make_trajectory
 from game.trial_plan import TrialPlan
 
@@ -226,3 +228,23 @@ def test_a_one_terminal_session_steps_as_the_general_loop_does():
         assert got == [want], k
         assert (k % 10 == 0) == (want is not None), k
         assert term.device.read() == twin.device.read() and term.world.x_m == twin.world.x_m
+
+
+def test_partner_and_published_states_are_the_namedtuples_their_fields_make():
+    # Both are built with tuple.__new__ (no NamedTuple __new__ call): every field, in order.
+    msg = ("partner", 2, 17, 1000.25, 0.01, -0.2, 0.012, -0.19, 3.5, 16, None)
+    got = partner_state(msg, 990.0)  # type: ignore[arg-type]
+    want = TerminalState(sender=2, seq=17, t_sent_s=1000.25 - 990.0, proxy_x_m=0.01,
+                         proxy_v_m_s=-0.2, box_x_m=0.012, box_v_m_s=-0.19, handle_force_n=3.5,
+                         flags=16)  # fmt: skip
+    assert type(got) is TerminalState and got == want and len(got) == len(TerminalState._fields)
+    robot = SimulatedRobot(3)
+    term = Terminal(1, 2, robot, WorldParams(), Condition.HAPTIC, "cvmp")
+    state = term.step(0.0)
+    assert state is not None and type(state) is TerminalState
+    r = term.last_reading
+    assert state == TerminalState(
+        sender=1, seq=1, t_sent_s=0.0, proxy_x_m=r.position_m, proxy_v_m_s=r.velocity_m_s,
+        box_x_m=term.world.x_m, box_v_m_s=term.world.v_m_s, handle_force_n=r.handle_force_n,
+        flags=term.safety.flags, energy_in_j=term.hand.reported_j,
+    )  # fmt: skip
