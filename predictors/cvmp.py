@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from game.state import TerminalState
-from predictors.base import Channel, channel_state
+from predictors.base import Channel
 
 #: Beyond this age an extrapolation is held: a stale partner is faded out by the terminal
 #: anyway, and an unbounded ramp would only push the box into the end stop.
@@ -22,6 +22,8 @@ class ConstantVelocityPredictor:
 
     def __init__(self, channel: Channel, max_age_s: float = MAX_EXTRAPOLATION_S) -> None:
         self.channel = channel
+        #: channel_state's choice, made once: the fields observe reads (a call less per packet).
+        self._proxy = channel is Channel.PROXY
         self.max_age_s = max_age_s
         self._x = 0.0
         self._v = 0.0
@@ -29,9 +31,13 @@ class ConstantVelocityPredictor:
         self._have = False
 
     def observe(self, packet: TerminalState, t_received_s: float) -> None:
-        if packet.t_sent_s >= self._t_sent:
-            self._t_sent = packet.t_sent_s
-            self._x, self._v = channel_state(packet, self.channel)
+        t_sent = packet.t_sent_s
+        if t_sent >= self._t_sent:
+            self._t_sent = t_sent
+            if self._proxy:  # channel_state(packet, self.channel), written out
+                self._x, self._v = packet.proxy_x_m, packet.proxy_v_m_s
+            else:
+                self._x, self._v = packet.box_x_m, packet.box_v_m_s
             self._have = True
 
     def predict(self, t_s: float) -> tuple[float, float] | None:
