@@ -7,11 +7,10 @@ import contextlib
 import hashlib
 import itertools
 import time
-from collections.abc import Iterator
 
 import pytest
 
-from tests.server.cluster import missing, require_modules
+from tests.server.cluster import require_modules
 
 require_modules("redis")
 
@@ -25,21 +24,9 @@ from server.cluster.directory import (  # noqa: E402 (after the dependency check
 from server.records import TokenRecord  # noqa: E402
 from tests.server.cluster.services import (  # noqa: E402
     RedisService,
-    ServiceUnavailable,
-    redis_service,
 )
 
 _namespaces = itertools.count()
-
-
-@pytest.fixture(scope="module")
-def redis_srv() -> Iterator[RedisService]:
-    with contextlib.ExitStack() as stack:
-        try:
-            srv = stack.enter_context(redis_service())
-        except ServiceUnavailable as e:
-            missing(str(e))
-        yield srv
 
 
 @pytest.fixture

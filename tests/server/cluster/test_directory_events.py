@@ -9,12 +9,12 @@ import contextlib
 import itertools
 import json
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator
 from typing import Any
 
 import pytest
 
-from tests.server.cluster import missing, require_modules
+from tests.server.cluster import require_modules
 
 require_modules("redis")
 
@@ -23,23 +23,11 @@ import redis.asyncio as aioredis  # noqa: E402 (after the dependency check)
 from server.cluster.directory import RoomDirectory  # noqa: E402
 from tests.server.cluster.services import (  # noqa: E402
     RedisService,
-    ServiceUnavailable,
-    redis_service,
 )
 
 _namespaces = itertools.count()
 #: Every wait below is bounded by this; events on loopback arrive in milliseconds.
 WAIT_S = 5.0
-
-
-@pytest.fixture(scope="module")
-def redis_srv() -> Iterator[RedisService]:
-    with contextlib.ExitStack() as stack:
-        try:
-            srv = stack.enter_context(redis_service())
-        except ServiceUnavailable as e:
-            missing(str(e))
-        yield srv
 
 
 @pytest.fixture

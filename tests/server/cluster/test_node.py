@@ -5,14 +5,13 @@ stops cleanly. No sockets: the rooms are driven through the hub as the handlers 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
+from collections.abc import AsyncIterator, Awaitable, Callable
 
 import pytest
 import pytest_asyncio
 
-from tests.server.cluster import missing, require_modules
+from tests.server.cluster import require_modules
 
 require_modules("redis", "psycopg")
 
@@ -24,22 +23,10 @@ from server.room import Room  # noqa: E402
 from tests.server.cluster.services import (  # noqa: E402
     PostgresService,
     RedisService,
-    ServiceUnavailable,
-    redis_service,
 )
 
 #: Every wait is bounded by this: a dead node's TTL, a sweep or two, and a slow machine.
 WAIT_S = 4 * NODE_TTL_S
-
-
-@pytest.fixture(scope="module")
-def redis_srv() -> Iterator[RedisService]:
-    with contextlib.ExitStack() as stack:
-        try:
-            srv = stack.enter_context(redis_service())
-        except ServiceUnavailable as e:
-            missing(str(e))
-        yield srv
 
 
 class Nodes:

@@ -9,7 +9,7 @@ import contextlib
 import itertools
 import logging
 import time
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import AsyncIterator, Callable
 
 import pytest
 
@@ -33,16 +33,6 @@ _namespaces = itertools.count()
 #: Every wait is bounded by this. A drop is noticed at once on loopback (the socket closes), a
 #: silent one after server.cluster.subscriber.SILENT_S (3 s); the retry backoff is at most 2 s.
 WAIT_S = 8.0
-
-
-@pytest.fixture(scope="module")
-def redis_srv() -> Iterator[RedisService]:
-    with contextlib.ExitStack() as stack:
-        try:
-            srv = stack.enter_context(redis_service())
-        except ServiceUnavailable as e:
-            missing(str(e))
-        yield srv
 
 
 @pytest.fixture
