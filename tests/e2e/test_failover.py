@@ -26,7 +26,7 @@ from typing import Any
 import aiohttp
 import pytest
 
-from tests.server.cluster import missing, require_modules
+from tests.server.cluster import redis_and_postgres, require_modules
 
 require_modules("redis", "psycopg")
 
@@ -41,9 +41,6 @@ from tests.e2e.patient_page import PatientPage  # noqa: E402
 from tests.server.cluster.services import (  # noqa: E402
     PostgresService,
     RedisService,
-    ServiceUnavailable,
-    postgres_service,
-    redis_service,
 )
 
 #: The issue's bound: every room of the dead node open elsewhere, its agents there, within this.
@@ -82,13 +79,8 @@ AFTER_ADOPTION_S = 2.0
 
 @pytest.fixture(scope="module")
 def services() -> Iterator[tuple[RedisService, PostgresService]]:
-    with contextlib.ExitStack() as stack:
-        try:
-            r = stack.enter_context(redis_service())
-            pg = stack.enter_context(postgres_service())
-        except ServiceUnavailable as e:
-            missing(str(e))
-        yield r, pg
+    with redis_and_postgres() as services:
+        yield services
 
 
 async def _get(s: aiohttp.ClientSession, path: str) -> tuple[int, Any]:

@@ -6,7 +6,6 @@ room and record is visible from either node; a killed node's rooms are taken ove
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import os
 import signal
 import subprocess
@@ -18,7 +17,7 @@ from typing import Any
 import aiohttp
 import pytest
 
-from tests.server.cluster import missing, require_modules
+from tests.server.cluster import redis_and_postgres, require_modules
 
 require_modules("redis", "psycopg")
 
@@ -31,21 +30,13 @@ from harness.launch import (  # noqa: E402 (after the dependency check)
 from tests.server.cluster.services import (  # noqa: E402
     PostgresService,
     RedisService,
-    ServiceUnavailable,
-    postgres_service,
-    redis_service,
 )
 
 
 @pytest.fixture(scope="module")
 def services() -> Iterator[tuple[RedisService, PostgresService]]:
-    with contextlib.ExitStack() as stack:
-        try:
-            r = stack.enter_context(redis_service())
-            pg = stack.enter_context(postgres_service())
-        except ServiceUnavailable as e:
-            missing(str(e))
-        yield r, pg
+    with redis_and_postgres() as services:
+        yield services
 
 
 async def _session(base: str) -> aiohttp.ClientSession:

@@ -7,7 +7,6 @@ own requests, not only its socket, reach the room's server)."""
 
 from __future__ import annotations
 
-import contextlib
 import os
 import signal
 import subprocess
@@ -18,7 +17,7 @@ from typing import Any
 
 import pytest
 
-from tests.server.cluster import missing, require_modules
+from tests.server.cluster import redis_and_postgres, require_modules
 
 require_modules("redis", "psycopg")
 
@@ -26,9 +25,6 @@ from harness.launch import ServerProcess, start_agent  # noqa: E402 (after the d
 from tests.server.cluster.services import (  # noqa: E402
     PostgresService,
     RedisService,
-    ServiceUnavailable,
-    postgres_service,
-    redis_service,
 )
 from tests.web.conftest import Api  # noqa: E402
 from tests.web.test_dashboard import login  # noqa: E402
@@ -54,13 +50,8 @@ DEAD_SERVER_ERRORS = ["WebSocket connection to", "ERR_CONNECTION_REFUSED"]
 
 @pytest.fixture(scope="module")
 def services() -> Iterator[tuple[RedisService, PostgresService]]:
-    with contextlib.ExitStack() as stack:
-        try:
-            r = stack.enter_context(redis_service())
-            pg = stack.enter_context(postgres_service())
-        except ServiceUnavailable as e:
-            missing(str(e))
-        yield r, pg
+    with redis_and_postgres() as services:
+        yield services
 
 
 def _wait(predicate: Any, timeout_s: float, what: str) -> None:
