@@ -409,7 +409,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "haptinet device emulate
         if watcher is not None and screen is not None:
             watcher.stop()
             print(
-                f"--watch: {screen.frames} frames seen, {screen.trial_frames} of them in a trial",
+                f"--watch: {screen.frames} frames seen, {screen.trial_frames} of them in a trial"
+                f" (arriving {1e3 * screen.late_mean_s:.1f} ms mean,"
+                f" {1e3 * screen.late_max_s:.1f} ms max after the fastest)",
                 file=sys.stderr,
                 flush=True,
             )

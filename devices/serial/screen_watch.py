@@ -107,6 +107,10 @@ class ScreenModel:
         #: Frames received, and those of them that showed a trial (for the operator's summary).
         self.frames = 0
         self.trial_frames = 0
+        #: Over a trial's frames, how much later than the fastest frame of that trial each one
+        #: arrived (s): what the page's stream added to the person's visual delay.
+        self.late_sum_s = 0.0
+        self.late_max_s = 0.0
 
     def feed(self, t_s: float, msg: Mapping[str, Any]) -> None:
         """A message from ``/ws/view`` received at board time ``t_s``."""
@@ -141,6 +145,9 @@ class ScreenModel:
             return  # a repeat or out of order: the screen already showed newer
         # The smallest lag is the frame that travelled fastest: the best clock estimate.
         lag = min(old.lag_s, t_s - game_t)
+        late = t_s - game_t - lag
+        self.late_sum_s += late
+        self.late_max_s = max(self.late_max_s, late)
         boxes = old.boxes
         if box is None and boxes:
             box = boxes[-1]  # a frame without this slot's replica: the box stays where it was
@@ -157,6 +164,11 @@ class ScreenModel:
             targets=(*old.targets, target)[-HISTORY:],
             boxes=boxes,
         )
+
+    @property
+    def late_mean_s(self) -> float:
+        """How much later than the fastest frame a trial's frame arrived, on average (s)."""
+        return self.late_sum_s / self.trial_frames if self.trial_frames else 0.0
 
     def lost(self) -> None:
         """No trial on screen (or no screen): the person holds still where the target was."""

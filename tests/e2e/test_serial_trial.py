@@ -24,6 +24,7 @@ the band. Figures: bench/README.md, "the serial trial".
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import signal
@@ -150,14 +151,20 @@ async def test_a_trial_on_three_serial_boards_is_recorded_with_their_ids(
             codes = await wait_exit(procs, 120.0)
             assert codes == [0, 0, 0], _output(tmp_path)
         # Each emulator's person watched its own slot's page, and saw the trial there: at
-        # least half of the 30-Hz frames of its 20 s (the emulators have stopped by now and
-        # said so on exit).
+        # least a tenth of the 30-Hz frames of its 20 s (the emulators have stopped by now and
+        # said so on exit), and how much later than the fastest the frames came on average:
+        # what the page's stream added to that person's visual delay.
+        screen_late_s = []
         for i in range(3):
             said = (tmp_path / f"emu{i}.err").read_text()
             assert f"--watch: watching slot {i} on " in said, said
-            seen = re.search(r"--watch: (\d+) frames seen, (\d+) of them in a trial", said)
+            seen = re.search(
+                r"--watch: (\d+) frames seen, (\d+) of them in a trial \(arriving ([\d.]+) ms mean",
+                said,
+            )
             assert seen is not None, said
             assert int(seen.group(2)) >= 0.1 * SECONDS * 30, said  # it watched (30-Hz frames)
+            screen_late_s.append(float(seen.group(3)) / 1e3)
         trials = (await (await s.get(f"/api/rooms/{rid}/trials")).json())["trials"]
         assert [
             (t["status"], t["predictor"], t["latency_profile"], t["condition"]) for t in trials
@@ -197,10 +204,18 @@ async def test_a_trial_on_three_serial_boards_is_recorded_with_their_ids(
         assert 29.0 <= u["link_delay_ms"] <= 30.0 + 3e3 * max(up_s) + 3.0, (u, up_s)
 
     # Agreement with the same three people in the headless runner (the simulated terminal and
-    # robots, whose firmware compensates the belt), at the partner delay the agents measured:
-    # within tests/e2e/agreement.py's band, as the networked trial on ``--device sim`` is.
+    # robots, whose firmware compensates the belt), at the partner delay the agents measured
+    # and each person's visual delay plus what the page's stream added to it: within
+    # tests/e2e/agreement.py's band, as the networked trial on ``--device sim`` is.
     measured_ms = statistics.fmean(u["link_delay_ms"] for u in recorded["users"])
-    people = [sample_group(seed, size=1, kind="healthy")[0] for seed in SEEDS]
+    people = [
+        dataclasses.replace(p, visual_delay_s=p.visual_delay_s + late)
+        for p, late in zip(
+            (sample_group(seed, size=1, kind="healthy")[0] for seed in SEEDS),
+            screen_late_s,
+            strict=True,
+        )
+    ]
     band = headless_band(people, measured_ms, SECONDS)
     for key, value in recorded_figures(recorded).items():
         mean, sd = band[key]

@@ -171,3 +171,18 @@ def test_watch_options_are_checked() -> None:
             main(argv)
         assert exc.value.code == 2, argv
     assert BoardConfig().target is None
+
+
+def test_how_late_the_frames_came_after_the_fastest_is_summed_over_the_trial() -> None:
+    m = watching(slot=1)
+    assert m.late_mean_s == 0.0  # no trial frame yet
+    # Game time 0, 1/30, 2/30, 3/30 arriving 2.0 s, +0.010, +0.040 and +0.000 after board time
+    # game + 2 s: the first and the last travelled fastest.
+    for k, late in enumerate((0.0, 0.010, 0.040, 0.0)):
+        m.feed(2.0 + k / 30 + late, frame(k / 30, 0.01 * k, [0.5, 0.1, 0.7]))
+    assert m.late_max_s == pytest.approx(0.040)
+    assert m.late_mean_s == pytest.approx(0.050 / 4)
+    # A frame that came faster than any before resets the clock estimate: it is 0 late, and the
+    # ones before are not re-counted.
+    m.feed(2.0 + 4 / 30 - 0.005, frame(4 / 30, 0.04, [0.5, 0.1, 0.7]))
+    assert m.late_mean_s == pytest.approx(0.050 / 5)
