@@ -35,6 +35,7 @@ game.protocol.ProtocolError: [malformed] not valid JSON: ...
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any, ClassVar, Final, Literal, get_type_hints
 
@@ -66,6 +67,26 @@ ErrorCode = Literal[
     "redirect",  # the room lives on another node of the cluster: reconnect to ``url``
     "unavailable",  # the room's node died and another is taking it over: try again shortly
 ]
+
+
+#: The WebSocket close code that follows each ``error`` (docs/protocol.md, "Errors"; RFC 6455
+#: §7.4: 1001 going away, 1002 protocol error, 1007 bad data, 1008 policy, 1009 too big, 1013 try
+#: again later; 4000-4999 are ours).
+CLOSE_CODES: Final[Mapping[ErrorCode, int]] = {
+    "malformed": 1007,
+    "unknown_type": 1008,
+    "bad_field": 1007,
+    "too_big": 1009,
+    "version": 1002,
+    "auth": 1008,
+    "unexpected": 1008,
+    "flood": 1008,
+    "replaced": 4000,
+    "room_closed": 4001,
+    "server_shutdown": 1001,
+    "redirect": 4002,
+    "unavailable": 1013,
+}
 
 
 class ProtocolError(ValueError):

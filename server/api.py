@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import functools
 import io
+import math
 import time
 from typing import Any
 
+import orjson
 from aiohttp import web
 
 from server import api_records, auth
@@ -29,7 +31,7 @@ from server.api_base import (
     therapist,
 )
 from server.config import ConfigError, RoomConfig
-from server.keys import HUB
+from server.keys import HUB, THROTTLE
 from server.room import RoomError
 
 __all__ = ["MAX_BODY_BYTES", "add_routes"]
@@ -44,12 +46,26 @@ async def login(request: web.Request) -> web.Response:
     if not isinstance(username, str) or not isinstance(password, str):
         fail(web.HTTPBadRequest, "username and password are required strings")
     hub = request.app[HUB]
+    throttle = request.app[THROTTLE]
+    address = request.remote or ""
+    # Locked counters answer before any password is hashed (server.login_throttle).
+    wait = throttle.retry_after(time.monotonic(), username, address)
+    if wait > 0.0:
+        seconds = math.ceil(wait)
+        message = f"too many failed logins: try again in {seconds} s"
+        raise web.HTTPTooManyRequests(
+            text=orjson.dumps({"error": message, "retry_after_s": seconds}).decode(),
+            content_type="application/json",
+            headers={"Retry-After": str(seconds)},
+        )
     who = await hub.therapist_named(username)
     # Verify against a dummy hash for unknown users too, so timing does not reveal accounts.
     stored = who.password_hash if who else _dummy_hash()
     ok = await hub.verify_password(password, stored)
     if who is None or not ok:
+        throttle.failed(time.monotonic(), username, address)
         fail(web.HTTPUnauthorized, "wrong username or password")
+    throttle.succeeded(time.monotonic(), username, address)
     token = auth.new_token()
     await hub.add_session(token, who.id, time.time() + SESSION_TTL_S)
     resp = json_response({"username": who.username})

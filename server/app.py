@@ -16,7 +16,8 @@ from aiohttp import web
 
 from server import api, lab_view, pages, sockets
 from server.hub import Hub
-from server.keys import DATA_DIR, HUB, STORE
+from server.keys import DATA_DIR, HUB, STORE, THROTTLE
+from server.login_throttle import LoginThrottle
 from server.records import Store
 
 if TYPE_CHECKING:
@@ -61,6 +62,7 @@ def make_app(
     app[STORE] = st
     hub = Hub(st)
     app[HUB] = hub
+    app[THROTTLE] = LoginThrottle()
     api.add_routes(app)
     app.router.add_get("/ws/terminal", sockets.terminal_socket)
     app.router.add_get("/ws/view", sockets.view_socket)

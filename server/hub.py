@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 from aiohttp import web
 
+from game import protocol as p
 from server import auth, room_views
 from server.clock import ServerClock
 from server.config import RoomConfig
@@ -501,8 +502,8 @@ class Hub(RecordQueries):
             if room.trial is not None:
                 # Motors off first, then the trial is recorded as stopped by the shutdown.
                 self.guard(room, room.stop, now, "server shutting down")
-        err = b'{"type":"error","code":"server_shutdown","message":"the server is stopping"}'
-        await self.transport.close_all(1001, err, 2.0)
+        err = p.encode(p.Error("server_shutdown", "the server is stopping"))
+        await self.transport.close_all(p.CLOSE_CODES["server_shutdown"], err, 2.0)
         await self.dashboards.close_all(1.0)
         await self.flush_records()
         self.writer.shutdown()

@@ -7,8 +7,12 @@ from pathlib import Path
 from aiohttp import web
 
 from server.hub import Hub
+from server.login_throttle import LoginThrottle
 from server.records import Store
 
 HUB: web.AppKey[Hub] = web.AppKey("hub", Hub)
 STORE: web.AppKey[Store] = web.AppKey("store", Store)
 DATA_DIR: web.AppKey[Path] = web.AppKey("data_dir", Path)
+
+#: Failed logins per account and address (server.login_throttle); one per server process.
+THROTTLE: web.AppKey[LoginThrottle] = web.AppKey("login_throttle", LoginThrottle)

@@ -26,7 +26,6 @@ from server.keys import HUB
 from server.lab_scene import LabScene, encode, scene_frames, translation
 from server.room import VIEW_PERIOD_S, Room, RoomState
 from server.sockets import (
-    CLOSE_CODES,
     FLOOD_FRAMES_PER_S,
     HELLO_TIMEOUT_S,
     TRANSPORT_MAX_BYTES,
@@ -116,7 +115,7 @@ async def lab_socket(request: web.Request) -> web.WebSocketResponse:
             t.result()  # a Reject from either side is answered below
     except Reject as rej:
         await _cancel(tasks)
-        await _close(ws, rej.code, rej.message, _close_code(rej.code))
+        await _close(ws, rej.code, rej.message, p.CLOSE_CODES[rej.code])
     except (ConnectionError, RuntimeError):
         pass  # the client went away mid-send
     finally:
@@ -135,15 +134,12 @@ async def _cancel(tasks: list[asyncio.Task[None]]) -> None:
             await asyncio.wait([t])
 
 
-def _close_code(code: p.ErrorCode) -> int:
-    # Same codes as /ws/view; a closed room ends with 4001 as Room.close does for its viewers.
-    return 4001 if code == "room_closed" else CLOSE_CODES.get(code, 1008)
-
-
 async def _on_shutdown(app: web.Application) -> None:
     live = app[LAB_SOCKETS]
     for ws in list(live):
-        await _close(ws, "server_shutdown", "the server is stopping", 1001)
+        await _close(
+            ws, "server_shutdown", "the server is stopping", p.CLOSE_CODES["server_shutdown"]
+        )
 
 
 def add_routes(app: web.Application) -> None:

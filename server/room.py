@@ -218,7 +218,11 @@ class Room:
         if s.key is not None and s.key != key:
             # The same slot connected again (e.g. the agent restarted): the newer one wins.
             self.to_close.append(
-                (s.key, 4000, p.encode(p.Error("replaced", "this slot connected again elsewhere")))
+                (
+                    s.key,
+                    p.CLOSE_CODES["replaced"],
+                    p.encode(p.Error("replaced", "this slot connected again elsewhere")),
+                )
             )
         was_dropped = s.dropped_at_s is not None
         s.key = key
@@ -416,13 +420,13 @@ class Room:
             self.stop(now_s, reason)
         self._go(E.CLOSED)
         self.closed_reason = reason
-        err = p.encode(p.Error(code, reason))
+        err, close_code = p.encode(p.Error(code, reason)), p.CLOSE_CODES[code]
         for s in self.slots:
             if s.key is not None:
-                self.to_close.append((s.key, 4001, err))
+                self.to_close.append((s.key, close_code, err))
                 s.key = None
         for v in self.viewers:
-            self.to_close.append((v, 4001, err))
+            self.to_close.append((v, close_code, err))
         self.viewers.clear()
 
     # -- time ------------------------------------------------------------------------------------

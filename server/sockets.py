@@ -25,19 +25,6 @@ FLOOD_FRAMES_PER_S = 400
 #: aiohttp closes with 1009 by itself beyond this; up to it we answer ``too_big`` ourselves.
 TRANSPORT_MAX_BYTES = 65536
 
-CLOSE_CODES: dict[str, int] = {
-    "malformed": 1007,
-    "bad_field": 1007,
-    "unknown_type": 1008,
-    "too_big": 1009,
-    "version": 1002,
-    "auth": 1008,
-    "unexpected": 1008,
-    "flood": 1008,
-    "redirect": 4002,
-    "unavailable": 1013,  # RFC 6455's "try again later"
-}
-
 
 class Reject(Exception):
     """A client frame or hello that is refused: answered with ``error`` and a close."""
@@ -114,7 +101,7 @@ async def next_wire_message(wire: TerminalWire, flood: Flood, timeout: float) ->
 
 
 async def _reject(hub: Hub, c: Conn, code: p.ErrorCode, message: str, url: str = "") -> None:
-    hub.close_conn(c, CLOSE_CODES.get(code, 1008), p.encode(p.Error(code, message, url)))
+    hub.close_conn(c, p.CLOSE_CODES[code], p.encode(p.Error(code, message, url)))
 
 
 async def accept_hello(
@@ -172,7 +159,7 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
 
     def reject(code: p.ErrorCode, message: str) -> None:
         log.info("terminal connection %s rejected: [%s] %s", c.key, code, message)
-        hub.close_conn(c, CLOSE_CODES.get(code, 1008), p.encode(p.Error(code, message, "")))
+        hub.close_conn(c, p.CLOSE_CODES[code], p.encode(p.Error(code, message, "")))
 
     def on_text(data: bytes) -> None:
         if c.closing or room is None:
