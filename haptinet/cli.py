@@ -249,7 +249,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_replay_parser(sub)
 
-    from server.cli import cmd_serve, cmd_user, configure_serve, configure_user
+    from server.cli import (
+        cmd_backup,
+        cmd_restore,
+        cmd_serve,
+        cmd_user,
+        configure_backup,
+        configure_restore,
+        configure_serve,
+        configure_user,
+    )
 
     p_serve = sub.add_parser(
         "serve",
@@ -267,6 +276,26 @@ def build_parser() -> argparse.ArgumentParser:
     )
     configure_user(p_user)
     p_user.set_defaults(func=cmd_user)
+    p_backup = sub.add_parser(
+        "backup",
+        help="copy the records while the server runs (SQLite's online backup)",
+        description="Copies the server's SQLite records to one self-contained file while the "
+        "server runs and writes: every trial ended by then, whole, and a trial in progress as far "
+        "as it was saved. The copy is checked before it is kept. PostgreSQL records: pg_dump "
+        "(docs/deploy.md).",
+    )
+    configure_backup(p_backup)
+    p_backup.set_defaults(func=cmd_backup)
+    p_restore = sub.add_parser(
+        "restore",
+        help="put a backup in place of the records (the server stopped)",
+        description="Checks a backup and puts it in place of the data directory's records, "
+        "keeping the records it replaces beside them. Refuses while the server (or anything) "
+        "has the records open. A trial that was running when the backup was taken is reopened "
+        "by the next server start, as after a crash.",
+    )
+    configure_restore(p_restore)
+    p_restore.set_defaults(func=cmd_restore)
 
     from devices.agent.cli import configure_parser as configure_agent
     from devices.agent.cli import main as agent_main

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from server import auth
+from server import backup as backup_mod
 from server.app import DEFAULT_HOST, DEFAULT_PORT, open_records, open_store, serve
 from server.records import RecordsError
 
@@ -169,4 +170,60 @@ def cmd_user(args: argparse.Namespace) -> int:
         return 1
     finally:
         store.close()
+    return 0
+
+
+def configure_backup(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--data-dir",
+        type=Path,
+        default=DEFAULT_DATA_DIR,
+        help=f"the server's data directory (default ./{DEFAULT_DATA_DIR})",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="the backup file to write (default <data dir>/backups/haptinet-<time>.sqlite; "
+        "never overwritten). Copy it off this machine: a backup on the same disk is no backup",
+    )
+
+
+def configure_restore(p: argparse.ArgumentParser) -> None:
+    p.add_argument("backup", type=Path, help="a file `haptinet backup` wrote")
+    p.add_argument(
+        "--data-dir",
+        type=Path,
+        default=DEFAULT_DATA_DIR,
+        help=f"the server's data directory to restore into (default ./{DEFAULT_DATA_DIR})",
+    )
+
+
+def _said(s: backup_mod.Summary) -> str:
+    return (
+        f"{s.trials} trials ({s.finished_trials} ended), {s.patients} patients, "
+        f"schema v{s.schema_version}, {s.bytes / 1e6:.1f} MB"
+    )
+
+
+def cmd_backup(args: argparse.Namespace) -> int:
+    out = args.out or backup_mod.default_backup_path(args.data_dir)
+    try:
+        summary = backup_mod.backup(args.data_dir / backup_mod.DB_NAME, out)
+    except backup_mod.BackupError as exc:
+        print(f"haptinet backup: {exc}", file=sys.stderr)
+        return 1
+    print(f"backed up to {summary.path}: {_said(summary)}")
+    return 0
+
+
+def cmd_restore(args: argparse.Namespace) -> int:
+    try:
+        summary, kept = backup_mod.restore(args.backup, args.data_dir)
+    except backup_mod.BackupError as exc:
+        print(f"haptinet restore: {exc}; nothing changed", file=sys.stderr)
+        return 1
+    print(f"restored {args.backup} into {args.data_dir}: {_said(summary)}")
+    if kept is not None:
+        print(f"the records it replaced are kept as {kept}")
     return 0
