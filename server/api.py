@@ -17,8 +17,10 @@ from typing import Any
 import orjson
 from aiohttp import web
 
-from server import api_records, auth
+from server import api_records, audit, auth
 from server.api_base import (
+    ACTOR,
+    DETAIL,
     MAX_BODY_BYTES,
     SESSION_COOKIE,
     SESSION_TTL_S,
@@ -48,10 +50,12 @@ async def login(request: web.Request) -> web.Response:
     hub = request.app[HUB]
     throttle = request.app[THROTTLE]
     address = request.remote or ""
+    request[ACTOR] = username[:64]
     # Locked counters answer before any password is hashed (server.login_throttle).
     wait = throttle.retry_after(time.monotonic(), username, address)
     if wait > 0.0:
         seconds = math.ceil(wait)
+        request[DETAIL] = f"locked out: {seconds} s to wait"
         message = f"too many failed logins: try again in {seconds} s"
         raise web.HTTPTooManyRequests(
             text=orjson.dumps({"error": message, "retry_after_s": seconds}).decode(),
@@ -63,7 +67,11 @@ async def login(request: web.Request) -> web.Response:
     stored = who.password_hash if who else _dummy_hash()
     ok = await hub.verify_password(password, stored)
     if who is None or not ok:
-        throttle.failed(time.monotonic(), username, address)
+        started = throttle.failed(time.monotonic(), username, address)
+        request[DETAIL] = "; ".join(
+            ["no such account" if who is None else "wrong password"]
+            + [f"lockout of {lk.scope} for {lk.seconds:g} s" for lk in started]
+        )
         fail(web.HTTPUnauthorized, "wrong username or password")
     throttle.succeeded(time.monotonic(), username, address)
     token = auth.new_token()
@@ -88,6 +96,9 @@ def _dummy_hash() -> str:
 async def logout(request: web.Request) -> web.Response:
     token = request.cookies.get(SESSION_COOKIE)
     if token:
+        who = await request.app[HUB].session(token)
+        if who is not None:
+            request[ACTOR] = who.username  # the audit's entry says who logged out
         await request.app[HUB].delete_session(token)
         request.app[HUB].dashboards.end_session(token)  # its room-list streams end with it
     resp = json_response({"ok": True})
@@ -313,3 +324,4 @@ def add_routes(app: web.Application) -> None:
     r.add_get("/api/patients/{code}/trials", api_records.patient_trials)
     r.add_post("/api/questionnaire", api_records.questionnaire)
     r.add_get("/api/patients/{code}/csv", api_records.patient_csv)
+    r.add_get("/api/audit", audit.audit_log)

@@ -11,7 +11,7 @@ Errors are ``{"error": "…"}`` with a status that says what kind.
 
 from __future__ import annotations
 
-from typing import Any, NoReturn
+from typing import Any, Final, NoReturn
 from urllib.parse import urlsplit
 
 import orjson
@@ -22,6 +22,10 @@ from server.records import Therapist, TokenRecord
 from server.room import Room
 
 SESSION_COOKIE = "haptinet_session"
+#: Request keys the audit log reads (server.audit): who acted — set here when a session or a
+#: room token is resolved, by the login for the name it tried — and a word on the outcome.
+ACTOR: Final = web.RequestKey("audit_actor", str)
+DETAIL: Final = web.RequestKey("audit_detail", str)
 SESSION_TTL_S = 12 * 3600.0
 MAX_BODY_BYTES = 64 * 1024
 
@@ -61,6 +65,15 @@ async def therapist(request: web.Request) -> Therapist:
     who = await request.app[HUB].session(token)
     if who is None:
         fail(web.HTTPUnauthorized, "your session has expired: log in again")
+    request[ACTOR] = who.username
+    return who
+
+
+async def administrator(request: web.Request) -> Therapist:
+    """The logged-in administrator: 401 without a session, 403 for a therapist's."""
+    who = await therapist(request)
+    if not who.is_admin:
+        fail(web.HTTPForbidden, "only an administrator may do this")
     return who
 
 
@@ -76,7 +89,10 @@ def same_origin(request: web.Request) -> None:
 def room_token(request: web.Request) -> TokenRecord | None:
     header = request.headers.get("Authorization", "")
     token = header[7:] if header.startswith("Bearer ") else request.query.get("token", "")
-    return request.app[HUB].lookup_token(token) if token else None
+    rec = request.app[HUB].lookup_token(token) if token else None
+    if rec is not None:
+        request[ACTOR] = f"{rec.role}:{rec.room_id}/{rec.slot}"
+    return rec
 
 
 async def live_room(request: web.Request) -> Room:

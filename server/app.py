@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 from aiohttp import web
 
 from server import api, lab_view, pages, sockets
+from server.audit import audit_middleware
 from server.hub import Hub
 from server.keys import DATA_DIR, HUB, STORE, THROTTLE
 from server.login_throttle import LoginThrottle
@@ -56,7 +57,7 @@ def make_app(
     With ``cluster`` the server is one node of several: rooms are listed and join tokens
     resolved through Redis (``server.cluster``), and ``records`` is usually a shared PostgreSQL.
     """
-    app = web.Application(client_max_size=api.MAX_BODY_BYTES)
+    app = web.Application(client_max_size=api.MAX_BODY_BYTES, middlewares=[audit_middleware])
     app[DATA_DIR] = data_dir
     st = store if store is not None else open_records(data_dir, records)
     app[STORE] = st

@@ -6,8 +6,9 @@ runs and writes. In WAL mode a reader holds one snapshot for the whole copy and 
 writer (docs/design.md §8), so the copy is the records as of one instant: every trial that had
 ended by then, whole, and the trial in progress as far as its log had been flushed (it is
 ``running`` in the copy; a server started on the restored records reopens its room as after a
-crash and records that trial as aborted at its last flush, docs/design.md §8). The copy is checked (``PRAGMA integrity_check``, the schema version this
-HaptiNet can open) before it is moved into place, so a backup that exists is one that restores.
+crash and records that trial as aborted at its last flush, docs/design.md §8). The copy is
+checked (``PRAGMA integrity_check``, the schema version this HaptiNet can open) before it is
+moved into place, so a backup that exists is one that restores.
 
 Restore puts a backup in the data directory's place: it refuses while any process has the
 records open (a running server would keep writing to the old file's inode), checks the backup as

@@ -14,7 +14,8 @@ from pathlib import Path
 from server import auth
 from server import backup as backup_mod
 from server.app import DEFAULT_HOST, DEFAULT_PORT, open_records, open_store, serve
-from server.records import RecordsError
+from server.records import AuditEntry, RecordsError
+from server.records.model import ROLES
 
 DEFAULT_DATA_DIR = Path("haptinet-data")
 
@@ -123,10 +124,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
 def configure_user(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="user_command", metavar="ACTION", required=True)
     for name, helptext in (
-        ("add", "create a therapist account"),
-        ("passwd", "set a therapist's password"),
+        ("add", "create an account (a therapist's, or with --admin an administrator's)"),
+        ("passwd", "set an account's password"),
+        ("role", "make an account an administrator or a therapist"),
     ):
-        q = sub.add_parser(name, help=helptext, description=helptext)
+        q = sub.add_parser(name, help=helptext, description=helptext + "; written to the audit log")
         q.add_argument("username")
         q.add_argument(
             "--data-dir",
@@ -134,11 +136,18 @@ def configure_user(p: argparse.ArgumentParser) -> None:
             default=DEFAULT_DATA_DIR,
             help=f"the server's data directory (default ./{DEFAULT_DATA_DIR})",
         )
+        if name == "role":
+            q.add_argument("role", choices=ROLES, help="admin: manages accounts, reads the audit")
+            continue
         q.add_argument(
             "--password-stdin",
             action="store_true",
             help="read the password from stdin (scripts) instead of prompting",
         )
+        if name == "add":
+            q.add_argument(
+                "--admin", action="store_true", help="an administrator (accounts, the audit log)"
+            )
 
 
 def _read_password(from_stdin: bool) -> str:
@@ -151,20 +160,38 @@ def _read_password(from_stdin: bool) -> str:
 
 
 def cmd_user(args: argparse.Namespace) -> int:
-    password = _read_password(args.password_stdin)
-    try:
-        hashed = auth.hash_password(password)
-    except ValueError as exc:
-        print(f"haptinet: {exc}; nothing changed", file=sys.stderr)
-        return 1
+    hashed = ""
+    if args.user_command != "role":
+        password = _read_password(args.password_stdin)
+        try:
+            hashed = auth.hash_password(password)
+        except ValueError as exc:
+            print(f"haptinet: {exc}; nothing changed", file=sys.stderr)
+            return 1
     store = open_store(args.data_dir)
     try:
         if args.user_command == "add":
-            store.add_therapist(args.username, hashed, time.time())
-            print(f"therapist {args.username!r} created in {args.data_dir}")
-        else:
+            role = "admin" if args.admin else "therapist"
+            store.add_therapist(args.username, hashed, time.time(), role)
+            action, said = "account.create", f"{role} {args.username!r} created in {args.data_dir}"
+        elif args.user_command == "passwd":
             store.set_password(args.username, hashed)
-            print(f"password of {args.username!r} changed")
+            action, said = "account.password", f"password of {args.username!r} changed"
+        else:
+            store.set_role(args.username, args.role)
+            action, said = f"account.role.{args.role}", f"{args.username!r} is now {args.role}"
+        # Who ran it, as the operating system knows them: the audit's actor for the console.
+        store.add_audit(
+            AuditEntry(
+                time.time(),
+                f"cli:{getpass.getuser()}",
+                action,
+                f"username={args.username}",
+                "local",
+                200,
+            )
+        )
+        print(said)
     except RecordsError as exc:
         print(f"haptinet: {exc}", file=sys.stderr)
         return 1

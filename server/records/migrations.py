@@ -21,7 +21,7 @@ from server.records.backend import Backend, upsert
 from server.records.model import MOVEMENT_METRICS, RecordsError
 from server.records.schema import TABLES, Column, Index, Table
 
-SCHEMA_VERSION: int = 6
+SCHEMA_VERSION: int = 7
 
 # The bookkeeping table, in SQL both dialects take as it is (its INTEGERs are PostgreSQL's 4-byte
 # ones, as every database created so far has them).
@@ -137,6 +137,8 @@ MIGRATIONS: list[Migration] = [
     # running is aborted at that time). Rooms and trials recorded before have neither: such a
     # room is not reopened, such a trial is aborted at the time the server next starts.
     Migration(6, schema_steps(6)),
+    # 7: the therapists' role (administrator or therapist) and the audit log.
+    Migration(7, schema_steps(7)),
 ]
 
 

@@ -45,6 +45,31 @@ class Therapist:
     username: str
     password_hash: str
     created_s: float
+    #: "therapist" or "admin" (schema version 7).
+    role: str = "therapist"
+
+    @property
+    def is_admin(self) -> bool:
+        return self.role == "admin"
+
+
+#: The roles an account can have (schema version 7's check).
+ROLES: tuple[str, ...] = ("therapist", "admin")
+
+
+@dataclass(frozen=True)
+class AuditEntry:
+    """One audit log row (schema version 7): who did what to which, from where, and the answer.
+    ``id`` is 0 until stored."""
+
+    t_s: float
+    actor: str
+    action: str
+    target: str
+    address: str
+    status: int
+    detail: str = ""
+    id: int = 0
 
 
 @dataclass(frozen=True)

@@ -5,28 +5,42 @@ from __future__ import annotations
 from server.records import validation as v
 from server.records.backend import marks
 from server.records.core import PATIENT_COLUMNS, StoreCore
-from server.records.model import Patient, RecordsError, Therapist
+from server.records.model import ROLES, Patient, RecordsError, Therapist
 
-_THERAPIST_COLUMNS = "id, username, password_hash, created_s"
+_THERAPIST_COLUMNS = "id, username, password_hash, created_s, role"
 
 
 class PeopleRecords(StoreCore):
     # --- therapists and login sessions ----------------------------------------------------------
 
-    def add_therapist(self, username: str, password_hash: str, now_s: float) -> Therapist:
+    def add_therapist(
+        self, username: str, password_hash: str, now_s: float, role: str = "therapist"
+    ) -> Therapist:
         v.username(username)
         v.as_text(password_hash, "password_hash", v.MAX_TEXT_CHARS)
         created_s = v.as_real(now_s, "now_s")
+        _role(role)
         with self._tx(write=True) as c:
             p = c.placeholder
             if c.execute(f"SELECT 1 FROM therapists WHERE username = {p}", (username,)).fetchone():
                 raise RecordsError(f"therapist username {username!r} already exists")
             therapist_id = c.insert_returning_id(
-                "INSERT INTO therapists (username, password_hash, created_s)"
-                f" VALUES ({marks(c, 3)})",
-                (username, password_hash, created_s),
+                "INSERT INTO therapists (username, password_hash, created_s, role)"
+                f" VALUES ({marks(c, 4)})",
+                (username, password_hash, created_s, role),
             )
-        return Therapist(therapist_id, username, password_hash, created_s)
+        return Therapist(therapist_id, username, password_hash, created_s, role)
+
+    def set_role(self, username: str, role: str) -> None:
+        """Make an account an administrator ("admin") or a therapist ("therapist")."""
+        _role(role)
+        with self._tx(write=True) as c:
+            p = c.placeholder
+            cur = c.execute(
+                f"UPDATE therapists SET role = {p} WHERE username = {p}", (role, username)
+            )
+            if cur.rowcount == 0:
+                raise RecordsError(f"unknown therapist {username!r}")
 
     def therapist(self, username: str) -> Therapist | None:
         with self._tx() as c:
@@ -75,7 +89,7 @@ class PeopleRecords(StoreCore):
         with self._tx() as c:
             p = c.placeholder
             row = c.execute(
-                "SELECT t.id, t.username, t.password_hash, t.created_s"
+                "SELECT t.id, t.username, t.password_hash, t.created_s, t.role"
                 " FROM sessions s JOIN therapists t ON t.id = s.therapist_id"
                 f" WHERE s.token_hash = {p} AND s.expires_s > {p}",
                 (token_hash, now_s),
@@ -139,3 +153,8 @@ class PeopleRecords(StoreCore):
         with self._tx() as c:
             rows = c.execute(f"SELECT {PATIENT_COLUMNS} FROM patients ORDER BY code").fetchall()
         return [Patient(*row) for row in rows]
+
+
+def _role(role: object) -> None:
+    if role not in ROLES:
+        raise RecordsError(f"role must be one of {', '.join(ROLES)}, got {role!r}")

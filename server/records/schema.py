@@ -115,6 +115,14 @@ TABLES: tuple[Table, ...] = (
             _text("username", unique=True),
             _text("password_hash"),
             _real("created_s"),
+            # Version 7: an administrator manages accounts and reads the audit log.
+            Column(
+                "role",
+                TEXT,
+                default="'therapist'",
+                check="role IN ('therapist', 'admin')",
+                since=7,
+            ),
         ),
     ),
     # Login sessions; only the SHA-256 of the session token is stored.
@@ -312,5 +320,23 @@ TABLES: tuple[Table, ...] = (
             Index("questionnaires_answer", ("room_id", "phase", "slot"), since=3, unique=True),
         ),
         since=2,
+    ),
+    # Version 7: who did what, when, from where (docs/design.md §7.3). One row per state-changing
+    # request and per export, whatever its outcome; patients appear by pseudonymous code only.
+    Table(
+        "audit",
+        (
+            Column("id", INTEGER, primary_key=True, auto_id=True, since=7),
+            Column("t_s", REAL, since=7),
+            #: A username, "patient" / "terminal" / "viewer" (a room token), "cli", or "-".
+            Column("actor", TEXT, since=7),
+            Column("action", TEXT, since=7),
+            Column("target", TEXT, since=7),
+            Column("address", TEXT, since=7),
+            Column("status", INTEGER, since=7),
+            Column("detail", TEXT, since=7),
+        ),
+        indexes=(Index("audit_time", ("t_s",), since=7),),
+        since=7,
     ),
 )

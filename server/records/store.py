@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from server.records.audit import AuditRecords
 from server.records.devices import DeviceRecords
 from server.records.export import ExportRecords
 from server.records.people import PeopleRecords
@@ -19,6 +20,7 @@ class Store(
     DeviceRecords,
     ExportRecords,
     QuestionnaireRecords,
+    AuditRecords,
 ):
     """The records in one database, schema upgraded on open: ``Store(path)`` for a SQLite file
     (or ``":memory:"``); server.cluster.pg_records.PgStore for PostgreSQL.

@@ -43,6 +43,7 @@ ENDPOINTS = [
     ("POST", "/api/patients"),
     ("GET", "/api/patients/P01/trials"),
     ("GET", "/api/patients/P01/csv"),
+    ("GET", "/api/audit"),
     ("GET", "/ws/dashboard"),  # the room list pushed: refused before any upgrade
 ]
 

@@ -172,11 +172,11 @@ def test_migration_splits_statements_by_sqlite_grammar(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     sqlite = """
-        CREATE TABLE audit (note TEXT NOT NULL);
-        INSERT INTO audit VALUES ('semi;colon');
+        CREATE TABLE scratch_notes (note TEXT NOT NULL);
+        INSERT INTO scratch_notes VALUES ('semi;colon');
         CREATE TRIGGER patients_audit AFTER INSERT ON patients
         BEGIN
-            INSERT INTO audit VALUES ('new;' || NEW.code);
+            INSERT INTO scratch_notes VALUES ('new;' || NEW.code);
         END;
     """
     step = Sql(sqlite=sqlite, postgresql="-- tests/server/cluster/test_pg_records.py has it")
@@ -187,7 +187,7 @@ def test_migration_splits_statements_by_sqlite_grammar(
     with Store(path) as s:
         s.add_patient("P07", None, "", 1.0)
     raw = sqlite3.connect(path)
-    assert raw.execute("SELECT note FROM audit ORDER BY rowid").fetchall() == [
+    assert raw.execute("SELECT note FROM scratch_notes ORDER BY rowid").fetchall() == [
         ("semi;colon",),
         ("new;P07",),
     ]

@@ -176,7 +176,7 @@ def test_a_version_5_file_gets_the_progress_of_its_rooms_and_trials_from_then_on
     raw.commit()
     raw.close()
     with Store(path) as s:
-        assert s.schema_version == migrations.SCHEMA_VERSION == 6
+        assert s.schema_version == migrations.SCHEMA_VERSION >= 6
         old = s.trial(1)
         assert old is not None and old.status == "running"
         assert s.open_rooms(5.0) == []  # no progress was saved for it
@@ -231,7 +231,8 @@ def test_an_incomplete_migration_script_is_refused(
     path = tmp_path / "r.db"
     Store(path).close()
     step = Sql(
-        sqlite="CREATE TABLE audit (note TEXT); INSERT INTO audit VALUES ('open", postgresql=""
+        sqlite="CREATE TABLE scratch_notes (note TEXT); INSERT INTO scratch_notes VALUES ('open",
+        postgresql="",
     )
     next_version = len(migrations.MIGRATIONS) + 1
     monkeypatch.setattr(
@@ -240,7 +241,9 @@ def test_an_incomplete_migration_script_is_refused(
     with pytest.raises(RecordsError, match="incomplete statement"):
         Store(path)
     raw = sqlite3.connect(path)
-    assert raw.execute("SELECT name FROM sqlite_master WHERE name = 'audit'").fetchall() == []
+    assert (
+        raw.execute("SELECT name FROM sqlite_master WHERE name = 'scratch_notes'").fetchall() == []
+    )
     raw.close()
 
 

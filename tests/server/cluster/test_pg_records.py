@@ -119,16 +119,16 @@ def test_a_migration_may_hold_dollar_quoted_bodies(
     pg: PostgresService, schema: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     postgresql = """
-        CREATE TABLE audit (id BIGSERIAL PRIMARY KEY, note TEXT NOT NULL);
-        INSERT INTO audit (note) VALUES ('semi;colon');
-        CREATE FUNCTION patients_audit() RETURNS trigger AS $$
+        CREATE TABLE scratch_notes (id BIGSERIAL PRIMARY KEY, note TEXT NOT NULL);
+        INSERT INTO scratch_notes (note) VALUES ('semi;colon');
+        CREATE FUNCTION patients_notes_trigger() RETURNS trigger AS $$
         BEGIN
-            INSERT INTO audit (note) VALUES ('new;' || NEW.code);
+            INSERT INTO scratch_notes (note) VALUES ('new;' || NEW.code);
             RETURN NEW;
         END;
         $$ LANGUAGE plpgsql;
-        CREATE TRIGGER patients_audit AFTER INSERT ON patients
-            FOR EACH ROW EXECUTE FUNCTION patients_audit();
+        CREATE TRIGGER patients_notes_trigger AFTER INSERT ON patients
+            FOR EACH ROW EXECUTE FUNCTION patients_notes_trigger();
     """
     step = Sql(sqlite="-- tests/server/test_records.py has it", postgresql=postgresql)
     monkeypatch.setattr(
@@ -137,7 +137,7 @@ def test_a_migration_may_hold_dollar_quoted_bodies(
     with PgStore(pg.dsn, schema=schema) as s:
         s.add_patient("P07", None, "", 1.0)
     with _raw(pg, schema) as raw:
-        assert raw.execute("SELECT note FROM audit ORDER BY id").fetchall() == [
+        assert raw.execute("SELECT note FROM scratch_notes ORDER BY id").fetchall() == [
             ("semi;colon",),
             ("new;P07",),
         ]
