@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 from aiohttp import web
 
-from server import api, lab_view, pages, sockets
+from server import api, lab_view, metrics, pages, sockets
 from server.audit import audit_middleware
 from server.hub import Hub
 from server.keys import DATA_DIR, HUB, STORE, THROTTLE
@@ -51,6 +51,7 @@ def make_app(
     store: Store | None = None,
     cluster: ClusterConfig | None = None,
     records: str | None = None,
+    metrics_token: str | None = None,
 ) -> web.Application:
     """The whole server as an aiohttp application (tests run it on an ephemeral port).
 
@@ -65,6 +66,7 @@ def make_app(
     app[HUB] = hub
     app[THROTTLE] = LoginThrottle()
     api.add_routes(app)
+    metrics.install(app, hub, metrics_token)
     app.router.add_get("/ws/terminal", sockets.terminal_socket)
     app.router.add_get("/ws/view", sockets.view_socket)
     pages.add_routes(app)
@@ -105,9 +107,10 @@ async def serve(
     ready: asyncio.Event | None = None,
     cluster: ClusterConfig | None = None,
     records: str | None = None,
+    metrics_token: str | None = None,
 ) -> None:
     """Run until SIGINT/SIGTERM; on the way out every terminal gets STOP, then a closed socket."""
-    app = make_app(data_dir, cluster=cluster, records=records)
+    app = make_app(data_dir, cluster=cluster, records=records, metrics_token=metrics_token)
     runner = web.AppRunner(app, handle_signals=False, shutdown_timeout=2.0)
     await runner.setup()
     site = web.TCPSite(runner, host, port)

@@ -14,6 +14,7 @@ from pathlib import Path
 from server import auth
 from server import backup as backup_mod
 from server.app import DEFAULT_HOST, DEFAULT_PORT, open_records, open_store, serve
+from server.metrics import read_token
 from server.records import AuditEntry, RecordsError
 from server.records.model import ROLES
 
@@ -41,6 +42,15 @@ def configure_serve(p: argparse.ArgumentParser) -> None:
         default="auto",
         help="auto (default): uvloop when it is installed, else asyncio's own; uvloop carries "
         "about a sixth more terminals per process (bench/README.md, loadtest)",
+    )
+    p.add_argument(
+        "--metrics-token-file",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="serve GET /metrics (Prometheus) to scrapers that send this file's token as "
+        "'Authorization: Bearer …' (at least 16 characters; or set HAPTINET_METRICS_TOKEN). "
+        "Default: /metrics is off",
     )
     c = p.add_argument_group(
         "cluster (optional; the default is one process with SQLite and no Redis)"
@@ -94,6 +104,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
             args.node_id or f"{args.host}-{args.port}",
             args.public_url or f"http://{args.host}:{args.port}",
         )
+    try:
+        metrics_token = read_token(args.metrics_token_file)
+    except (OSError, ValueError) as exc:
+        print(f"haptinet serve: --metrics-token-file: {exc}", file=sys.stderr)
+        return 2
     store = open_records(args.data_dir, args.records)
     n_users = store.therapist_count()
     # On shared records another node's trials may be running: only a lone server may assume
@@ -109,7 +124,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
     try:
         with asyncio.Runner(loop_factory=loop_factory) as runner:
             runner.run(
-                serve(args.data_dir, args.host, args.port, cluster=cluster, records=args.records)
+                serve(
+                    args.data_dir,
+                    args.host,
+                    args.port,
+                    cluster=cluster,
+                    records=args.records,
+                    metrics_token=metrics_token,
+                )
             )
     except OSError as exc:
         print(

@@ -13,7 +13,7 @@ import asyncio
 import logging
 import time
 from collections.abc import Callable, Mapping
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, TypeVar, assert_never
 
 from server.record_ops import (
@@ -47,17 +47,36 @@ class RecordsWriter:
         self._trial_ids: dict[tuple[str, int], int] = {}
         #: Wall-clock time of the next purge of expired sessions (0: at the first tick).
         self._next_purge_s = 0.0
+        #: Jobs handed to the DB thread and jobs it finished, each counted by one thread only
+        #: (the event loop, the DB thread): their difference is the queue's depth (``/metrics``).
+        self.submitted = 0
+        self.done = 0
+
+    @property
+    def queue_depth(self) -> int:
+        """Jobs handed to the DB thread and not finished yet."""
+        return self.submitted - self.done
+
+    def _submit(self, fn: Callable[..., T], *args: Any) -> Future[T]:
+        self.submitted += 1
+        return self._db.submit(self._counted, fn, *args)
+
+    def _counted(self, fn: Callable[..., T], *args: Any) -> T:
+        try:
+            return fn(*args)
+        finally:
+            self.done += 1
 
     async def call(self, fn: Callable[..., T], *args: Any) -> T:
         """``fn(*args)`` on the DB thread, after everything handed to it before; its result."""
-        return await asyncio.get_running_loop().run_in_executor(self._db, fn, *args)
+        return await asyncio.wrap_future(self._submit(fn, *args))
 
     # -- writes, in order, nobody waiting --------------------------------------------------------
 
     def write(self, ops: list[RecordOp]) -> None:
         """Apply a room's record operations (in this order, after everything before)."""
         if ops:
-            self._db.submit(self._apply_records, ops)
+            self._submit(self._apply_records, ops)
 
     def add_room(
         self,
@@ -75,11 +94,11 @@ class RecordsWriter:
             for h, rec in items:
                 self.store.add_token(h, rec.room_id, rec.role, rec.slot, rec.expires_s)
 
-        self._db.submit(persist)
+        self._submit(persist)
 
     def close_room(self, room_id: str) -> None:
         """Record a room as closed now (its join tokens are revoked with it)."""
-        self._db.submit(lambda: self.store.close_room(room_id, time.time()))
+        self._submit(lambda: self.store.close_room(room_id, time.time()))
 
     def _apply_records(self, ops: list[RecordOp]) -> None:
         # A flush (server.trial_run.flush_ops: the log block, the frames, then TrialFlushed) is
@@ -181,7 +200,7 @@ class RecordsWriter:
         if wall_s < self._next_purge_s:
             return False
         self._next_purge_s = wall_s + PURGE_PERIOD_S
-        self._db.submit(self._purge, wall_s)
+        self._submit(self._purge, wall_s)
         return True
 
     def _purge(self, wall_s: float) -> None:

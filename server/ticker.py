@@ -15,6 +15,7 @@ from collections.abc import Callable
 from typing import Any
 
 from server.clock import ServerClock
+from server.lateness import Lateness
 from server.relay import RELAY_BATCH_S
 from server.room import Room
 
@@ -87,6 +88,9 @@ class RelayTimers:
         self._clock = clock
         self._due = due
         self._timers: dict[str, tuple[float, asyncio.TimerHandle]] = {}
+        #: How late each timer fired against its batch's emulated due time (``/metrics``): the
+        #: delay the server adds to a relayed packet beyond the room's emulated link.
+        self.lateness = Lateness()
 
     def schedule(self, room: Room) -> None:
         """Set (or bring forward) the room's timer for the earliest packet held in its links."""
@@ -110,5 +114,7 @@ class RelayTimers:
             timer[1].cancel()
 
     def _fire(self, room: Room) -> None:
-        self._timers.pop(room.id, None)
+        timer = self._timers.pop(room.id, None)
+        if timer is not None:
+            self.lateness.observe(self._clock.now() - timer[0])
         self._due(room)

@@ -35,12 +35,14 @@ class Running:
 
 
 @asynccontextmanager
-async def running_server(data_dir: Path, with_user: bool = True) -> AsyncIterator[Running]:
+async def running_server(
+    data_dir: Path, with_user: bool = True, metrics_token: str | None = None
+) -> AsyncIterator[Running]:
     if with_user:
         store = open_store(data_dir)
         store.add_therapist(USER, auth.hash_password(PASSWORD, n=2**10), time.time())
         store.close()
-    app = make_app(data_dir)
+    app = make_app(data_dir, metrics_token=metrics_token)
     runner = web.AppRunner(app, handle_signals=False, shutdown_timeout=1.0)
     await runner.setup()
     site = web.TCPSite(runner, "127.0.0.1", 0)
