@@ -251,10 +251,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     from server.cli import (
         cmd_backup,
+        cmd_records,
         cmd_restore,
         cmd_serve,
         cmd_user,
         configure_backup,
+        configure_records,
         configure_restore,
         configure_serve,
         configure_user,
@@ -296,6 +298,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     configure_restore(p_restore)
     p_restore.set_defaults(func=cmd_restore)
+    p_records = sub.add_parser(
+        "records",
+        help="patient data: erase a patient, purge old 100 Hz logs (retention)",
+        description="Data protection on the server's records: erase-patient, purge-logs.",
+    )
+    configure_records(p_records)
+    p_records.set_defaults(func=cmd_records)
 
     from devices.agent.cli import configure_parser as configure_agent
     from devices.agent.cli import main as agent_main

@@ -9,7 +9,15 @@ from typing import Any
 
 from aiohttp import web
 
-from server.api_base import fail, json_response, read_body, room_token, therapist
+from server.api_base import (
+    DETAIL,
+    administrator,
+    fail,
+    json_response,
+    read_body,
+    room_token,
+    therapist,
+)
 from server.keys import HUB
 from server.records import MOVEMENT_METRICS, RecordsError
 from server.records.model import RecordsConflict
@@ -166,6 +174,29 @@ async def patient_csv(request: web.Request) -> web.Response:
     if await hub.patient(code) is None:
         fail(web.HTTPNotFound, f"no patient {code!r}")
     return _csv(await hub.patient_csv(code), f"haptinet-patient-{code}.csv")
+
+
+async def erase_patient(request: web.Request) -> web.Response:
+    """``POST /api/patients/{code}/erase`` with ``{"confirm": "<the code again>"}``: an
+    administrator erases every record of the patient (server.records.erasure)."""
+    await administrator(request)
+    code = request.match_info["code"]
+    data = await read_body(request)
+    if data.get("confirm") != code:
+        fail(
+            web.HTTPBadRequest,
+            f'to erase, confirm with {{"confirm": "{code}"}}: it cannot be undone',
+        )
+    writer = request.app[HUB].writer
+    try:
+        erased = await writer.call(writer.store.erase_patient, code)
+    except RecordsError as exc:
+        fail(web.HTTPNotFound, str(exc))
+    request[DETAIL] = (
+        f"{erased.trials_deleted} trials deleted, {erased.slots_removed} shared trials' slots "
+        f"removed, {erased.log_rows_removed} log rows, {erased.questionnaires_removed} answers"
+    )
+    return json_response(erased.__dict__)
 
 
 def _mean(values: list[Any]) -> float | None:

@@ -35,6 +35,7 @@ ACTIONS: Final[dict[tuple[str, str], str]] = {
     ("POST", "/api/rooms"): "room.create",
     ("POST", "/api/patients"): "patient.create",
     ("POST", "/api/patients/{code}"): "patient.edit",
+    ("POST", "/api/patients/{code}/erase"): "patient.erase",
     ("POST", "/api/questionnaire"): "questionnaire.answer",
     ("GET", "/api/trials/{trial_id}/csv"): "export.trial_csv",
     ("GET", "/api/patients/{code}/csv"): "export.patient_csv",

@@ -15,7 +15,7 @@ from server import auth
 from server import backup as backup_mod
 from server.app import DEFAULT_HOST, DEFAULT_PORT, open_records, open_store, serve
 from server.metrics import read_token
-from server.records import AuditEntry, RecordsError
+from server.records import AuditEntry, RecordsError, Store
 from server.records.model import ROLES
 
 DEFAULT_DATA_DIR = Path("haptinet-data")
@@ -181,6 +181,15 @@ def _read_password(from_stdin: bool) -> str:
     return first
 
 
+def _audit(store: Store, action: str, target: str, detail: str = "") -> None:
+    """The audit entry of a change made on this console: the actor is the operating system's
+    user who ran the command, the address ``local``."""
+    entry = AuditEntry(
+        time.time(), f"cli:{getpass.getuser()}", action, target, "local", 200, detail
+    )
+    store.add_audit(entry)
+
+
 def cmd_user(args: argparse.Namespace) -> int:
     hashed = ""
     if args.user_command != "role":
@@ -202,17 +211,7 @@ def cmd_user(args: argparse.Namespace) -> int:
         else:
             store.set_role(args.username, args.role)
             action, said = f"account.role.{args.role}", f"{args.username!r} is now {args.role}"
-        # Who ran it, as the operating system knows them: the audit's actor for the console.
-        store.add_audit(
-            AuditEntry(
-                time.time(),
-                f"cli:{getpass.getuser()}",
-                action,
-                f"username={args.username}",
-                "local",
-                200,
-            )
-        )
+        _audit(store, action, f"username={args.username}")
         print(said)
     except RecordsError as exc:
         print(f"haptinet: {exc}", file=sys.stderr)
@@ -275,4 +274,65 @@ def cmd_restore(args: argparse.Namespace) -> int:
     print(f"restored {args.backup} into {args.data_dir}: {_said(summary)}")
     if kept is not None:
         print(f"the records it replaced are kept as {kept}")
+    return 0
+
+
+def configure_records(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="records_command", metavar="ACTION", required=True)
+    e = sub.add_parser(
+        "erase-patient",
+        help="erase every record of one patient (cannot be undone; audited)",
+        description="Erases one patient's trials (a trial they shared: their slot's part only), "
+        "100 Hz logs, questionnaire answers, their code in room configs, and the patient. The "
+        "audit log keeps an entry with the code. Take a backup first if the clinic's protocol "
+        "asks for one; the backups still hold the patient until they are rotated out.",
+    )
+    e.add_argument("code", help="the patient's pseudonymous code")
+    e.add_argument("--yes", action="store_true", help="do not ask to type the code again")
+    pl = sub.add_parser(
+        "purge-logs",
+        help="retention: remove the 100 Hz logs of old trials, keep their metrics",
+        description="Removes the 100 Hz logs and referee frames of trials that ended more than "
+        "--older-than days ago; their per-trial metrics, questionnaires and settings stay.",
+    )
+    pl.add_argument("--older-than", type=float, required=True, metavar="DAYS")
+    for q in (e, pl):
+        q.add_argument(
+            "--data-dir",
+            type=Path,
+            default=DEFAULT_DATA_DIR,
+            help=f"the server's data directory (default ./{DEFAULT_DATA_DIR})",
+        )
+
+
+def cmd_records(args: argparse.Namespace) -> int:
+    if args.records_command == "erase-patient" and not args.yes:
+        typed = input(f"erase every record of {args.code}? type the code again to confirm: ")
+        if typed.strip() != args.code:
+            print("haptinet: not confirmed; nothing erased", file=sys.stderr)
+            return 1
+    if args.records_command == "purge-logs" and not args.older_than >= 0:
+        print("haptinet: --older-than takes a number of days ≥ 0", file=sys.stderr)
+        return 2
+    store = open_store(args.data_dir)
+    try:
+        if args.records_command == "erase-patient":
+            erased = store.erase_patient(args.code)
+            detail = (
+                f"{erased.trials_deleted} trials deleted, {erased.slots_removed} shared trials' "
+                f"slots removed, {erased.log_rows_removed} log rows, "
+                f"{erased.questionnaires_removed} answers, {erased.rooms_updated} room configs"
+            )
+            action, target = "patient.erase", f"code={args.code}"
+        else:
+            trials, rows = store.purge_logs(time.time() - args.older_than * 86400.0)
+            detail = f"{trials} trials' logs purged ({rows} rows)"
+            action, target = "records.purge_logs", f"older_than_days={args.older_than:g}"
+        _audit(store, action, target, detail)
+        print(f"{args.code}: {detail}" if action == "patient.erase" else detail)
+    except RecordsError as exc:
+        print(f"haptinet: {exc}; nothing changed", file=sys.stderr)
+        return 1
+    finally:
+        store.close()
     return 0

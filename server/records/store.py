@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from server.records.audit import AuditRecords
 from server.records.devices import DeviceRecords
+from server.records.erasure import ErasureRecords
 from server.records.export import ExportRecords
 from server.records.people import PeopleRecords
 from server.records.progress import ProgressRecords
@@ -21,6 +22,7 @@ class Store(
     ExportRecords,
     QuestionnaireRecords,
     AuditRecords,
+    ErasureRecords,
 ):
     """The records in one database, schema upgraded on open: ``Store(path)`` for a SQLite file
     (or ``":memory:"``); server.cluster.pg_records.PgStore for PostgreSQL.
