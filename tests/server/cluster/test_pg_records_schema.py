@@ -188,9 +188,9 @@ def test_a_new_database_has_the_released_schema(pg: PostgresService, schema: str
     expected = _pg_structure(pg, released)
     PgStore(pg.dsn, schema=schema).close()
     got = _pg_structure(pg, schema)
-    # The released scripts ran: 94 columns in 15 tables, the v2 index among the indices, the v5
-    # table's checks among the constraints.
-    assert len(expected["columns"]) == 94
+    # The released scripts ran: 103 columns in 16 tables (v7: the accounts' role, the audit
+    # log's 8), the v2 index among the indices, the v5 table's checks among the constraints.
+    assert len(expected["columns"]) == 103
     assert ("trial_log_blocks", "CHECK ((length(data) = (88 * n_rows)))") in [
         (t, definition) for t, _name, definition in expected["constraints"]
     ]
@@ -265,7 +265,7 @@ def test_a_version_5_database_gets_the_progress_of_its_rooms_and_trials_from_the
             (len(rows), log_block.encode(rows)),
         )
     with PgStore(pg.dsn, schema=schema) as s:
-        assert s.schema_version == SCHEMA_VERSION == 6
+        assert s.schema_version == SCHEMA_VERSION >= 6
         assert s.open_rooms(5.0) == []
         assert s.abort_unfinished(30.0) == [1]
         ended = s.trial(1)
