@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import math
+import typing
 
 import orjson
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from game import protocol as p
@@ -139,3 +141,47 @@ def test_clock_sync_trusts_the_fastest_round_trip() -> None:
     assert abs(sync.offset_s - true_offset) <= sync.rtt_s / 2
     sync.add(3.0, 2.0, 2.0, 2.5)  # negative round trip: ignored
     assert sync.rtt_s == pytest.approx(0.0004)
+
+
+# Structure-aware fuzzing of the decoder (random bytes rarely parse as an object with a known
+# type): every message type with its own field names, each field any JSON value — right type,
+# wrong type, out of range, huge, missing, or an extra field. A frame is either refused with a
+# ProtocolError or decoded into a message that encodes back to the same message.
+_json_leaf = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(2**64), 2**64),
+    st.floats(allow_nan=False, allow_infinity=False),
+    st.text(max_size=600),
+)
+_json_value = st.recursive(
+    _json_leaf,
+    lambda inner: (
+        st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4)
+    ),
+    max_leaves=8,
+)
+
+
+@st.composite
+def _frames(draw: st.DrawFn) -> bytes:
+    kind = draw(st.sampled_from(p.MESSAGE_TYPES))
+    names = [f.name for f in dataclasses.fields(kind)]
+    obj: dict[str, object] = {"type": kind.TYPE}
+    for name in names:
+        if draw(st.integers(0, 9)):  # now and then a field is missing
+            obj[name] = draw(_json_value)
+    if draw(st.integers(0, 9)) == 0:
+        obj[draw(st.text(max_size=10))] = draw(_json_value)
+    return json.dumps(obj).encode()  # the stdlib: integers beyond 64 bits too
+
+
+@settings(max_examples=600, deadline=None)
+@given(_frames())
+def test_fuzzed_messages_are_refused_with_a_code_or_round_trip(frame: bytes) -> None:
+    try:
+        msg = p.decode(frame)
+    except p.ProtocolError as exc:
+        assert exc.code in typing.get_args(p.ErrorCode)
+        return
+    assert p.decode(p.encode(msg)) == msg
