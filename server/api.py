@@ -322,6 +322,7 @@ def add_routes(app: web.Application) -> None:
     r.add_post("/api/patients", api_records.add_patient)
     r.add_post("/api/patients/{code}", api_records.edit_patient)
     r.add_post("/api/patients/{code}/erase", api_records.erase_patient)
+    r.add_get("/api/patients/{code}/export", api_records.export_patient)
     r.add_get("/api/patients/{code}/trials", api_records.patient_trials)
     r.add_post("/api/questionnaire", api_records.questionnaire)
     r.add_get("/api/patients/{code}/csv", api_records.patient_csv)

@@ -19,6 +19,7 @@ from server.api_base import (
     therapist,
 )
 from server.keys import HUB
+from server.patient_export import patient_export
 from server.records import MOVEMENT_METRICS, RecordsError
 from server.records.model import RecordsConflict
 from server.trial_run import QuestionnaireRefused
@@ -174,6 +175,21 @@ async def patient_csv(request: web.Request) -> web.Response:
     if await hub.patient(code) is None:
         fail(web.HTTPNotFound, f"no patient {code!r}")
     return _csv(await hub.patient_csv(code), f"haptinet-patient-{code}.csv")
+
+
+async def export_patient(request: web.Request) -> web.Response:
+    """``GET /api/patients/{code}/export``: everything recorded about the patient, as a JSON
+    download (server.patient_export)."""
+    await therapist(request)
+    code = request.match_info["code"]
+    writer = request.app[HUB].writer
+    try:
+        doc = await writer.call(patient_export, writer.store, code)
+    except RecordsError as exc:
+        fail(web.HTTPNotFound, str(exc))
+    resp = json_response(doc)
+    resp.headers["Content-Disposition"] = f'attachment; filename="haptinet-patient-{code}.json"'
+    return resp
 
 
 async def erase_patient(request: web.Request) -> web.Response:

@@ -39,6 +39,7 @@ ACTIONS: Final[dict[tuple[str, str], str]] = {
     ("POST", "/api/questionnaire"): "questionnaire.answer",
     ("GET", "/api/trials/{trial_id}/csv"): "export.trial_csv",
     ("GET", "/api/patients/{code}/csv"): "export.patient_csv",
+    ("GET", "/api/patients/{code}/export"): "export.patient_json",
     ("GET", "/api/audit"): "audit.read",
 }
 #: The room actions (``POST /api/rooms/{room_id}/{action}``), by the name in the path.

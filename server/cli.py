@@ -11,10 +11,13 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import orjson
+
 from server import auth
 from server import backup as backup_mod
 from server.app import DEFAULT_HOST, DEFAULT_PORT, open_records, open_store, serve
 from server.metrics import read_token
+from server.patient_export import patient_export
 from server.records import AuditEntry, RecordsError, Store
 from server.records.model import ROLES
 
@@ -296,7 +299,15 @@ def configure_records(p: argparse.ArgumentParser) -> None:
         "--older-than days ago; their per-trial metrics, questionnaires and settings stay.",
     )
     pl.add_argument("--older-than", type=float, required=True, metavar="DAYS")
-    for q in (e, pl):
+    x = sub.add_parser(
+        "export-patient",
+        help="everything recorded about one patient, as JSON (an access request; audited)",
+        description="Writes the patient, every trial they sat in (settings, metrics, their "
+        "slot's hardware and 100 Hz log) and their questionnaire answers as one JSON file.",
+    )
+    x.add_argument("code", help="the patient's pseudonymous code")
+    x.add_argument("--out", type=Path, required=True, help="the JSON file to write")
+    for q in (e, pl, x):
         q.add_argument(
             "--data-dir",
             type=Path,
@@ -316,6 +327,12 @@ def cmd_records(args: argparse.Namespace) -> int:
         return 2
     store = open_store(args.data_dir)
     try:
+        if args.records_command == "export-patient":
+            doc = patient_export(store, args.code)
+            args.out.write_bytes(orjson.dumps(doc, option=orjson.OPT_INDENT_2))
+            _audit(store, "export.patient_json", f"code={args.code}", str(args.out))
+            print(f"{args.code}: {len(doc['trials'])} trials written to {args.out}")
+            return 0
         if args.records_command == "erase-patient":
             erased = store.erase_patient(args.code)
             detail = (

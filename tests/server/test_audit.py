@@ -31,7 +31,8 @@ def test_every_route_that_changes_state_or_exports_has_a_named_action(tmp_path: 
     finally:
         app[STORE].close()
     changing = {(m, path) for m, path in routes if m not in ("GET", "HEAD")}
-    exports = {(m, path) for m, path in routes if m == "GET" and path.endswith("/csv")}
+    exports = {(m, path) for m, path in routes if m == "GET" and path.endswith(("/csv", "/export"))}
+    assert len(exports) == 3  # the trial's and the patient's CSV, the patient's JSON
     named = set(ACTIONS) | {("POST", ROOM_ACTION_ROUTE)}
     assert changing | exports <= named, sorted((changing | exports) - named)
     assert ("GET", "/api/audit") in ACTIONS

@@ -6,6 +6,7 @@ partners' records stand, and the audit entry remains."""
 from __future__ import annotations
 
 import io
+import json
 import sqlite3
 import time
 from pathlib import Path
@@ -105,6 +106,14 @@ async def test_an_erased_patient_is_in_no_table_and_the_partner_s_records_stand(
         async with aiohttp.ClientSession(srv.base, cookie_jar=jar) as a:
             r = await a.post("/api/login", json={"username": ADMIN, "password": ADMIN_PASSWORD})
             assert r.status == 200
+            # Before: everything about P01, and nothing of P02's, in the JSON export.
+            doc = await (await a.get("/api/patients/P01/export")).json()
+            assert doc["patient"]["code"] == "P01"
+            assert sorted(t["id"] for t in doc["trials"]) == sorted((shared, alone))
+            for t in doc["trials"]:
+                slot = t["log"]["fields"].index("slot")
+                assert t["log"]["rows"] and {row[slot] for row in t["log"]["rows"]} == {0}
+            assert [q["slot"] for q in doc["questionnaires"]] == [0]
             r = await a.post("/api/patients/P01/erase", json={"confirm": "P02"})
             assert r.status == 400 and "cannot be undone" in (await r.json())["error"]
             r = await a.post("/api/patients/P01/erase", json={"confirm": "P01"})
@@ -113,6 +122,7 @@ async def test_an_erased_patient_is_in_no_table_and_the_partner_s_records_stand(
             assert (said["trials_deleted"], said["slots_removed"]) == (1, 1)
             assert said["questionnaires_removed"] == 1 and said["rooms_updated"] == 2
             assert (await a.get("/api/patients/P01/csv")).status == 404
+            assert (await a.get("/api/patients/P01/export")).status == 404
             assert (await a.get(f"/api/trials/{alone}")).status == 404
             assert (await a.post("/api/patients/P01/erase", json={"confirm": "P01"})).status == 404
             audit = (await (await a.get("/api/audit")).json())["entries"]
@@ -150,6 +160,12 @@ async def test_the_command_asks_for_the_code_again_and_purge_keeps_the_metrics(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     shared, alone = await _records(tmp_path)
+    out = tmp_path / "P02.json"
+    argv = ["records", "export-patient", "P02", "--data-dir", str(tmp_path), "--out", str(out)]
+    assert haptinet_main(argv) == 0
+    assert f"P02: 1 trials written to {out}" in capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    assert [t["id"] for t in doc["trials"]] == [shared] and doc["trials"][0]["slot"] == 1
     monkeypatch.setattr("sys.stdin", io.StringIO("P0\n"))
     argv = ["records", "erase-patient", "P02", "--data-dir", str(tmp_path)]
     assert haptinet_main(argv) == 1
@@ -177,4 +193,4 @@ async def test_the_command_asks_for_the_code_again_and_purge_keeps_the_metrics(
         actions = [e.action for e in store.list_audit()][::-1]
     finally:
         store.close()
-    assert actions == ["patient.erase", "records.purge_logs"]
+    assert actions == ["export.patient_json", "patient.erase", "records.purge_logs"]
