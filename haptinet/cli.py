@@ -236,6 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_bench_parser(sub)
     add_loadtest_parser(sub)
+    from bench.soak import add_parser as add_soak_parser
+
+    add_soak_parser(sub)
     add_training_parsers(sub)
     sub.choices["dataset"].add_argument(
         "--from-records",
