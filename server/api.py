@@ -84,6 +84,7 @@ async def login(request: web.Request) -> web.Response:
         httponly=True,
         samesite="Strict",
         path="/",
+        secure=request.secure,  # behind a TLS proxy (server.proxy): the browser's https
     )
     return resp
 
@@ -120,11 +121,11 @@ async def me(request: web.Request) -> web.Response:
 
 
 def _links(request: web.Request, room_id: str, tokens: Any) -> dict[str, Any]:
-    host = request.host
+    host, ws = request.host, "wss" if request.secure else "ws"
     return {
-        "terminal_ws": f"ws://{host}/ws/terminal",
-        "agents": [f"haptinet agent --server ws://{host} --token {t}" for t in tokens.terminals],
-        "status": f"http://{host}/api/rooms/{room_id}?token={tokens.viewer}",
+        "terminal_ws": f"{ws}://{host}/ws/terminal",
+        "agents": [f"haptinet agent --server {ws}://{host} --token {t}" for t in tokens.terminals],
+        "status": f"{request.scheme}://{host}/api/rooms/{room_id}?token={tokens.viewer}",
     }
 
 
@@ -261,22 +262,23 @@ def _room_links(request: web.Request, room_id: str) -> dict[str, Any]:
     tokens = request.app[HUB].join_tokens(room_id)
     if tokens is None:
         fail(web.HTTPNotFound, "no such live room (it may have been closed)")
-    host = request.host
+    # Behind a TLS proxy (server.proxy) the links are the https / wss ones the clients use.
+    host, web_s, ws = request.host, request.scheme, "wss" if request.secure else "ws"
     return {
         "terminals": [
             {
                 "slot": i,
                 "token": t,
-                "command": f"haptinet agent --server ws://{host} --token {t}",
+                "command": f"haptinet agent --server {ws}://{host} --token {t}",
             }
             for i, t in enumerate(tokens.terminals)
         ],
         "patients": [
-            {"slot": i, "token": t, "url": f"http://{host}/patient?token={t}"}
+            {"slot": i, "token": t, "url": f"{web_s}://{host}/patient?token={t}"}
             for i, t in enumerate(tokens.patients)
         ],
-        "viewer": {"token": tokens.viewer, "url": f"http://{host}/?token={tokens.viewer}"},
-        "lab_url": f"http://{host}/lab?token={tokens.viewer}",
+        "viewer": {"token": tokens.viewer, "url": f"{web_s}://{host}/?token={tokens.viewer}"},
+        "lab_url": f"{web_s}://{host}/lab?token={tokens.viewer}",
     }
 
 

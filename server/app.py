@@ -8,7 +8,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import signal
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -19,6 +19,7 @@ from server.audit import audit_middleware
 from server.hub import Hub
 from server.keys import DATA_DIR, HUB, STORE, THROTTLE
 from server.login_throttle import LoginThrottle
+from server.proxy import proxy_middleware
 from server.records import Store
 
 if TYPE_CHECKING:
@@ -52,13 +53,16 @@ def make_app(
     cluster: ClusterConfig | None = None,
     records: str | None = None,
     metrics_token: str | None = None,
+    trusted_proxies: Sequence[str] = (),
 ) -> web.Application:
     """The whole server as an aiohttp application (tests run it on an ephemeral port).
 
     With ``cluster`` the server is one node of several: rooms are listed and join tokens
     resolved through Redis (``server.cluster``), and ``records`` is usually a shared PostgreSQL.
     """
-    app = web.Application(client_max_size=api.MAX_BODY_BYTES, middlewares=[audit_middleware])
+    # The proxy's view first (the client's address and scheme), then the audit that records it.
+    middlewares = [proxy_middleware(trusted_proxies), audit_middleware]
+    app = web.Application(client_max_size=api.MAX_BODY_BYTES, middlewares=middlewares)
     app[DATA_DIR] = data_dir
     st = store if store is not None else open_records(data_dir, records)
     app[STORE] = st
@@ -108,9 +112,16 @@ async def serve(
     cluster: ClusterConfig | None = None,
     records: str | None = None,
     metrics_token: str | None = None,
+    trusted_proxies: Sequence[str] = (),
 ) -> None:
     """Run until SIGINT/SIGTERM; on the way out every terminal gets STOP, then a closed socket."""
-    app = make_app(data_dir, cluster=cluster, records=records, metrics_token=metrics_token)
+    app = make_app(
+        data_dir,
+        cluster=cluster,
+        records=records,
+        metrics_token=metrics_token,
+        trusted_proxies=trusted_proxies,
+    )
     runner = web.AppRunner(app, handle_signals=False, shutdown_timeout=2.0)
     await runner.setup()
     site = web.TCPSite(runner, host, port)

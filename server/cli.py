@@ -47,6 +47,15 @@ def configure_serve(p: argparse.ArgumentParser) -> None:
         "about a sixth more terminals per process (bench/README.md, loadtest)",
     )
     p.add_argument(
+        "--trusted-proxy",
+        action="append",
+        default=[],
+        metavar="ADDR",
+        help="a TLS reverse proxy's address (repeatable): from it, X-Forwarded-For/-Proto/-Host "
+        "are believed, so the login throttle and the audit see the client's address, the session "
+        "cookie is Secure over https and agents' links are wss:// (docs/deploy.md)",
+    )
+    p.add_argument(
         "--metrics-token-file",
         type=Path,
         default=None,
@@ -134,6 +143,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
                     cluster=cluster,
                     records=args.records,
                     metrics_token=metrics_token,
+                    trusted_proxies=args.trusted_proxy,
                 )
             )
     except OSError as exc:

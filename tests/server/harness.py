@@ -36,13 +36,16 @@ class Running:
 
 @asynccontextmanager
 async def running_server(
-    data_dir: Path, with_user: bool = True, metrics_token: str | None = None
+    data_dir: Path,
+    with_user: bool = True,
+    metrics_token: str | None = None,
+    trusted_proxies: tuple[str, ...] = (),
 ) -> AsyncIterator[Running]:
     if with_user:
         store = open_store(data_dir)
         store.add_therapist(USER, auth.hash_password(PASSWORD, n=2**10), time.time())
         store.close()
-    app = make_app(data_dir, metrics_token=metrics_token)
+    app = make_app(data_dir, metrics_token=metrics_token, trusted_proxies=trusted_proxies)
     runner = web.AppRunner(app, handle_signals=False, shutdown_timeout=1.0)
     await runner.setup()
     site = web.TCPSite(runner, "127.0.0.1", 0)
