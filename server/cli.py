@@ -156,6 +156,17 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _data_dir_argument(
+    p: argparse.ArgumentParser, what: str = "the server's data directory"
+) -> None:
+    p.add_argument(
+        "--data-dir",
+        type=Path,
+        default=DEFAULT_DATA_DIR,
+        help=f"{what} (default ./{DEFAULT_DATA_DIR})",
+    )
+
+
 def configure_user(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="user_command", metavar="ACTION", required=True)
     for name, helptext in (
@@ -165,12 +176,7 @@ def configure_user(p: argparse.ArgumentParser) -> None:
     ):
         q = sub.add_parser(name, help=helptext, description=helptext + "; written to the audit log")
         q.add_argument("username")
-        q.add_argument(
-            "--data-dir",
-            type=Path,
-            default=DEFAULT_DATA_DIR,
-            help=f"the server's data directory (default ./{DEFAULT_DATA_DIR})",
-        )
+        _data_dir_argument(q)
         if name == "role":
             q.add_argument("role", choices=ROLES, help="admin: manages accounts, reads the audit")
             continue
@@ -235,12 +241,7 @@ def cmd_user(args: argparse.Namespace) -> int:
 
 
 def configure_backup(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--data-dir",
-        type=Path,
-        default=DEFAULT_DATA_DIR,
-        help=f"the server's data directory (default ./{DEFAULT_DATA_DIR})",
-    )
+    _data_dir_argument(p)
     p.add_argument(
         "--out",
         type=Path,
@@ -252,12 +253,7 @@ def configure_backup(p: argparse.ArgumentParser) -> None:
 
 def configure_restore(p: argparse.ArgumentParser) -> None:
     p.add_argument("backup", type=Path, help="a file `haptinet backup` wrote")
-    p.add_argument(
-        "--data-dir",
-        type=Path,
-        default=DEFAULT_DATA_DIR,
-        help=f"the server's data directory to restore into (default ./{DEFAULT_DATA_DIR})",
-    )
+    _data_dir_argument(p, "the server's data directory to restore into")
 
 
 def _said(s: backup_mod.Summary) -> str:
@@ -318,12 +314,7 @@ def configure_records(p: argparse.ArgumentParser) -> None:
     x.add_argument("code", help="the patient's pseudonymous code")
     x.add_argument("--out", type=Path, required=True, help="the JSON file to write")
     for q in (e, pl, x):
-        q.add_argument(
-            "--data-dir",
-            type=Path,
-            default=DEFAULT_DATA_DIR,
-            help=f"the server's data directory (default ./{DEFAULT_DATA_DIR})",
-        )
+        _data_dir_argument(q)
 
 
 def cmd_records(args: argparse.Namespace) -> int:
