@@ -1066,3 +1066,66 @@ def test_a_flush_of_a_trial_no_longer_running_writes_nothing(store: Store) -> No
     assert ended is not None and (ended.status, ended.ended_s) == ("aborted", 41.0)
     with pytest.raises(RecordsError, match="unknown trial"):
         store.append_flush(trial.id + 1, b"", [], 43.0)
+
+
+# --- schema v7: roles, the audit log, erasure and retention (run on PostgreSQL too) ---------------
+
+
+def test_roles_and_the_audit_log_round_trip(store: Store) -> None:
+    from server.records import AuditEntry
+
+    store.add_therapist("ana", "h", 1.0)
+    store.add_therapist("boss", "h", 1.0, role="admin")
+    ana, boss = store.therapist("ana"), store.therapist("boss")
+    assert ana is not None and boss is not None and (ana.role, boss.role) == ("therapist", "admin")
+    store.set_role("ana", "admin")
+    assert (store.therapist("ana") or ana).is_admin
+    with pytest.raises(RecordsError, match="role must be one of"):
+        store.set_role("ana", "root")
+    entries = [
+        AuditEntry(10.0 + k, "ana", f"a{k}", "code=P01", "10.0.0.1", 200, 'ok, "quoted"')
+        for k in range(3)
+    ]
+    ids = [store.add_audit(e) for e in entries]
+    assert ids == sorted(ids) and len(set(ids)) == 3
+    got = store.list_audit()
+    assert [e.action for e in got] == ["a2", "a1", "a0"]  # newest first
+    assert got[0] == AuditEntry(
+        12.0, "ana", "a2", "code=P01", "10.0.0.1", 200, 'ok, "quoted"', ids[2]
+    )
+    assert [e.action for e in store.list_audit(since_s=11.0, until_s=11.5)] == ["a1"]
+    assert [e.action for e in store.list_audit(limit=1)] == ["a2"]
+    rows = list(csv.DictReader(io.StringIO(store.audit_csv())))
+    assert [r["action"] for r in rows] == ["a0", "a1", "a2"] and rows[0]["detail"] == 'ok, "quoted"'
+
+
+def test_erasing_a_patient_removes_their_part_and_keeps_the_partners(store: Store) -> None:
+    for code in ("P01", "P02"):
+        store.add_patient(code, None, "", 1.0)
+    _room(store, "r1")
+    _room(store, "r2")
+    shared = _start(store, "r1", patients=("P01", "P02"), users=2)
+    store.append_log(shared.id, _log_rows(40, users=2))
+    store.finish_trial(shared.id, 30.0, "complete", {"score": 50.0},
+                       [{"score": 1.0}, {"score": 2.0}])  # fmt: skip
+    solo = _start(store, "r2", patients=("P01",), users=1)
+    store.append_log(solo.id, _log_rows(10, users=1))
+    store.finish_trial(solo.id, 31.0, "complete", {"score": 9.0}, [{"score": 9.0}])
+    erased = store.erase_patient("P01")
+    assert (erased.trials_deleted, erased.slots_removed, erased.log_rows_removed) == (1, 1, 30)
+    assert store.trial(solo.id) is None and store.patient("P01") is None
+    log = store.trial_log(shared.id)
+    assert len(log) == 20 and {r.slot for r in log} == {1}
+    assert [r.seq for r in log] == [r.seq for r in _log_rows(40, users=2) if r.slot == 1]
+    m = store.trial_metrics(shared.id)
+    # Slot 0 is an empty seat now: no patient, no metric; slot 1 as it was.
+    assert m["room"]["score"] == 50.0
+    assert m["users"] == [{"slot": 0, "patient": None}, {"slot": 1, "patient": "P02", "score": 2.0}]
+    with pytest.raises(RecordsError, match="unknown patient"):
+        store.erase_patient("P01")
+    # Retention: the shared trial's log goes, its metrics stay.
+    assert store.purge_logs(29.0) == (0, 0)
+    assert store.purge_logs(40.0) == (1, 20)
+    assert (
+        store.trial_log(shared.id) == [] and store.trial_metrics(shared.id)["room"]["score"] == 50.0
+    )
