@@ -76,7 +76,7 @@ async def login(request: web.Request) -> web.Response:
     throttle.succeeded(time.monotonic(), username, address)
     token = auth.new_token()
     await hub.add_session(token, who.id, time.time() + SESSION_TTL_S)
-    resp = json_response({"username": who.username})
+    resp = json_response({"username": who.username, "role": who.role})
     resp.set_cookie(
         SESSION_COOKIE,
         token,
@@ -114,7 +114,9 @@ async def me(request: web.Request) -> web.Response:
     who = None
     if token:
         who = await request.app[HUB].session(token)
-    return json_response({"username": who.username if who else None})
+    return json_response(
+        {"username": who.username if who else None, "role": who.role if who else None}
+    )
 
 
 # -- rooms ---------------------------------------------------------------------------------------

@@ -137,14 +137,14 @@ async def test_login_logout_and_wrong_password(tmp_path: Path) -> None:
                 r = await s.post("/api/login", json={"username": user, "password": pw})
                 assert r.status == 401
                 assert (await r.json())["error"] == "wrong username or password"
-            assert (await (await s.get("/api/me")).json()) == {"username": None}
+            assert (await (await s.get("/api/me")).json()) == {"username": None, "role": None}
             r = await s.post("/api/login", json={"username": USER, "password": PASSWORD})
             assert r.status == 200
             cookie = r.cookies["haptinet_session"]
             assert cookie["httponly"] and cookie["samesite"] == "Strict"
-            assert (await (await s.get("/api/me")).json()) == {"username": USER}
+            assert (await (await s.get("/api/me")).json()) == {"username": USER, "role": "therapist"}
             assert (await s.post("/api/logout", json={})).status == 200
-            assert (await (await s.get("/api/me")).json()) == {"username": None}
+            assert (await (await s.get("/api/me")).json()) == {"username": None, "role": None}
 
 
 @pytest.mark.asyncio

@@ -243,7 +243,7 @@ def test_wrong_password_shows_message_and_no_session(server: Any, page: Any, sho
     assert "Wrong username or password" in msg.inner_text()
     assert page.locator("#home-view").is_hidden() and page.locator("#stop-button").is_hidden()
     me = page.evaluate("fetch('/api/me').then(r => r.json())")
-    assert me == {"username": None}  # no session was created
+    assert me == {"username": None, "role": None}  # no session was created
     status = page.evaluate("fetch('/api/rooms').then(r => r.status)")
     assert status == 401
     shot(page, "dashboard-login-error")

@@ -73,11 +73,13 @@ export const api = {
   addPatient: (code, notes) => post("/api/patients", { code, notes }),
   editPatient: (code, notes) => post(`/api/patients/${enc(code)}`, { notes }),
   patientTrials: (code) => get(`/api/patients/${enc(code)}/trials`),
+  erasePatient: (code, confirm) => post(`/api/patients/${enc(code)}/erase`, { confirm }),
 };
 
 export const urls = {
   trialCsv: (tid) => `/api/trials/${enc(tid)}/csv`,
   patientCsv: (code) => `/api/patients/${enc(code)}/csv`,
+  patientJson: (code) => `/api/patients/${enc(code)}/export`,
   qr: (id, slot) => `/api/rooms/${enc(id)}/qr/${enc(slot)}.svg`,
   viewSocket: () => `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/view`,
   dashboardSocket: () => `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws/dashboard`,

@@ -44,7 +44,7 @@ async function boot() {
   try {
     const me = await api.me();
     if (!me.username) return showLogin();  // nobody logged in: {"username": null}
-    setUser(me.username);
+    setUser(me.username, me.role);
     route();
   } catch (err) {
     if (err instanceof ApiError && err.status === 401) showLogin();
@@ -52,8 +52,9 @@ async function boot() {
   }
 }
 
-function setUser(name) {
+function setUser(name, role = null) {
   state.user = name;
+  state.admin = role === "admin";  // erasing a patient is an administrator's (the server checks)
   $("#account").hidden = !name;
   $("#who").textContent = name ? `Logged in as ${name}` : "";
 }
@@ -77,7 +78,7 @@ async function onLogin(ev) {
   try {
     const me = await api.login(user, pass);
     $("#login-pass").value = "";
-    setUser(me.username);
+    setUser(me.username, me.role);
     if (!location.hash || location.hash === "#") location.hash = "#/";
     route();
   } catch (e) {
@@ -119,6 +120,10 @@ function focusHeading(sel) {
 async function openHome() {
   show("home-view");
   document.title = "HaptiNet — sessions and patients";
+  const notice = $("#home-notice");
+  notice.textContent = state.notice || "";
+  notice.hidden = !state.notice;
+  state.notice = null;  // said once
   // The room list reads itself once its push stream is live, then follows the stream.
   state.rooms = new RoomList($("#rooms-list"), $("#rooms-feed"));
   state.rooms.start();
@@ -271,6 +276,24 @@ function sessionTable(sessions) {
       MOVEMENT_COLUMNS.map(([k, , digits, unit]) => h("td.num", { dataset: { metric: k } }, fmt(s[k], digits, unit))))))));
 }
 
+async function onErase(ev) {
+  ev.preventDefault();
+  const code = $("#erase-form").dataset.code;
+  const typed = $("#erase-confirm").value.trim();
+  if (typed !== code) return;
+  const btn = $("#erase-button");
+  btn.disabled = true;
+  try {
+    const r = await api.erasePatient(code, typed);
+    state.notice = `Patient ${code} erased: ${r.trials_deleted} trials deleted, `
+      + `${r.slots_removed} shared trials without their part, ${r.questionnaires_removed} answers.`;
+    location.hash = "#/";
+  } catch (e) {
+    showError($("#erase-error"), e);
+    btn.disabled = false;
+  }
+}
+
 async function openPatient(code) {
   show("patient-view");
   document.title = `HaptiNet — patient ${code}`;
@@ -278,6 +301,13 @@ async function openPatient(code) {
   $("#notes-form").dataset.code = code;
   $("#patient-csv").href = urls.patientCsv(code);
   $("#patient-csv").setAttribute("download", `haptinet-patient-${code}.csv`);
+  $("#patient-json").href = urls.patientJson(code);
+  $("#patient-json").setAttribute("download", `haptinet-patient-${code}.json`);
+  $("#erase-card").hidden = !state.admin;
+  $("#erase-form").dataset.code = code;
+  $("#erase-confirm").value = "";
+  $("#erase-button").disabled = true;
+  showError($("#erase-error"), null);
   showError($("#notes-error"), null);
   try {
     const { patients } = await api.patients();
@@ -461,6 +491,11 @@ async function onStop() {
 
 function wireStatic() {
   $("#login-form").addEventListener("submit", onLogin);
+  // Erase: the button wakes only when the code typed is the patient's, then asks once more.
+  $("#erase-confirm").addEventListener("input", () => {
+    $("#erase-button").disabled = $("#erase-confirm").value.trim() !== $("#erase-form").dataset.code;
+  });
+  $("#erase-form").addEventListener("submit", onErase);
   $("#logout").addEventListener("click", onLogout);
   $("#patient-form").addEventListener("submit", onAddPatient);
   $("#room-form").addEventListener("submit", onCreateRoom);
