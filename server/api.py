@@ -17,7 +17,7 @@ from typing import Any
 import orjson
 from aiohttp import web
 
-from server import api_records, audit, auth
+from server import api_records, audit, auth, openapi
 from server.api_base import (
     ACTOR,
     DETAIL,
@@ -331,3 +331,4 @@ def add_routes(app: web.Application) -> None:
     r.add_post("/api/questionnaire", api_records.questionnaire)
     r.add_get("/api/patients/{code}/csv", api_records.patient_csv)
     r.add_get("/api/audit", audit.audit_log)
+    r.add_get("/api/openapi.json", openapi.openapi_json)

@@ -17,35 +17,28 @@ import pytest
 
 from server.app import serve
 from server.cli import configure_serve
+from server.openapi import OPERATIONS
 from tests.server.harness import PASSWORD, USER, create_room, running_server, therapist_session
 
-#: Every endpoint, with a path that would exist. {room} and {trial} are filled in per test.
+#: Every endpoint that needs a credential, from the API's own document (server.openapi), with
+#: paths that would exist: {room} and {trial} are filled in per test, each room action named.
 #: (GET /api/me answers everyone — {"username": null} without a session — and is tested below.)
+_FILL = {"{room_id}": "{room}", "{trial_id}": "{trial}", "{code}": "P01", "{slot}": "0"}
+
+
+def _concrete(path: str) -> list[str]:
+    for k, v in _FILL.items():
+        path = path.replace(k, v)
+    actions = ("start", "next", "pause", "stop", "close")
+    return [path.replace("{action}", a) for a in actions] if "{action}" in path else [path]
+
+
 ENDPOINTS = [
-    ("GET", "/api/status"),
-    ("GET", "/api/rooms"),
-    ("POST", "/api/rooms"),
-    ("GET", "/api/rooms/{room}"),
-    ("POST", "/api/rooms/{room}/start"),
-    ("POST", "/api/rooms/{room}/next"),
-    ("POST", "/api/rooms/{room}/pause"),
-    ("GET", "/api/rooms/{room}/links"),
-    ("GET", "/api/rooms/{room}/results"),
-    ("GET", "/api/rooms/{room}/qr/0.svg"),
-    ("POST", "/api/patients/P01"),
-    ("POST", "/api/questionnaire"),
-    ("POST", "/api/rooms/{room}/stop"),
-    ("POST", "/api/rooms/{room}/close"),
-    ("GET", "/api/rooms/{room}/trials"),
-    ("GET", "/api/trials/{trial}"),
-    ("GET", "/api/trials/{trial}/csv"),
-    ("GET", "/api/patients"),
-    ("POST", "/api/patients"),
-    ("GET", "/api/patients/P01/trials"),
-    ("GET", "/api/patients/P01/csv"),
-    ("GET", "/api/audit"),
-    ("GET", "/ws/dashboard"),  # the room list pushed: refused before any upgrade
-]
+    (op.method, concrete)
+    for op in OPERATIONS
+    if op.access not in ("public", "metrics")
+    for concrete in _concrete(op.path)
+] + [("GET", "/ws/dashboard")]  # the room list pushed: refused before any upgrade
 
 
 def _listening(port: int) -> list[str]:
@@ -142,7 +135,10 @@ async def test_login_logout_and_wrong_password(tmp_path: Path) -> None:
             assert r.status == 200
             cookie = r.cookies["haptinet_session"]
             assert cookie["httponly"] and cookie["samesite"] == "Strict"
-            assert (await (await s.get("/api/me")).json()) == {"username": USER, "role": "therapist"}
+            assert (await (await s.get("/api/me")).json()) == {
+                "username": USER,
+                "role": "therapist",
+            }
             assert (await s.post("/api/logout", json={})).status == 200
             assert (await (await s.get("/api/me")).json()) == {"username": None, "role": None}
 
