@@ -334,11 +334,14 @@ class HapticLoop:
         # at the substep of its reading.
         if pending:
             horizon = t_local_s + self.period_s
+            rec = tr.recorder
             while pending:
                 t_rx, pkt, plans = pending[0]
                 if pkt.t_sent_s <= g or t_rx <= horizon:
                     pending.popleft()
                     session.deliver(0, pkt, g, plans)
+                    if rec is not None:
+                        rec.received(g, pkt.sender, pkt.seq)
                 else:
                     break
         if g < 0.0:

@@ -8,7 +8,10 @@ with the ILMP. Each agent's 1 kHz log holds the copies its terminal rendered (``
 The live figure is then computed with the replay's own definition of the truth (the partner's
 recorded packets, interpolated) on the live ticks, so the two differ only by the copies: the
 live one from the packets as they really arrived, the replay's from the arrival it rebuilds out
-of the records (server receive time + emulated 30 ms + the calibrated way down).
+of the records (server receive time + emulated 30 ms + the calibrated way down). Given the
+arrivals as the live loop took them (the log's ``rx``), the replay renders the identical copy on
+every tick: that is asserted exactly, since it holds however late a busy machine delivers the
+packets; the rebuilt arrivals are held to the replay's stated tolerance.
 """
 
 from __future__ import annotations
@@ -101,7 +104,21 @@ async def test_replay_reproduces_the_live_copies_position_error(
             live_x = np.where(log["copy_weight"][:, s_idx] > 0.0, log["copy_x_m"][:, s_idx], np.nan)
             live_mean, live_p95, _, live_n = error_stats(live_x, true_x)
             assert live_n > 0.8 * (SECONDS - WARMUP_S) * 1000, (i, j, live_n)
-            # The replay's copy on the very ticks the live loop ran.
+            # The replay's machinery, given the arrivals as the live loop took them (the log's
+            # rx: the tick of each packet): the very copy the live terminal rendered, tick by
+            # tick. This holds on any machine, however late its packets came.
+            rx = log["rx"][log["rx"][:, 1] == j]
+            taken = dict(zip(rx[:, 2].astype(int).tolist(), rx[:, 0].tolist(), strict=True))
+            live_arrival = [taken.get(st.seq, np.inf) for st in states]
+            pred = make_predictor("ilmp", Channel.PROXY, target=target)
+            exact_x = replay_copy(states, live_arrival, pred, g)
+            on = np.isfinite(live_x) & (g >= WARMUP_S)
+            assert np.isfinite(exact_x[on]).all(), (i, j)
+            exact = float(np.mean(np.abs(exact_x[on] - live_x[on]) < 1e-9))
+            # The replay's copy on the very ticks the live loop ran, from the arrivals it
+            # rebuilds out of the records: it differs from the live one near the packets the
+            # receiving PC took late (a stall the records cannot see), so the share of identical
+            # ticks is this machine's, reported; the error figures are held to the tolerance.
             arrival = [row.rx_s - t0 + links[(j, i)].delay_ms * 1e-3 + delta for row in pk]
             pred = make_predictor("ilmp", Channel.PROXY, target=target)
             rep_x = replay_copy(states, arrival, pred, g)
@@ -118,11 +135,9 @@ async def test_replay_reproduces_the_live_copies_position_error(
             replay_means.append(pair["mean_mm"])
             on_live_ticks.append(rep_mean)
             late_ms = float(np.max(log["lateness_s"])) * 1e3
-            why = (i, j, live_mean, live_p95, rep_mean, rep_p95, pair, same, late_ms)
+            why = (i, j, live_mean, live_p95, rep_mean, rep_p95, pair, exact, same, late_ms)
             print(why)
-            # Tick by tick the replay renders the very copy the live terminal did, but near
-            # the packets it hands over a tick apart (measured: 92-94 % of ticks identical).
-            assert same >= 0.8, why
+            assert exact == 1.0, why
             # The stated tolerance (haptinet/replay.py) on a pair's p95: a stall of the
             # receiving PC (invisible to the records) moves few ticks, so it holds per pair.
             assert abs(rep_p95 - live_p95) <= 2 * TOLERANCE_MM + TOLERANCE_REL * live_p95, why
