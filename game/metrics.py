@@ -65,7 +65,9 @@ def steady_mask(
     window_s: float = STEADY_ACCEL_WINDOW_S,
 ) -> NDArray[np.bool_]:
     """Samples of steady sliding: fast enough for full friction, and not accelerating."""
-    n = max(1, round(window_s / dt_s))
+    # The window no longer than the signal: np.convolve's "same" is max(len) long, so a trial
+    # stopped in its first samples would get a mask longer than its samples.
+    n = max(1, min(round(window_s / dt_s), len(box_v)))
     accel = np.gradient(box_v, dt_s) if len(box_v) > 1 else np.zeros_like(box_v)
     accel = np.convolve(accel, np.ones(n) / n, mode="same")
     mask: NDArray[np.bool_] = (np.abs(box_v) >= speed_m_s) & (np.abs(accel) <= accel_m_s2)

@@ -78,3 +78,15 @@ def test_slope_through_the_zero_delay_point():
 
 def test_tracking_mae_in_cm():
     assert metrics.tracking_mae_cm(np.array([0.01, -0.01]), np.zeros(2)) == pytest.approx(1.0)
+
+
+def test_the_steady_mask_of_a_trial_shorter_than_its_window_has_one_entry_per_sample() -> None:
+    # A trial stopped in its first ticks (found by `haptinet soak`: a STOP just after a start).
+    from game.metrics import STEADY_ACCEL_WINDOW_S, steady_mask
+
+    dt = 0.01
+    assert round(STEADY_ACCEL_WINDOW_S / dt) > 3
+    for n in (1, 2, 3):
+        v = np.full(n, 0.2)
+        mask = steady_mask(v, dt)
+        assert mask.shape == (n,) and mask.all()  # steady: fast and not accelerating
