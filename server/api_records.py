@@ -208,10 +208,7 @@ async def erase_patient(request: web.Request) -> web.Response:
         erased = await writer.call(writer.store.erase_patient, code)
     except RecordsError as exc:
         fail(web.HTTPNotFound, str(exc))
-    request[DETAIL] = (
-        f"{erased.trials_deleted} trials deleted, {erased.slots_removed} shared trials' slots "
-        f"removed, {erased.log_rows_removed} log rows, {erased.questionnaires_removed} answers"
-    )
+    request[DETAIL] = erased.said()
     return json_response(erased.__dict__)
 
 

@@ -22,6 +22,7 @@ stopped cluster's database (docs/deploy.md, "Backups").
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import os
 import sqlite3
@@ -134,8 +135,7 @@ def backup(db: Path, out: Path) -> Summary:
         partial.unlink(missing_ok=True)
         raise
     _fsync(out.parent)
-    return Summary(out, summary.bytes, summary.schema_version, summary.trials,
-                   summary.finished_trials, summary.patients)  # fmt: skip
+    return dataclasses.replace(summary, path=out)
 
 
 def holders(path: Path) -> list[int]:
@@ -197,5 +197,4 @@ def restore(backup_file: Path, data_dir: Path) -> tuple[Summary, Path | None]:
         if kept is not None and not db.exists():
             kept.rename(db)
         raise BackupError(f"restoring {backup_file} into {data_dir} failed: {exc}") from exc
-    return Summary(db, summary.bytes, summary.schema_version, summary.trials,
-                   summary.finished_trials, summary.patients), kept  # fmt: skip
+    return dataclasses.replace(summary, path=db), kept

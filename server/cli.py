@@ -336,11 +336,7 @@ def cmd_records(args: argparse.Namespace) -> int:
             return 0
         if args.records_command == "erase-patient":
             erased = store.erase_patient(args.code)
-            detail = (
-                f"{erased.trials_deleted} trials deleted, {erased.slots_removed} shared trials' "
-                f"slots removed, {erased.log_rows_removed} log rows, "
-                f"{erased.questionnaires_removed} answers, {erased.rooms_updated} room configs"
-            )
+            detail = erased.said()
             action, target = "patient.erase", f"code={args.code}"
         else:
             trials, rows = store.purge_logs(time.time() - args.older_than * 86400.0)

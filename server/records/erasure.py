@@ -39,6 +39,14 @@ class Erased:
     questionnaires_removed: int
     rooms_updated: int
 
+    def said(self) -> str:
+        """What was removed, in one sentence: the command prints it, the audit entry keeps it."""
+        return (
+            f"{self.trials_deleted} trials deleted, {self.slots_removed} shared trials' slots "
+            f"removed, {self.log_rows_removed} log rows, {self.questionnaires_removed} answers, "
+            f"{self.rooms_updated} room configs"
+        )
+
 
 _WHOLE_TRIAL_TABLES = (
     "trial_log",
