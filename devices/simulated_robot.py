@@ -30,6 +30,10 @@ class RobotParams:
     #: The firmware compensates the belt friction with identified parameters; this is the
     #: relative identification error (drawn per robot, ± this bound).
     friction_comp_error: float = 0.02
+    #: The share of the belt friction compensated: 1 for the firmware's own compensation, 0 for
+    #: a board that renders exactly what it is sent (devices.serial.board), 0.9 for such a
+    #: board whose host adds back 0.9 of the calibrated friction (devices.serial.friction).
+    friction_comp_fraction: float = 1.0
     #: Encoder: 4096-line quadrature on a 20 mm pulley ≈ 3.8 µm per count.
     encoder_resolution_m: float = 3.8e-6
     #: Velocity estimate: backward difference of the encoder, first-order low-pass.
@@ -60,8 +64,9 @@ class SimulatedRobot:
         self._rng = np.random.default_rng(seed)
         p = self.params
         err = float(self._rng.uniform(-p.friction_comp_error, p.friction_comp_error))
-        self._comp_coulomb_n = p.belt_coulomb_n * (1.0 + err)
-        self._comp_viscous = p.belt_viscous_n_s_per_m * (1.0 + err)
+        share = p.friction_comp_fraction * (1.0 + err)
+        self._comp_coulomb_n = p.belt_coulomb_n * share
+        self._comp_viscous = p.belt_viscous_n_s_per_m * share
         tau = 1.0 / (2.0 * math.pi * p.velocity_cutoff_hz)
         self._v_alpha = dt_s / (tau + dt_s)
         self.x_m = x0_m

@@ -122,8 +122,15 @@ class EmulatedBoard:
         self.config = cfg
         knobs = cfg.knobs
         self.firmware = Firmware(cfg.identity, knobs.violations, cfg.watchdog)
+        # This board renders exactly the force its firmware computes: no friction compensation
+        # of its own (the simulated robot's models a factory-tuned one), so the friction a host
+        # calibration identifies is the belt's own, ``config.robot``'s coulomb and viscous terms.
         robot_params = RobotParams(
-            **{**cfg.robot.__dict__, "encoder_resolution_m": 1.0 / cfg.true_counts_per_m}
+            **{
+                **cfg.robot.__dict__,
+                "encoder_resolution_m": 1.0 / cfg.true_counts_per_m,
+                "friction_comp_fraction": 0.0,
+            }
         )
         limits = DeviceLimits(
             travel_half_m=cfg.true_travel_m / 2.0, max_force_n=2.0 * cfg.identity.force_limit_n
@@ -131,11 +138,6 @@ class EmulatedBoard:
         hand_mass = cfg.person.hand_mass_kg if cfg.person is not None else 0.0
         seed_words = int(_seed(cfg.seed, 1).integers(2**31))
         self.robot = SimulatedRobot(seed_words, robot_params, limits, hand_mass, cfg.x0_m)
-        # This board renders exactly the force its firmware computes: no friction compensation
-        # of its own (the simulated robot's models a factory-tuned one), so the friction a host
-        # calibration identifies is the belt's own, ``config.robot``'s coulomb and viscous terms.
-        self.robot._comp_coulomb_n = 0.0
-        self.robot._comp_viscous = 0.0
         self.robot.disable()
         self.human: SimulatedHuman | None = None
         if cfg.person is not None:

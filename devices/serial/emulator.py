@@ -29,6 +29,7 @@ import errno
 import math
 import os
 import select
+import signal
 import sys
 import time
 import tty
@@ -383,6 +384,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "haptinet device emulate
         refused = request_fifo()
         if refused is not None:
             print(refused, file=sys.stderr, flush=True)
+    # SIGTERM (a service manager, a test, `kill`) stops it as Ctrl-C does, with its summary:
+    # a process started in the background by a shell has SIGINT ignored, so Ctrl-C's signal
+    # alone would not reach it.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     screen = ScreenModel(rest_m=args.x0) if args.watch is not None else None
     board = EmulatedBoard(config_from_args(args, screen))
     t0 = time.monotonic()
@@ -396,7 +401,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "haptinet device emulate
     print(
         f"emulating {board.config.identity.device_id} serial {args.serial_number} on {path}"
         + (f" (link {args.link})" if args.link else "")
-        + "; Ctrl-C stops",
+        + "; Ctrl-C (or SIGTERM) stops",
         file=sys.stderr,
         flush=True,
     )
@@ -411,6 +416,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "haptinet device emulate
             print(
                 f"--watch: {screen.frames} frames seen, {screen.trial_frames} of them in a trial"
                 f" (arriving {1e3 * screen.late_mean_s:.1f} ms mean,"
+                f" {1e3 * screen.late_quantile_s(0.9):.1f} ms p90,"
                 f" {1e3 * screen.late_max_s:.1f} ms max after the fastest)",
                 file=sys.stderr,
                 flush=True,

@@ -96,6 +96,10 @@ def _number(x: object) -> float | None:
     return f if math.isfinite(f) else None
 
 
+#: Frame latenesses kept for their quantiles: an hour of the page's 30-Hz frames.
+MAX_LATES = 30 * 3600
+
+
 class ScreenModel:
     """The patient page's state as the person holding board ``serial`` sees it. Sans-IO."""
 
@@ -111,6 +115,8 @@ class ScreenModel:
         #: arrived (s): what the page's stream added to the person's visual delay.
         self.late_sum_s = 0.0
         self.late_max_s = 0.0
+        #: Each trial frame's lateness (s), for its quantiles (bounded: an hour of 30-Hz frames).
+        self._lates: list[float] = []
 
     def feed(self, t_s: float, msg: Mapping[str, Any]) -> None:
         """A message from ``/ws/view`` received at board time ``t_s``."""
@@ -148,6 +154,8 @@ class ScreenModel:
         late = t_s - game_t - lag
         self.late_sum_s += late
         self.late_max_s = max(self.late_max_s, late)
+        if len(self._lates) < MAX_LATES:
+            self._lates.append(late)
         boxes = old.boxes
         if box is None and boxes:
             box = boxes[-1]  # a frame without this slot's replica: the box stays where it was
@@ -169,6 +177,13 @@ class ScreenModel:
     def late_mean_s(self) -> float:
         """How much later than the fastest frame a trial's frame arrived, on average (s)."""
         return self.late_sum_s / self.trial_frames if self.trial_frames else 0.0
+
+    def late_quantile_s(self, q: float) -> float:
+        """The ``q`` quantile (0..1) of the trial frames' lateness (s); 0 before any frame."""
+        if not self._lates:
+            return 0.0
+        ordered = sorted(self._lates)
+        return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
 
     def lost(self) -> None:
         """No trial on screen (or no screen): the person holds still where the target was."""

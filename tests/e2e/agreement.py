@@ -9,6 +9,7 @@ from typing import Any
 
 from devices.headless import TrialConfig, run_trial
 from devices.people.params import PersonParams
+from devices.simulated_robot import RobotParams
 from game.conditions import Condition
 from game.latency import parse_profile
 
@@ -40,11 +41,16 @@ def agreement_room(seconds: float) -> dict[str, Any]:
 
 
 def headless_band(
-    people: Sequence[PersonParams], delay_ms: float, seconds: float, n_seeds: int = 4
+    people: Sequence[PersonParams],
+    delay_ms: float,
+    seconds: float,
+    n_seeds: int = 4,
+    robot: RobotParams | None = None,
 ) -> dict[str, tuple[float, float]]:
     """The 3-user haptic ILMP room (R = 10 N, trajectory seed 1) with ``people`` in the
-    headless runner at a constant one-way partner delay of ``delay_ms``: mean and SD per metric
-    over noise seeds 1..n_seeds."""
+    headless runner at a constant one-way partner delay of ``delay_ms``, on ``robot``'s robots
+    (the simulated robot's defaults unless given): mean and SD per metric over noise seeds
+    1..n_seeds."""
     runs = [
         run_trial(
             TrialConfig(
@@ -57,6 +63,7 @@ def headless_band(
                 seed=s,
                 trajectory_seed=1,
                 people=tuple(people),
+                robot=robot or RobotParams(),
             )
         ).metrics
         for s in range(1, n_seeds + 1)

@@ -38,7 +38,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from devices.agent.device_spec import DEFAULT_FRICTION
 from devices.people.population import sample_group
+from devices.simulated_robot import RobotParams
 from harness.launch import start_agent
 from server.records import Store
 from tests.devices.serial.driver_kit import calibration, home, save_calibration_dir
@@ -96,7 +98,9 @@ def boards(tmp: Path, view_url: str, patient_tokens: list[str]) -> Iterator[list
         yield paths
     finally:
         for proc in procs:
-            proc.send_signal(signal.SIGINT)  # Ctrl-C: it stops and says what it watched
+            # As Ctrl-C does, it stops and says what it watched (SIGTERM: SIGINT is ignored by
+            # a process a non-interactive shell started in the background, as CI may have).
+            proc.send_signal(signal.SIGTERM)
         for proc in procs:
             try:
                 proc.wait(timeout=10)
@@ -216,7 +220,12 @@ async def test_a_trial_on_three_serial_boards_is_recorded_with_their_ids(
             strict=True,
         )
     ]
-    band = headless_band(people, measured_ms, SECONDS)
+    # On robots that compensate the share of the belt's friction the host does (the boards
+    # render what they are sent, the host adds back DEFAULT_FRICTION of the calibrated friction,
+    # which here is the belt's own), not the simulated firmware's full compensation: what
+    # the 10 % left adds to the forces is the rig's, not a disagreement.
+    rig = RobotParams(friction_comp_fraction=DEFAULT_FRICTION, friction_comp_error=0.0)
+    band = headless_band(people, measured_ms, SECONDS, robot=rig)
     for key, value in recorded_figures(recorded).items():
         mean, sd = band[key]
         assert abs(value - mean) <= band_limit(key, sd), (key, value, mean, sd, _output(tmp_path))

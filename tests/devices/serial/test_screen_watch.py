@@ -182,6 +182,10 @@ def test_how_late_the_frames_came_after_the_fastest_is_summed_over_the_trial() -
         m.feed(2.0 + k / 30 + late, frame(k / 30, 0.01 * k, [0.5, 0.1, 0.7]))
     assert m.late_max_s == pytest.approx(0.040)
     assert m.late_mean_s == pytest.approx(0.050 / 4)
+    # Of the four latenesses 0, 0.010, 0.040, 0: the median is 0.010 (the third smallest of
+    # 0, 0, 0.010, 0.040 at index 2), the 0.9 quantile the largest.
+    assert m.late_quantile_s(0.5) == pytest.approx(0.010)
+    assert m.late_quantile_s(0.9) == pytest.approx(0.040)
     # A frame that came faster than any before resets the clock estimate: it is 0 late, and the
     # ones before are not re-counted.
     m.feed(2.0 + 4 / 30 - 0.005, frame(4 / 30, 0.04, [0.5, 0.1, 0.7]))
