@@ -23,11 +23,11 @@ FLOORS: dict[str, float] = {
 }
 
 
-def agreement_room(seconds: float) -> dict[str, Any]:
-    """The room (``POST /api/rooms``) that :func:`headless_band` runs headless: 3 users, haptic,
-    R = 10 N, ILMP, 30 ms, one autostarted trial of target seed 1."""
+def agreement_room(seconds: float, users: int = 3) -> dict[str, Any]:
+    """The room (``POST /api/rooms``) that :func:`headless_band` runs headless: ``users`` users,
+    haptic, R = 10 N, ILMP, 30 ms, one autostarted trial of target seed 1."""
     return {
-        "users": 3,
+        "users": users,
         "condition": "haptic",
         "resistance_n": 10,
         "predictor": "ilmp",
@@ -47,7 +47,7 @@ def headless_band(
     n_seeds: int = 4,
     robot: RobotParams | None = None,
 ) -> dict[str, tuple[float, float]]:
-    """The 3-user haptic ILMP room (R = 10 N, trajectory seed 1) with ``people`` in the
+    """The haptic ILMP room (R = 10 N, trajectory seed 1) with ``people`` in the
     headless runner at a constant one-way partner delay of ``delay_ms``, on ``robot``'s robots
     (the simulated robot's defaults unless given): mean and SD per metric over noise seeds
     1..n_seeds."""

@@ -1,20 +1,22 @@
-"""End to end on serial boards: a server, three emulated boards (each a process behind a pty,
-with a simulated person who watches its slot's patient page), three agents driving them with
+"""End to end on serial boards: a server, two emulated boards (each a process behind a pty,
+with a simulated person who watches its slot's patient page), two agents driving them with
 ``--device serial:<pty>`` (the host side is the real driver a clinic runs), one 20-s haptic
 co-op trial with the ILMP at 30 ms.
 
-The emulators run with ``--realtime off``. Each stands for a board with its own
-microcontroller, and on a PC of its own a board would run at SCHED_FIFO above the agent's loop;
-but three of them and three loops at SCHED_FIFO on one 2-core machine took ~1.5 cores of
-real-time priority (measured: each board ~25 %, each loop ~25 %), and the server and the agents'
-network processes, left what remains, fell behind by hundreds of ms (partner delay measured
-173 ms on an otherwise quiet machine, up to 978 ms beside other work, instead of ~35; links
-lost mid-trial). At normal priority the network keeps time (38–60 ms, no link lost).
+The emulators run at SCHED_FIFO 81 (``--realtime auto``), above the agents' loops at 80: each
+stands for a board with its own microcontroller, which no load on the PC delays. What one 2-core
+machine can carry decided the rest (measured 2026-12-24, bench/README.md "the serial trial"):
+each board and each loop takes ~25 % of a core, so two of each at real-time priority hold one
+core and leave the other to the server and the agents' network processes (partner delay
+33–35 ms on the emulated 30 ms, beside a CPU hog per core). Three boards at SCHED_FIFO took
+~1.5 cores and the network fell behind by hundreds of ms; three at normal priority beside a hog
+per core had their ticks delayed by the hogs and the room's figures left the band (tracking
+error +0.55 cm, resultant force −2.9 N).
 
-What is asserted: the trial completes on the three boards, is recorded with their device ids
+What is asserted: the trial completes on the two boards, is recorded with their device ids
 and serial numbers slot by slot, the motors rendered the coupling within the boards' limit, each
 person watched the trial on its slot's page, the link delay the agents measured is the emulated
-30 ms plus the measured way up and down, and the room's figures agree with the same three people
+30 ms plus the measured way up and down, and the room's figures agree with the same two people
 in the headless runner at that delay (tests/e2e/agreement.py's band, as
 tests/e2e/test_network_trial.py holds ``--device sim`` to). The boards render exactly what they
 are sent; the host adds back 0.9 of their calibrated belt friction (devices.serial.friction), as
@@ -49,15 +51,16 @@ from tests.e2e.cluster import cluster, load_log, stop_all, wait_exit
 
 SECONDS = 20.0
 #: The emulators' seeds: each one's simulated person is ``sample_group(seed, 1)[0]``.
-SEEDS = (1, 2, 3)
-SERIALS = (1, 2, 3)
+SEEDS = (1, 2)
+SERIALS = (1, 2)
+N = len(SEEDS)
 #: The emulators' scheduling (see the module's docstring).
-EMULATOR_REALTIME = "off"
+EMULATOR_REALTIME = "auto"
 
 
 @contextmanager
 def boards(tmp: Path, view_url: str, patient_tokens: list[str]) -> Iterator[list[str]]:
-    """Three emulator processes, each watching its slot's patient page; yields their ports,
+    """The emulator processes, each watching its slot's patient page; yields their ports,
     each homed at mid travel as ``haptinet device calibrate`` leaves a board."""
     procs: list[subprocess.Popen[str]] = []
     try:
@@ -112,7 +115,7 @@ def boards(tmp: Path, view_url: str, patient_tokens: list[str]) -> Iterator[list
 def _agent(ws_base: str, token: str, path: str, tmp: Path, i: int) -> subprocess.Popen[bytes]:
     """``haptinet agent --device serial:<path>``, its loop pinned to core i mod the cores: an
     agent on a real robot pins its loop to the highest core by default (one robot per PC), and
-    three on one test machine would then share that one core."""
+    several on one test machine would then share that one core."""
     cores = sorted(os.sched_getaffinity(0))
     with open(tmp / f"agent{i}.err", "wb") as err:
         return start_agent(
@@ -133,13 +136,13 @@ def _output(tmp: Path) -> str:
 
 
 @pytest.mark.asyncio
-async def test_a_trial_on_three_serial_boards_is_recorded_with_their_ids(
+async def test_a_trial_on_two_serial_boards_is_recorded_with_their_ids(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     cal_dir = save_calibration_dir(tmp_path / "calibration", *(calibration(n) for n in SERIALS))
     monkeypatch.setenv("HAPTINET_CALIBRATION_DIR", str(cal_dir))
     async with cluster(tmp_path) as (srv, s):
-        r = await s.post("/api/rooms", json=agreement_room(SECONDS))
+        r = await s.post("/api/rooms", json=agreement_room(SECONDS, users=N))
         room = await r.json()
         rid = room["room"]["id"]
         with ExitStack() as stack:
@@ -153,13 +156,13 @@ async def test_a_trial_on_three_serial_boards_is_recorded_with_their_ids(
             ]
             stack.callback(stop_all, procs)
             codes = await wait_exit(procs, 120.0)
-            assert codes == [0, 0, 0], _output(tmp_path)
+            assert codes == [0] * N, _output(tmp_path)
         # Each emulator's person watched its own slot's page, and saw the trial there: at
         # least a tenth of the 30-Hz frames of its 20 s (the emulators have stopped by now and
         # said so on exit), and how much later than the fastest the frames came on average:
         # what the page's stream added to that person's visual delay.
         screen_late_s = []
-        for i in range(3):
+        for i in range(N):
             said = (tmp_path / f"emu{i}.err").read_text()
             assert f"--watch: watching slot {i} on " in said, said
             seen = re.search(
@@ -185,29 +188,29 @@ async def test_a_trial_on_three_serial_boards_is_recorded_with_their_ids(
     # Each slot's board, as its agent read it from the board's Info: the emulator's device id
     # and the serial number it was started with, on the slot whose terminal token drove it.
     assert {i: (d.device_id, d.serial_number) for i, d in devices.items()} == {
-        i: ("HN-LIN600", str(SERIALS[i])) for i in range(3)
+        i: ("HN-LIN600", str(SERIALS[i])) for i in range(N)
     }
-    assert [u["slot"] for u in recorded["users"]] == [0, 1, 2]
-    for i in range(3):
+    assert [u["slot"] for u in recorded["users"]] == list(range(N))
+    for i in range(N):
         assert len([row for row in logged if row.slot == i]) >= 0.5 * SECONDS * 100, i
 
     # The motors rendered the haptic coupling through the boards, within the boards' limit.
-    logs = [load_log(tmp_path / f"agent{i}") for i in range(3)]
+    logs = [load_log(tmp_path / f"agent{i}") for i in range(N)]
     for log in logs:
         assert float(np.mean(np.abs(log["command_n"]))) > 0.5
         assert float(np.max(np.abs(log["command_n"]))) <= 60.0
 
     # Each agent measured the emulated 30 ms on its partners' packets, plus at most the way up
     # and down as this run's records measured it (as tests/e2e/test_network_trial.py bounds it):
-    # a machine too busy to carry three boards, three loops and the server fails here, with
-    # the reason, rather than in the agreement below.
+    # a machine too busy to carry the boards, their loops and the server fails here, with the
+    # reason, rather than in the agreement below.
     up_s = [
-        float(np.mean([row.rx_s - row.t_s for row in logged if row.slot == i])) for i in range(3)
+        float(np.mean([row.rx_s - row.t_s for row in logged if row.slot == i])) for i in range(N)
     ]
     for u in recorded["users"]:
         assert 29.0 <= u["link_delay_ms"] <= 30.0 + 3e3 * max(up_s) + 3.0, (u, up_s)
 
-    # Agreement with the same three people in the headless runner (the simulated terminal and
+    # Agreement with the same two people in the headless runner (the simulated terminal and
     # robots, whose firmware compensates the belt), at the partner delay the agents measured
     # and each person's visual delay plus what the page's stream added to it: within
     # tests/e2e/agreement.py's band, as the networked trial on ``--device sim`` is.
