@@ -17,7 +17,7 @@ from typing import Any
 import orjson
 from aiohttp import web
 
-from server import api_records, audit, auth, openapi
+from server import access, accounts, api_records, audit, auth, openapi
 from server.api_base import (
     ACTOR,
     DETAIL,
@@ -30,10 +30,12 @@ from server.api_base import (
     read_body,
     room_token,
     same_origin,
+    set_session_cookie,
     therapist,
 )
 from server.config import ConfigError, RoomConfig
 from server.keys import HUB, THROTTLE
+from server.records import RecordsError
 from server.room import RoomError
 
 __all__ = ["MAX_BODY_BYTES", "add_routes"]
@@ -77,15 +79,7 @@ async def login(request: web.Request) -> web.Response:
     token = auth.new_token()
     await hub.add_session(token, who.id, time.time() + SESSION_TTL_S)
     resp = json_response({"username": who.username, "role": who.role})
-    resp.set_cookie(
-        SESSION_COOKIE,
-        token,
-        max_age=int(SESSION_TTL_S),
-        httponly=True,
-        samesite="Strict",
-        path="/",
-        secure=request.secure,  # behind a TLS proxy (server.proxy): the browser's https
-    )
+    set_session_cookie(resp, request, token)
     return resp
 
 
@@ -140,7 +134,8 @@ async def create_room(request: web.Request) -> web.Response:
         fail(web.HTTPBadRequest, f"bad room config: {exc}")
     hub = request.app[HUB]
     for code in config.patients:
-        if code and await hub.patient(code) is None:
+        readers = await hub.writer.call(hub.writer.store.patient_readers, code) if code else ()
+        if code and not access.may_read(who, readers):  # another's patient: as if unknown
             fail(web.HTTPBadRequest, f"unknown patient code {code!r}: add the patient first")
     room, tokens = await hub.open_room(config, who.id)
     return json_response(
@@ -158,10 +153,11 @@ async def create_room(request: web.Request) -> web.Response:
 
 
 async def list_rooms(request: web.Request) -> web.Response:
-    await therapist(request)
+    who = await therapist(request)
     hub = request.app[HUB]
-    live = await hub.listed_rooms()
-    recorded = await hub.recorded_rooms()
+    readable = await access.readable_rooms(request, who)
+    live = [r for r in await hub.listed_rooms() if readable is None or r["id"] in readable]
+    recorded = [r for r in await hub.recorded_rooms() if readable is None or r.id in readable]
     live_ids = {r["id"] for r in live}
     past = [
         {
@@ -180,7 +176,7 @@ async def list_rooms(request: web.Request) -> web.Response:
 async def room_events(request: web.Request) -> web.StreamResponse:
     """``/ws/dashboard``: the live room list pushed (server.dash_stream) instead of polled, to
     whoever may read ``GET /api/rooms``."""
-    await therapist(request)  # 401 before the upgrade, exactly as GET /api/rooms answers
+    who = await therapist(request)  # 401 before the upgrade, exactly as GET /api/rooms answers
     same_origin(request)
     hub = request.app[HUB]
     token = request.cookies[SESSION_COOKIE]  # therapist() found it
@@ -188,20 +184,24 @@ async def room_events(request: web.Request) -> web.StreamResponse:
     async def still_valid() -> bool:
         return await hub.session(token) is not None
 
-    return await hub.dashboards.serve(request, token, still_valid)
+    # Pushed only the rooms this account may read (server.access: the listings' readers).
+    reader = None if who.is_admin else who.id
+    return await hub.dashboards.serve(request, token, still_valid, reader)
 
 
 async def room_status(request: web.Request) -> web.Response:
     rec = room_token(request)
     room_id = request.match_info["room_id"]
     if rec is None or rec.room_id != room_id:
-        await therapist(request)  # no room token for this room: a therapist may still look
+        # No room token for this room: a therapist who may read the room may still look.
+        await access.require_room(request, await therapist(request), room_id)
     room = await live_room(request)
     return json_response(request.app[HUB].room_status(room))
 
 
 async def room_action(request: web.Request) -> web.Response:
-    await therapist(request)
+    who = await therapist(request)
+    await access.require_room(request, who, request.match_info["room_id"])
     data = await read_body(request)
     room = await live_room(request)
     hub = request.app[HUB]
@@ -239,8 +239,8 @@ async def status(request: web.Request) -> web.Response:
         rooms = hub.room_statuses(now, rec.room_id)
         role = rec.role
     else:
-        await therapist(request)
-        rooms = hub.room_statuses(now)
+        readable = await access.readable_rooms(request, await therapist(request))
+        rooms = [r for r in hub.room_statuses(now) if readable is None or r["id"] in readable]
     return json_response(
         {
             "role": role,
@@ -284,17 +284,45 @@ def _room_links(request: web.Request, room_id: str) -> dict[str, Any]:
     }
 
 
+async def share_room(request: web.Request) -> web.Response:
+    """``POST /api/rooms/{room_id}/share`` with ``{"username": …}``: the room's therapist (or an
+    administrator) lets another therapist see and run the room and read its records."""
+    who = await therapist(request)
+    room_id = request.match_info["room_id"]
+    await access.require_room(request, who, room_id)
+    hub = request.app[HUB]
+    rec = await hub.room_record(room_id)
+    if rec is None:
+        fail(web.HTTPNotFound, f"no room {room_id!r}")
+    if not who.is_admin and rec.therapist_id != who.id:
+        fail(web.HTTPForbidden, "only the room's own therapist or an administrator shares it")
+    username = (await read_body(request)).get("username")
+    if not isinstance(username, str):
+        fail(web.HTTPBadRequest, 'send {"username": "<the therapist to share with>"}')
+    try:
+        readers = await hub.share_room(room_id, username)
+    except RecordsError as exc:
+        fail(web.HTTPBadRequest, str(exc))
+    request[DETAIL] = f"shared with {username}"
+    return json_response({"room_id": room_id, "shared_with": username, "readers": sorted(readers)})
+
+
+async def _readable_room_id(request: web.Request) -> str:
+    room_id = request.match_info["room_id"]
+    await access.require_room(request, await therapist(request), room_id)
+    return room_id
+
+
 async def room_links(request: web.Request) -> web.Response:
-    await therapist(request)
-    return json_response(_room_links(request, request.match_info["room_id"]))
+    return json_response(_room_links(request, await _readable_room_id(request)))
 
 
 async def room_qr(request: web.Request) -> web.Response:
     """A QR code (SVG) of a patient slot's link: the tablet's camera opens the patient view."""
-    await therapist(request)
+    room_id = await _readable_room_id(request)
     import segno
 
-    links = _room_links(request, request.match_info["room_id"])
+    links = _room_links(request, room_id)
     try:
         slot = int(request.match_info["slot"])
         url = links["patients"][slot]["url"]
@@ -318,6 +346,7 @@ def add_routes(app: web.Application) -> None:
     r.add_get("/api/rooms/{room_id}/links", room_links)
     r.add_get("/api/rooms/{room_id}/results", api_records.room_results)
     r.add_get("/api/rooms/{room_id}/qr/{slot}.svg", room_qr)
+    r.add_post("/api/rooms/{room_id}/share", share_room)  # before the actions' pattern
     r.add_post("/api/rooms/{room_id}/{action}", room_action)
     r.add_get("/api/rooms/{room_id}/trials", api_records.room_trials)
     r.add_get("/api/trials/{trial_id}", api_records.trial)
@@ -326,9 +355,14 @@ def add_routes(app: web.Application) -> None:
     r.add_post("/api/patients", api_records.add_patient)
     r.add_post("/api/patients/{code}", api_records.edit_patient)
     r.add_post("/api/patients/{code}/erase", api_records.erase_patient)
+    r.add_post("/api/patients/{code}/share", api_records.share_patient)
     r.add_get("/api/patients/{code}/export", api_records.export_patient)
     r.add_get("/api/patients/{code}/trials", api_records.patient_trials)
     r.add_post("/api/questionnaire", api_records.questionnaire)
     r.add_get("/api/patients/{code}/csv", api_records.patient_csv)
     r.add_get("/api/audit", audit.audit_log)
+    r.add_get("/api/therapists", accounts.list_accounts)
+    r.add_post("/api/therapists", accounts.add_account)
+    r.add_post("/api/therapists/{username}/password", accounts.reset_password)
+    r.add_post("/api/password", accounts.change_password)
     r.add_get("/api/openapi.json", openapi.openapi_json)

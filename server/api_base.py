@@ -77,6 +77,19 @@ async def administrator(request: web.Request) -> Therapist:
     return who
 
 
+def set_session_cookie(resp: web.StreamResponse, request: web.Request, token: str) -> None:
+    """The session cookie of a login (or of a password change, which renews the session)."""
+    resp.set_cookie(
+        SESSION_COOKIE,
+        token,
+        max_age=int(SESSION_TTL_S),
+        httponly=True,
+        samesite="Strict",
+        path="/",
+        secure=request.secure,  # behind a TLS proxy (server.proxy): the browser's https
+    )
+
+
 def same_origin(request: web.Request) -> None:
     """403 unless the request carries no ``Origin`` (not a browser) or this server's own. For
     WebSocket handshakes, which are not held to CORS: a page on another site must not open one

@@ -9,6 +9,7 @@ from typing import Any
 
 from aiohttp import web
 
+from server import access
 from server.api_base import (
     DETAIL,
     administrator,
@@ -20,14 +21,16 @@ from server.api_base import (
 )
 from server.keys import HUB
 from server.patient_export import patient_export
-from server.records import MOVEMENT_METRICS, RecordsError
+from server.records import MOVEMENT_METRICS, RecordsError, TrialRecord
 from server.records.model import RecordsConflict
 from server.trial_run import QuestionnaireRefused
 
 
 async def room_trials(request: web.Request) -> web.Response:
-    await therapist(request)
-    trials = await request.app[HUB].list_trials(request.match_info["room_id"], None)
+    who = await therapist(request)
+    room_id = request.match_info["room_id"]
+    await access.require_room(request, who, room_id)
+    trials = await request.app[HUB].list_trials(room_id, None)
     return json_response({"trials": [_trial_json(t) for t in trials]})
 
 
@@ -44,24 +47,27 @@ async def _trial_id(request: web.Request) -> int:
         fail(web.HTTPBadRequest, "a trial id is an integer")
 
 
-async def trial(request: web.Request) -> web.Response:
-    await therapist(request)
-    hub = request.app[HUB]
+async def _readable_trial(request: web.Request) -> TrialRecord:
+    """The trial of the path, or 404 if there is none or the therapist may not read it."""
+    who = await therapist(request)
     tid = await _trial_id(request)
-    rec = await hub.trial(tid)
-    if rec is None:
+    rec = await request.app[HUB].trial(tid)
+    if rec is None or not await access.may_read_trial(request, who, rec):
         fail(web.HTTPNotFound, f"no trial {tid}")
+    return rec
+
+
+async def trial(request: web.Request) -> web.Response:
+    hub = request.app[HUB]
+    rec = await _readable_trial(request)
+    tid = rec.id
     m = await hub.trial_metrics(tid)
     return json_response({"trial": _trial_json(rec), "metrics": m})
 
 
 async def trial_csv(request: web.Request) -> web.Response:
-    await therapist(request)
-    hub = request.app[HUB]
-    tid = await _trial_id(request)
-    if await hub.trial(tid) is None:
-        fail(web.HTTPNotFound, f"no trial {tid}")
-    text = await hub.trial_csv(tid)
+    tid = (await _readable_trial(request)).id
+    text = await request.app[HUB].trial_csv(tid)
     return _csv(text, f"haptinet-trial-{tid}.csv")
 
 
@@ -77,12 +83,15 @@ def _csv(text: str, filename: str) -> web.Response:
 
 
 async def list_patients(request: web.Request) -> web.Response:
-    await therapist(request)
+    who = await therapist(request)
+    readable = await access.readable_patients(request, who)
     patients = await request.app[HUB].list_patients()
     return json_response(
         {
             "patients": [
-                {"code": p.code, "notes": p.notes, "created_s": p.created_s} for p in patients
+                {"code": p.code, "notes": p.notes, "created_s": p.created_s}
+                for p in patients
+                if readable is None or p.code in readable
             ]
         }
     )
@@ -141,11 +150,8 @@ async def patient_trials(request: web.Request) -> web.Response:
     """The patient's history: each trial with its room metrics, the patient's own slot's
     metrics and their questionnaire answers for that trial; and the trend over sessions
     (:func:`session_trend`)."""
-    await therapist(request)
     hub = request.app[HUB]
-    code = request.match_info["code"]
-    if await hub.patient(code) is None:
-        fail(web.HTTPNotFound, f"no patient {code!r}")
+    code = await _readable_patient(request)
     trials = await hub.list_trials(None, code)
     answers = await hub.questionnaires(None, code)
     out = []
@@ -168,20 +174,45 @@ async def patient_trials(request: web.Request) -> web.Response:
     return json_response({"trials": out, "sessions": session_trend(out)})
 
 
-async def patient_csv(request: web.Request) -> web.Response:
-    await therapist(request)
-    hub = request.app[HUB]
+async def _readable_patient(request: web.Request) -> str:
+    """The patient code of the path, or 404 if there is none or the therapist may not read it."""
+    who = await therapist(request)
     code = request.match_info["code"]
-    if await hub.patient(code) is None:
+    await access.require_patient(request, who, code)
+    return code
+
+
+async def patient_csv(request: web.Request) -> web.Response:
+    code = await _readable_patient(request)
+    return _csv(await request.app[HUB].patient_csv(code), f"haptinet-patient-{code}.csv")
+
+
+async def share_patient(request: web.Request) -> web.Response:
+    """``POST /api/patients/{code}/share`` with ``{"username": …}``: the patient's therapist (or
+    an administrator) lets another therapist read the patient's records."""
+    who = await therapist(request)
+    code = await _readable_patient(request)
+    hub = request.app[HUB]
+    patient = await hub.patient(code)
+    if patient is None:
         fail(web.HTTPNotFound, f"no patient {code!r}")
-    return _csv(await hub.patient_csv(code), f"haptinet-patient-{code}.csv")
+    if not who.is_admin and patient.therapist_id != who.id:
+        fail(web.HTTPForbidden, "only the patient's own therapist or an administrator shares it")
+    username = (await read_body(request)).get("username")
+    if not isinstance(username, str):
+        fail(web.HTTPBadRequest, 'send {"username": "<the therapist to share with>"}')
+    try:
+        readers = await hub.share_patient(code, username)
+    except RecordsError as exc:
+        fail(web.HTTPBadRequest, str(exc))
+    request[DETAIL] = f"shared with {username}"
+    return json_response({"code": code, "shared_with": username, "readers": sorted(readers)})
 
 
 async def export_patient(request: web.Request) -> web.Response:
     """``GET /api/patients/{code}/export``: everything recorded about the patient, as a JSON
     download (server.patient_export)."""
-    await therapist(request)
-    code = request.match_info["code"]
+    code = await _readable_patient(request)
     writer = request.app[HUB].writer
     try:
         doc = await writer.call(patient_export, writer.store, code)
@@ -277,9 +308,10 @@ def _results(
 
 
 async def room_results(request: web.Request) -> web.Response:
-    await therapist(request)
+    who = await therapist(request)
     hub = request.app[HUB]
     room_id = request.match_info["room_id"]
+    await access.require_room(request, who, room_id)
     rec = await hub.room_record(room_id)
     if rec is None:
         fail(web.HTTPNotFound, f"no room {room_id!r}")
@@ -297,7 +329,7 @@ async def room_results(request: web.Request) -> web.Response:
 
 
 async def edit_patient(request: web.Request) -> web.Response:
-    await therapist(request)
+    await _readable_patient(request)
     data = await read_body(request)
     notes = data.get("notes")
     if not isinstance(notes, str) or set(data) - {"notes"}:

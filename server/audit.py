@@ -41,6 +41,11 @@ ACTIONS: Final[dict[tuple[str, str], str]] = {
     ("GET", "/api/patients/{code}/csv"): "export.patient_csv",
     ("GET", "/api/patients/{code}/export"): "export.patient_json",
     ("GET", "/api/audit"): "audit.read",
+    ("POST", "/api/rooms/{room_id}/share"): "room.share",
+    ("POST", "/api/patients/{code}/share"): "patient.share",
+    ("POST", "/api/therapists"): "account.create",
+    ("POST", "/api/therapists/{username}/password"): "account.password_reset",
+    ("POST", "/api/password"): "account.password",
 }
 #: The room actions (``POST /api/rooms/{room_id}/{action}``), by the name in the path.
 ROOM_ACTION_ROUTE: Final = "/api/rooms/{room_id}/{action}"

@@ -28,7 +28,7 @@ from collections.abc import Awaitable, Callable
 from aiohttp import WSMsgType, web
 
 from server import auth
-from server.dash_events import DashEvent, encode
+from server.dash_events import DashEvent, NodeGone, NodeJoined, RoomClosed, RoomListed, encode
 from server.transport import Conn, Transport
 
 #: How often an open stream's session is checked again (it expires after 12 h; a logout ends it
@@ -48,6 +48,10 @@ class DashStream:
         self.transport = Transport()
         #: Connection key → the SHA-256 of its login session (a logout ends those streams).
         self._sessions: dict[int, str] = {}
+        #: Connection key → the therapist whose dashboard it is (None: an administrator's, told
+        #: every room), and the rooms it has been told of (so it hears of their closing).
+        self._reader: dict[int, int | None] = {}
+        self._told: dict[int, set[str]] = {}
         self.node_id: str | None = None
         #: Whether this server hears every room-list event (a cluster node: its subscription).
         self.live = True
@@ -56,9 +60,51 @@ class DashStream:
         return len(self._sessions)
 
     def publish(self, event: DashEvent) -> None:
-        """Push one event to every dashboard (never blocks: a slow one queues or is closed)."""
-        if self._sessions:
+        """Push one event to every dashboard that may read its room (server.access: a room's
+        listing names its ``readers``; an administrator's dashboard is told every room). Never
+        blocks: a slow dashboard queues or is closed."""
+        if not self._sessions:
+            return
+        if isinstance(event, NodeGone):
             self._send_all(encode(event).encode())
+            return
+        frames: dict[tuple[str, ...], bytes] = {}  # one encoding per distinct set of rooms told
+        conns = self.transport.conns
+        for key in self._sessions:
+            c = conns.get(key)
+            if c is None:
+                continue
+            told = self._told.setdefault(key, set())
+            shown = self._shown(event, self._reader[key], told)
+            if shown is None:
+                continue
+            frame = frames.get(shown[0])
+            if frame is None:
+                frame = frames[shown[0]] = encode(shown[1]).encode()
+            self.transport.send(c, frame)
+
+    @staticmethod
+    def _shown(
+        event: RoomListed | RoomClosed | NodeJoined, reader: int | None, told: set[str]
+    ) -> tuple[tuple[str, ...], DashEvent] | None:
+        """What of ``event`` a dashboard of ``reader`` (None: an administrator) is told, keyed by
+        the rooms it names; None: nothing. ``told`` (the rooms it was told of) is updated."""
+        match event:
+            case RoomListed(_, room):
+                if reader is not None and reader not in room.get("readers", ()):
+                    return None
+                told.add(event.room_id)
+                return (event.room_id,), event
+            case RoomClosed(room_id):
+                if room_id not in told and reader is not None:
+                    return None
+                told.discard(room_id)
+                return (room_id,), event
+            case NodeJoined(node_id, base_url, rooms, t_s):
+                own = tuple(r for r in rooms if reader is None or reader in r.get("readers", ()))
+                told.update(str(r["id"]) for r in own)
+                key = ("node_joined", *(str(r["id"]) for r in own))
+                return key, NodeJoined(node_id, base_url, own, t_s)
 
     def set_live(self, live: bool) -> None:
         if live != self.live:
@@ -72,15 +118,24 @@ class DashStream:
             if c is not None:
                 self.transport.send(c, frame)
 
-    def add(self, ws: web.WebSocketResponse, request: web.Request, session_hash: str) -> Conn:
+    def add(
+        self,
+        ws: web.WebSocketResponse,
+        request: web.Request,
+        session_hash: str,
+        reader: int | None = None,
+    ) -> Conn:
         c = self.transport.add_conn(ws, request.transport)
         self._sessions[c.key] = session_hash
+        self._reader[c.key] = reader
         welcome = {"type": "welcome", "node_id": self.node_id, "live": self.live}
         self.transport.send(c, json.dumps(welcome).encode())
         return c
 
     async def remove(self, c: Conn) -> None:
         self._sessions.pop(c.key, None)
+        self._reader.pop(c.key, None)
+        self._told.pop(c.key, None)
         await self.transport.remove_conn(c)
 
     def end_session(self, session_token: str) -> None:
@@ -100,12 +155,14 @@ class DashStream:
         request: web.Request,
         session_token: str,
         still_valid: Callable[[], Awaitable[bool]],
+        reader: int | None = None,
     ) -> web.WebSocketResponse:
         """Run one dashboard's stream until it closes. The caller has checked the credential
-        (server.api: the session cookie, the origin); ``still_valid`` checks it again."""
+        (server.api: the session cookie, the origin); ``still_valid`` checks it again.
+        ``reader``: the therapist it is told the rooms of (None: an administrator, every room)."""
         ws = web.WebSocketResponse(heartbeat=HEARTBEAT_S, compress=False, max_msg_size=4096)
         await ws.prepare(request)
-        c = self.add(ws, request, auth.token_hash(session_token))
+        c = self.add(ws, request, auth.token_hash(session_token), reader)
         try:
             while not c.closing:
                 try:

@@ -123,6 +123,10 @@ class Hub(RecordQueries):
         self._listing_lock = asyncio.Lock()
         self._listing_task: asyncio.Task[None] | None = None
         self._background: set[asyncio.Task[None]] = set()
+        #: Live room id → the therapists who may read it besides the administrators (its owner
+        #: and those it is shared with: server.access). Listed with the room, so each dashboard
+        #: is pushed only the rooms it may read, whichever node hosts them.
+        self.readers: dict[str, frozenset[int]] = {}
 
     def now(self) -> float:
         """The server clock (seconds; every wire time refers to it)."""
@@ -133,6 +137,7 @@ class Hub(RecordQueries):
     def create_room(self, config: RoomConfig, therapist_id: int | None) -> tuple[Room, Tokens]:
         """A new live room on this server (recorded, with its join tokens, on the DB thread)."""
         room, tokens, records = self.registry.create(config, self.clock.now(), time.time())
+        self.readers[room.id] = frozenset(() if therapist_id is None else (therapist_id,))
         self.writer.add_room(room.id, config.name, config.to_json(), therapist_id, records)
         self.writer.write([room.progress()])  # from now on the room can be reopened
         return room, tokens
@@ -147,7 +152,7 @@ class Hub(RecordQueries):
         async with self._listing_lock:
             # The directory tells every node's dashboards (room_created), and keeps what an
             # adopter needs if this node dies.
-            summary = self.listing.mark(room.id, room_views.summary(room))
+            summary = self.listing.mark(room.id, self.room_summaries()[room.id])
             records = self.registry.token_records(room.id)
             await self.cluster.room_created(room, therapist_id, time.time(), summary, records)
         return room, tokens
@@ -174,6 +179,8 @@ class Hub(RecordQueries):
         except (ValueError, KeyError, TypeError) as exc:  # ConfigError is a ValueError
             log.error("room %s cannot be reopened from its saved state: %s", rec.room.id, exc)
             return None
+        readers = await self.writer.call(self.writer.store.room_readers, room.id)
+        self.readers[room.id] = readers or frozenset()
         aborted = await self.writer.call(self.writer.store.abort_unfinished, time.time(), room.id)
         log.warning(
             "room %s reopened after trial %d%s; it waits for its terminals and a Start",
@@ -275,8 +282,25 @@ class Hub(RecordQueries):
         return live
 
     def room_summaries(self) -> dict[str, dict[str, Any]]:
-        """Each live room's entry in the dashboards' room list (and the cluster directory)."""
-        return self.registry.summaries()
+        """Each live room's entry in the dashboards' room list (and the cluster directory),
+        with who may read it (``readers``: server.access)."""
+        return {
+            room_id: {**summary, "readers": sorted(self.readers.get(room_id, ()))}
+            for room_id, summary in self.registry.summaries().items()
+        }
+
+    async def share_room(self, room_id: str, username: str) -> frozenset[int]:
+        """Share a room with another therapist (RecordsError: no such room or account); a
+        live room here is listed again at once, so the new reader's dashboard is pushed it."""
+        readers = await self.writer.call(self.writer.store.share_room, room_id, username)
+        if room_id in self.readers:
+            self.readers[room_id] = readers
+            await self.sync_listings()
+        return readers
+
+    async def share_patient(self, code: str, username: str) -> frozenset[int]:
+        w = self.writer
+        return await w.call(w.store.share_patient, code, username)
 
     # -- the dashboards' room list ---------------------------------------------------------------
 
@@ -380,6 +404,7 @@ class Hub(RecordQueries):
         """The room is gone from this server; ``closed``: in the records too (not when another
         node took it over, where it lives on)."""
         self.registry.forget(room.id)
+        self.readers.pop(room.id, None)
         self.relay_timers.cancel(room.id)
         s = self._tick_slice.pop(room.id, None)
         if s is not None:

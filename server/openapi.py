@@ -21,6 +21,8 @@ Access = Literal["public", "session", "admin", "session_or_room_token", "patient
 _OBJ: Final = {"type": "object"}
 _NOTES: Final = {"type": "object", "properties": {"notes": {"type": "string"}},
                  "required": ["notes"], "additionalProperties": False}  # fmt: skip
+_SHARE: Final = {"type": "object", "required": ["username"],
+                 "properties": {"username": {"type": "string"}}}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -57,11 +59,15 @@ OPERATIONS: Final[tuple[Operation, ...]] = (
               answers=(404,)),
     Operation("GET", "/api/rooms/{room_id}/qr/{slot}.svg", "a patient link's QR code", "session",
               answers=(404,), produces="image/svg+xml"),
+    Operation("POST", "/api/rooms/{room_id}/share",
+              "let another therapist see and run the room (its therapist or an administrator)",
+              "session", _SHARE, (400, 403, 404)),
     Operation("POST", "/api/rooms/{room_id}/{action}",
               "start | next | pause | stop (motors off now) | close", "session",
               {"type": "object", "properties": {"skip_questionnaires": {"type": "boolean"}}},
               (404, 409)),
-    Operation("GET", "/api/rooms/{room_id}/trials", "a room's recorded trials", "session"),
+    Operation("GET", "/api/rooms/{room_id}/trials", "a room's recorded trials", "session",
+              answers=(404,)),
     Operation("GET", "/api/trials/{trial_id}", "a trial and its metrics", "session",
               answers=(400, 404)),
     Operation("GET", "/api/trials/{trial_id}/csv", "a trial's 100 Hz log (audited)", "session",
@@ -76,6 +82,9 @@ OPERATIONS: Final[tuple[Operation, ...]] = (
     Operation("POST", "/api/patients/{code}/erase", "erase every record of a patient",
               "admin", {"type": "object", "required": ["confirm"],
                         "properties": {"confirm": {"type": "string"}}}, (400, 404)),
+    Operation("POST", "/api/patients/{code}/share",
+              "let another therapist read the patient (their therapist or an administrator)",
+              "session", _SHARE, (400, 403, 404)),
     Operation("GET", "/api/patients/{code}/export", "everything about a patient (audited)",
               "session", answers=(404,)),
     Operation("GET", "/api/patients/{code}/trials", "a patient's history", "session",
@@ -86,6 +95,19 @@ OPERATIONS: Final[tuple[Operation, ...]] = (
               "patient_token", _OBJ, (400, 409), ok=201),
     Operation("GET", "/api/audit", "the audit log (?format=csv, since, until, limit)", "admin",
               answers=(400,)),
+    Operation("GET", "/api/therapists", "the accounts and their roles", "admin"),
+    Operation("POST", "/api/therapists", "create an account", "admin",
+              {"type": "object", "required": ["username", "password"],
+               "properties": {"username": {"type": "string"}, "password": {"type": "string"},
+                              "role": {"enum": ["therapist", "admin"]}}}, (400, 409), ok=201),
+    Operation("POST", "/api/therapists/{username}/password",
+              "reset an account's password (its sessions end)", "admin",
+              {"type": "object", "required": ["password"],
+               "properties": {"password": {"type": "string"}}}, (400, 404)),
+    Operation("POST", "/api/password", "change one's own password (other sessions end)",
+              "session", {"type": "object", "required": ["old_password", "new_password"],
+                          "properties": {"old_password": {"type": "string"},
+                                         "new_password": {"type": "string"}}}, (400, 403)),
     Operation("GET", "/metrics", "Prometheus metrics (404 when off)", "metrics", answers=(404,),
               produces="text/plain"),
 )  # fmt: skip

@@ -8,7 +8,7 @@ Erasure (a patient's right to it): everything recorded of the patient goes, in o
   metrics and the shared box's frames stay: they are the other patients' records (and the box
   is the room's, not one arm's);
 * their questionnaire answers; their code in the configs of the rooms they were seated in;
-* the patient row itself.
+* whom they were shared with (schema version 8), and the patient row itself.
 
 The audit log keeps its entries (who erased whom, by pseudonymous code): that is what it is for.
 
@@ -103,6 +103,7 @@ class ErasureRecords(StoreCore):
                         (json.dumps(config, sort_keys=True), room_id),
                     )
                     rooms += 1
+            c.execute(f"DELETE FROM patient_shares WHERE patient_id = {p}", (patient.id,))
             c.execute(f"DELETE FROM patients WHERE id = {p}", (patient.id,))
         return Erased(code, deleted, removed_slots, rows, max(0, answers), rooms)
 

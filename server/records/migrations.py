@@ -21,7 +21,7 @@ from server.records.backend import Backend, upsert
 from server.records.model import MOVEMENT_METRICS, RecordsError
 from server.records.schema import TABLES, Column, Index, Table
 
-SCHEMA_VERSION: int = 7
+SCHEMA_VERSION: int = 8
 
 # The bookkeeping table, in SQL both dialects take as it is (its INTEGERs are PostgreSQL's 4-byte
 # ones, as every database created so far has them).
@@ -139,6 +139,8 @@ MIGRATIONS: list[Migration] = [
     Migration(6, schema_steps(6)),
     # 7: the therapists' role (administrator or therapist) and the audit log.
     Migration(7, schema_steps(7)),
+    # 8: rooms and patients shared with other therapists (server.access).
+    Migration(8, schema_steps(8)),
 ]
 
 

@@ -50,6 +50,14 @@ class PeopleRecords(StoreCore):
             ).fetchone()
         return None if row is None else Therapist(*row)
 
+    def list_therapists(self) -> list[Therapist]:
+        """Every account, by username."""
+        with self._tx() as c:
+            rows = c.execute(
+                f"SELECT {_THERAPIST_COLUMNS} FROM therapists ORDER BY username"
+            ).fetchall()
+        return [Therapist(*row) for row in rows]
+
     def therapist_count(self) -> int:
         with self._tx() as c:
             row = c.execute("SELECT COUNT(*) FROM therapists").fetchone()

@@ -339,4 +339,26 @@ TABLES: tuple[Table, ...] = (
         indexes=(Index("audit_time", ("t_s",), since=7),),
         since=7,
     ),
+    # Version 8: a therapist reads their own rooms and patients and those shared with them
+    # (server.access); one row per share. An administrator reads everything, shared or not.
+    Table(
+        "room_shares",
+        (
+            _ref("room_id", "rooms", on_delete="CASCADE", since=8),
+            _ref("therapist_id", "therapists", on_delete="CASCADE", since=8),
+        ),
+        primary_key=("room_id", "therapist_id"),
+        indexes=(Index("room_shares_therapist", ("therapist_id",), since=8),),
+        since=8,
+    ),
+    Table(
+        "patient_shares",
+        (
+            _ref("patient_id", "patients", on_delete="CASCADE", since=8),
+            _ref("therapist_id", "therapists", on_delete="CASCADE", since=8),
+        ),
+        primary_key=("patient_id", "therapist_id"),
+        indexes=(Index("patient_shares_therapist", ("therapist_id",), since=8),),
+        since=8,
+    ),
 )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from server.records.access import AccessRecords
 from server.records.audit import AuditRecords
 from server.records.devices import DeviceRecords
 from server.records.erasure import ErasureRecords
@@ -23,6 +24,7 @@ class Store(
     QuestionnaireRecords,
     AuditRecords,
     ErasureRecords,
+    AccessRecords,
 ):
     """The records in one database, schema upgraded on open: ``Store(path)`` for a SQLite file
     (or ``":memory:"``); server.cluster.pg_records.PgStore for PostgreSQL.

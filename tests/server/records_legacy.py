@@ -384,3 +384,33 @@ CREATE TABLE audit (
 );
 CREATE INDEX audit_time ON audit(t_s);
 """
+
+# Version 8 (issue 17): rooms and patients shared with other therapists.
+SQLITE_V8 = """
+CREATE TABLE room_shares (
+    room_id      TEXT NOT NULL REFERENCES rooms(id) ON DELETE CASCADE,
+    therapist_id INTEGER NOT NULL REFERENCES therapists(id) ON DELETE CASCADE,
+    PRIMARY KEY (room_id, therapist_id)
+);
+CREATE INDEX room_shares_therapist ON room_shares(therapist_id);
+CREATE TABLE patient_shares (
+    patient_id   INTEGER NOT NULL REFERENCES patients(id) ON DELETE CASCADE,
+    therapist_id INTEGER NOT NULL REFERENCES therapists(id) ON DELETE CASCADE,
+    PRIMARY KEY (patient_id, therapist_id)
+);
+CREATE INDEX patient_shares_therapist ON patient_shares(therapist_id);
+"""
+PG_V8 = """
+CREATE TABLE room_shares (
+    room_id      TEXT COLLATE "C" NOT NULL REFERENCES rooms(id) ON DELETE CASCADE,
+    therapist_id BIGINT NOT NULL REFERENCES therapists(id) ON DELETE CASCADE,
+    PRIMARY KEY (room_id, therapist_id)
+);
+CREATE INDEX room_shares_therapist ON room_shares(therapist_id);
+CREATE TABLE patient_shares (
+    patient_id   BIGINT NOT NULL REFERENCES patients(id) ON DELETE CASCADE,
+    therapist_id BIGINT NOT NULL REFERENCES therapists(id) ON DELETE CASCADE,
+    PRIMARY KEY (patient_id, therapist_id)
+);
+CREATE INDEX patient_shares_therapist ON patient_shares(therapist_id);
+"""

@@ -23,7 +23,13 @@ from tests.server.harness import PASSWORD, USER, create_room, running_server, th
 #: Every endpoint that needs a credential, from the API's own document (server.openapi), with
 #: paths that would exist: {room} and {trial} are filled in per test, each room action named.
 #: (GET /api/me answers everyone — {"username": null} without a session — and is tested below.)
-_FILL = {"{room_id}": "{room}", "{trial_id}": "{trial}", "{code}": "P01", "{slot}": "0"}
+_FILL = {
+    "{room_id}": "{room}",
+    "{trial_id}": "{trial}",
+    "{code}": "P01",
+    "{slot}": "0",
+    "{username}": "someone",
+}
 
 
 def _concrete(path: str) -> list[str]:

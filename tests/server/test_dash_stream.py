@@ -17,7 +17,7 @@ import pytest
 from server import dash_stream
 from server.api_base import SESSION_COOKIE
 from server.dash_stream import CLOSE_SESSION_ENDED
-from tests.server.harness import create_room, hello, running_server, therapist_session
+from tests.server.harness import USER, create_room, hello, running_server, therapist_session
 
 #: Every wait is bounded by this; a change is pushed within server.hub.LISTING_WATCH_S (0.25 s).
 WAIT_S = 5.0
@@ -82,6 +82,8 @@ async def test_created_changed_and_closed_rooms_are_pushed(tmp_path: Path) -> No
         rid = room["room"]["id"]
         created = await next_json(ws)
         assert created["type"] == "room_created" and isinstance(created.pop("t_s"), float)
+        owner = await srv.hub.therapist_named(USER)
+        assert owner is not None
         assert created == {
             "type": "room_created",
             "room": {
@@ -93,9 +95,10 @@ async def test_created_changed_and_closed_rooms_are_pushed(tmp_path: Path) -> No
                 "condition": "solo",
                 "trials_done": 0,
                 "phase": "training",
+                "readers": [owner.id],  # who may read it (server.access): its therapist
             },
         }
-        assert (await next_json(ws2))["room"]["id"] == rid  # every dashboard hears it
+        assert (await next_json(ws2))["room"]["id"] == rid  # every dashboard of theirs hears it
 
         # A terminal joins: the room is ready, and the list hears the new state.
         term, welcome = await hello(srv.ws_base, room["tokens"]["terminals"][0])

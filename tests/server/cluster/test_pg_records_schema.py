@@ -188,9 +188,10 @@ def test_a_new_database_has_the_released_schema(pg: PostgresService, schema: str
     expected = _pg_structure(pg, released)
     PgStore(pg.dsn, schema=schema).close()
     got = _pg_structure(pg, schema)
-    # The released scripts ran: 103 columns in 16 tables (v7: the accounts' role, the audit
-    # log's 8), the v2 index among the indices, the v5 table's checks among the constraints.
-    assert len(expected["columns"]) == 103
+    # The released scripts ran: 107 columns in 18 tables (v7: the accounts' role, the audit
+    # log's 8; v8: the two share tables' 2 each), the v2 index among the indices, the v5
+    # table's checks among the constraints.
+    assert len(expected["columns"]) == 107
     assert ("trial_log_blocks", "CHECK ((length(data) = (88 * n_rows)))") in [
         (t, definition) for t, _name, definition in expected["constraints"]
     ]
