@@ -16,8 +16,8 @@ error +0.55 cm, resultant force −2.9 N).
 What is asserted: the trial completes on the two boards, is recorded with their device ids
 and serial numbers slot by slot, the motors rendered the coupling within the boards' limit, each
 person watched the trial on its slot's page, the link delay the agents measured is the emulated
-30 ms plus the measured way up and down, and the room's figures agree with the same two people
-in the headless runner at that delay (tests/e2e/agreement.py's band, as
+30 ms plus the measured way up and down, and the room's tracking error and forces agree with
+the same two people in the headless runner at that delay (tests/e2e/agreement.py's band, as
 tests/e2e/test_network_trial.py holds ``--device sim`` to). The boards render exactly what they
 are sent; the host adds back 0.9 of their calibrated belt friction (devices.serial.friction), as
 the simulated robot's firmware does for ``sim`` — without it the resultant force ran ~2.3 N over
@@ -229,6 +229,14 @@ async def test_a_trial_on_two_serial_boards_is_recorded_with_their_ids(
     # the 10 % left adds to the forces is the rig's, not a disagreement.
     rig = RobotParams(friction_comp_fraction=DEFAULT_FRICTION, friction_comp_error=0.0)
     band = headless_band(people, measured_ms, SECONDS, robot=rig)
-    for key, value in recorded_figures(recorded).items():
+    figures = recorded_figures(recorded)
+    # Not the score: it counts 13 catches, and a person here catches through the patient page
+    # (30-Hz frames, interpolated) where the headless person sees the target itself. Live it
+    # misses one to three more (scores 77-100 against the headless 98, bench/README.md "the
+    # serial trial"): a difference of the visual path, which the continuous figures below
+    # (tracking error, forces) are not held hostage to. tests/e2e/test_network_trial.py, whose
+    # people see the target as the headless ones do, holds the score too.
+    del figures["score"]
+    for key, value in figures.items():
         mean, sd = band[key]
         assert abs(value - mean) <= band_limit(key, sd), (key, value, mean, sd, _output(tmp_path))
