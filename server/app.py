@@ -21,6 +21,7 @@ from server.keys import DATA_DIR, HUB, STORE, THROTTLE
 from server.login_throttle import LoginThrottle
 from server.proxy import proxy_middleware
 from server.records import Store
+from server.request_log import request_id_middleware
 
 if TYPE_CHECKING:
     from server.cluster.node import ClusterConfig
@@ -61,7 +62,8 @@ def make_app(
     resolved through Redis (``server.cluster``), and ``records`` is usually a shared PostgreSQL.
     """
     # The proxy's view first (the client's address and scheme), then the audit that records it.
-    middlewares = [proxy_middleware(trusted_proxies), audit_middleware]
+    # The request's id outermost, so that every line logged about the request names it.
+    middlewares = [request_id_middleware, proxy_middleware(trusted_proxies), audit_middleware]
     app = web.Application(client_max_size=api.MAX_BODY_BYTES, middlewares=middlewares)
     app[DATA_DIR] = data_dir
     st = store if store is not None else open_records(data_dir, records)

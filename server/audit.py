@@ -102,6 +102,12 @@ async def audit_middleware(
             detail=request.get(DETAIL, "")[:n],
         )
         writer = request.app[HUB].writer
+        # The operator's log hears it too (``serve -v``; with --log-format json, under the
+        # request's id: server.request_log).
+        log.info(
+            "%s by %s on %s from %s: %d %s",
+            entry.action, entry.actor, entry.target or "-", entry.address, status, entry.detail,
+        )  # fmt: skip
         try:
             await writer.call(writer.store.add_audit, entry)
         except Exception:  # the action happened; its entry must at least reach the log

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import orjson
 
-from server import auth
+from server import auth, request_log
 from server import backup as backup_mod
 from server.app import DEFAULT_HOST, DEFAULT_PORT, open_records, open_store, serve
 from server.metrics import read_token
@@ -39,6 +39,13 @@ def configure_serve(p: argparse.ArgumentParser) -> None:
         help=f"where the SQLite records live (default ./{DEFAULT_DATA_DIR})",
     )
     p.add_argument("--verbose", "-v", action="store_true", help="log every connection")
+    p.add_argument(
+        "--log-format",
+        choices=("text", "json"),
+        default="text",
+        help="text: a line for a person (default); json: one JSON object per line, each with "
+        "the id of the HTTP request it belongs to (X-Request-Id), for a log collector",
+    )
     p.add_argument(
         "--event-loop",
         choices=("auto", "uvloop", "asyncio"),
@@ -103,10 +110,7 @@ def event_loop_factory(choice: str) -> Callable[[], asyncio.AbstractEventLoop] |
 
 def cmd_serve(args: argparse.Namespace) -> int:
     loop_factory = event_loop_factory(args.event_loop)
-    logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    request_log.configure(logging.INFO if args.verbose else logging.WARNING, args.log_format)
     cluster = None
     if args.redis_url:
         from server.cluster.node import ClusterConfig

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import ssl
 import sys
 from pathlib import Path
 
@@ -144,6 +145,14 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
         f"(default {GIVE_UP_AFTER_S:g}: a restart or a cluster failover takes seconds)",
     )
     p.add_argument(
+        "--ca-file",
+        type=Path,
+        default=None,
+        metavar="PEM",
+        help="for wss://: also trust this CA certificate (the clinic's own authority, or a "
+        "proxy's self-signed certificate); the server's certificate is always verified",
+    )
+    p.add_argument(
         "--quiet",
         action="store_true",
         help="no status lines (errors and the final lateness line still print)",
@@ -164,6 +173,12 @@ def main(args: argparse.Namespace) -> int:
     if not servers:
         print("haptinet agent: error: --server is empty", file=sys.stderr)
         return 2
+    if args.ca_file is not None:
+        try:  # a wrong --ca-file is said now, not after the loop process started
+            ssl.create_default_context(cafile=str(args.ca_file))
+        except (OSError, ssl.SSLError) as exc:
+            print(f"haptinet agent: error: --ca-file {args.ca_file}: {exc}", file=sys.stderr)
+            return 2
     try:
         config = AgentConfig(
             token=token,
@@ -178,6 +193,7 @@ def main(args: argparse.Namespace) -> int:
             cpu=args.cpu,
             allow_no_realtime=args.allow_no_realtime,
             give_up_after_s=args.give_up_after if args.give_up_after > 0 else None,
+            ca_file=args.ca_file,
         )
     except ValueError as exc:
         print(f"haptinet agent: error: {exc}", file=sys.stderr)

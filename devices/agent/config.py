@@ -77,6 +77,9 @@ class AgentConfig:
     #: cluster, any of which leads the agent to its room's node (after a node dies, to the
     #: node that adopted the room).
     more_servers: tuple[str, ...] = ()
+    #: A CA certificate (PEM) trusted for wss:// besides the system's (a clinic's own authority,
+    #: a proxy's self-signed certificate). The server's certificate is always verified.
+    ca_file: Path | None = None
 
     def __post_init__(self) -> None:
         if self.realtime not in REALTIME_MODES:

@@ -37,6 +37,7 @@ import asyncio
 import contextlib
 import math
 import signal
+import ssl
 import sys
 import time
 from collections.abc import Callable, Coroutine
@@ -141,6 +142,10 @@ class NetworkAgent:
         self._status = status or (lambda text: _print(text, config.quiet))
         self._error = error or (lambda text: _print(text, False))
         self._client = f"haptinet-agent/{agent_version()}"
+        #: For wss://: the system's trusted authorities, and ``--ca-file``'s; always verified.
+        self._tls = ssl.create_default_context(
+            cafile=None if config.ca_file is None else str(config.ca_file)
+        )
         self._exit: asyncio.Future[int] | None = None
         self._shutting_down = False
         self._pipe_open = True
@@ -380,6 +385,17 @@ class NetworkAgent:
                 self._link_down("refused")
                 self._request_exit(2)
                 return
+            except ssl.SSLCertVerificationError as exc:
+                # Not a passing fault: a server this agent cannot trust is never driven for.
+                self._link_down("untrusted certificate")
+                self._error(
+                    f"the server's TLS certificate is not trusted ({exc.verify_message}): give "
+                    "--ca-file with the certificate of the authority that signed it (the "
+                    "clinic's own, or the proxy's self-signed one); verification is never "
+                    "turned off"
+                )
+                self._request_exit(2)
+                return
             except Redirected:
                 redirected = True
             except Unavailable as exc:
@@ -463,6 +479,7 @@ class NetworkAgent:
             compression=None,  # 100 Hz of 140-B frames: deflate would only cost CPU
             max_size=SERVER_FRAME_MAX,
             user_agent_header=self._client,
+            ssl=self._tls if self.url.startswith("wss://") else None,
         ) as ws:
             hello = Hello(
                 PROTOCOL_VERSION, self.config.token, self._client, self.config.device.describe()

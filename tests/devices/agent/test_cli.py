@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import pytest
 
@@ -126,3 +127,15 @@ def test_a_bad_server_list_is_refused(
 def test_spin_is_bounded(bad: str) -> None:
     with pytest.raises(SystemExit):
         parser().parse_args(["--spin-us", bad])
+
+
+def test_a_ca_file_that_is_not_a_certificate_is_refused_before_anything_starts(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    missing, garbage = tmp_path / "none.pem", tmp_path / "garbage.pem"
+    garbage.write_text("not a certificate\n")
+    for path in (missing, garbage):
+        args = parser().parse_args(["--token", "T", "--server", "wss://x", "--ca-file", str(path)])
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert f"--ca-file {path}:" in err, err
