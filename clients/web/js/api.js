@@ -74,6 +74,8 @@ export const api = {
   editPatient: (code, notes) => post(`/api/patients/${enc(code)}`, { notes }),
   patientTrials: (code) => get(`/api/patients/${enc(code)}/trials`),
   erasePatient: (code, confirm) => post(`/api/patients/${enc(code)}/erase`, { confirm }),
+  audit: (limit) => get(`/api/audit?limit=${enc(limit)}`),
+  sharePatient: (code, username) => post(`/api/patients/${enc(code)}/share`, { username }),
 };
 
 export const urls = {

@@ -14,7 +14,9 @@ import { ANSWER_ITEMS } from "./dash_session.js";
 import { MOVEMENT_COLUMNS } from "./dash_results.js";
 
 const state = { user: null, token: null, role: null, tokenRoom: null, room: null, patients: [], rooms: null };
-const VIEWS = ["login-view", "home-view", "room-view", "patient-view", "token-view"];
+const VIEWS = ["login-view", "home-view", "room-view", "patient-view", "token-view", "audit-view"];
+/** The audit page lists this many of the newest entries (the CSV has them all). */
+const AUDIT_SHOWN = 200;
 
 function show(view) {
   $("#loading").hidden = true;
@@ -24,7 +26,7 @@ function show(view) {
   if (changed) window.scrollTo(0, 0);
   const stop = $("#stop-button");
   // STOP is on every page where there is something to stop (never on the login form).
-  stop.hidden = !(view === "home-view" || view === "room-view" || view === "patient-view");
+  stop.hidden = !["home-view", "room-view", "patient-view", "audit-view"].includes(view);
   $("#stop-sub").textContent = view === "room-view" ? "this room · Esc" : "all live rooms · Esc";
   document.body.dataset.view = view;
 }
@@ -54,7 +56,8 @@ async function boot() {
 
 function setUser(name, role = null) {
   state.user = name;
-  state.admin = role === "admin";  // erasing a patient is an administrator's (the server checks)
+  state.admin = role === "admin";  // erasing, the audit log: an administrator's (the server checks)
+  $("#audit-link").hidden = !state.admin;
   $("#account").hidden = !name;
   $("#who").textContent = name ? `Logged in as ${name}` : "";
 }
@@ -107,6 +110,7 @@ function route() {
   const arg = decodeURIComponent(rest.join("/"));
   if (kind === "room" && arg) return openRoom(arg);
   if (kind === "patient" && arg) return openPatient(arg);
+  if (kind === "audit") return openAudit();
   return openHome();
 }
 
@@ -262,6 +266,35 @@ function answersText(q) {
   return ANSWER_ITEMS.filter(([k]) => q[k] != null).map(([k, label]) => `${label} ${q[k]}`).join(" · ");
 }
 
+// -- the audit log -------------------------------------------------------------------------------
+
+async function openAudit() {
+  show("audit-view");
+  document.title = "HaptiNet — audit log";
+  const box = $("#audit-list");
+  box.replaceChildren(h("p.muted", {}, "Loading…"));
+  showError($("#audit-error"), null);
+  try {
+    const { entries } = await api.audit(AUDIT_SHOWN);  // newest first
+    box.replaceChildren(entries.length ? auditTable(entries) : h("p.muted", {}, "No entries yet."));
+  } catch (e) {
+    box.replaceChildren();
+    showError($("#audit-error"), e);
+  }
+  focusHeading("#audit-h");
+}
+
+function auditTable(entries) {
+  return h("div.table-wrap", {}, h("table#audit-table", {},
+    h("caption", {}, `The ${entries.length} newest entries`),
+    h("thead", {}, h("tr", {}, ["When", "Who", "What", "On", "From", "Answer", "Detail"]
+      .map((c) => h("th", { scope: "col" }, c)))),
+    h("tbody", {}, entries.map((e) => h("tr", { dataset: { action: e.action } },
+      h("td.small", {}, dateTime(e.t_s)), h("td", {}, e.actor), h("th", { scope: "row" }, e.action),
+      h("td.small", {}, e.target || "–"), h("td.small", {}, e.address || "–"),
+      h("td.num", {}, String(e.status)), h("td.small", {}, e.detail || ""))))));
+}
+
 /** The session means behind the trend charts, as a table (the charts' numbers in text). */
 function sessionTable(sessions) {
   return h("div.table-wrap", {}, h("table#patient-sessions", {},
@@ -309,6 +342,7 @@ async function openPatient(code) {
   $("#erase-button").disabled = true;
   showError($("#erase-error"), null);
   showError($("#notes-error"), null);
+  showError($("#share-error"), null);
   try {
     const { patients } = await api.patients();
     const p = patients.find((x) => x.code === code);
@@ -386,6 +420,22 @@ async function onSaveNotes(ev) {
   try {
     await api.editPatient(code, $("#patient-notes-edit").value);
     announce(`Notes of ${code} saved.`, "ok");
+  } catch (e) {
+    showError(err, e.message);
+  }
+}
+
+async function onSharePatient(ev) {
+  ev.preventDefault();
+  const code = $("#notes-form").dataset.code;
+  const err = $("#share-error");
+  showError(err, null);
+  const user = $("#share-user").value.trim();
+  if (!user) { showError(err, "Enter the colleague's username."); return; }
+  try {
+    await api.sharePatient(code, user);
+    $("#share-user").value = "";
+    announce(`${code} shared with ${user}: they can read the patient's records now.`, "ok");
   } catch (e) {
     showError(err, e.message);
   }
@@ -500,6 +550,7 @@ function wireStatic() {
   $("#patient-form").addEventListener("submit", onAddPatient);
   $("#room-form").addEventListener("submit", onCreateRoom);
   $("#notes-form").addEventListener("submit", onSaveNotes);
+  $("#share-form").addEventListener("submit", onSharePatient);
   $("#room-users").addEventListener("change", renderSlotPatients);
   for (const sel of ["#room-resistance", "#room-latency", "#plan-on"]) $(sel).addEventListener("change", syncFormVisibility);
   $("#stop-button").addEventListener("click", onStop);

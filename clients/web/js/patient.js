@@ -95,7 +95,10 @@ class PatientPage {
       if (q.open) q.hide();            // the game (or the end screen) comes first
       return;
     }
-    if (q.thanking) return;            // "Thank you" shows its moment, then we look again
+    // "Thank you" shows its moment, then we look again; and while the answers are on their
+    // way, the server's next frame may already say they arrived (the socket beat the POST's
+    // reply): hiding the form then would swallow the "Thank you" the reply brings.
+    if (q.thanking || q.busy) return;
     const owed = this.owed(f);
     if (owed && (!q.open || q.phase !== owed.phase)) {
       q.show(owed.phase, owed.condition === "solo", phaseTitle(owed.phase));

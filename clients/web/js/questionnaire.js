@@ -152,6 +152,7 @@ export class Questionnaire {
       this.error.textContent = `Sorry, that did not save (${exc.message}). Please press Submit again.`;
       return;
     }
+    this.busy = false;                 // sent; "Thank you" (thanking) holds the screen now
     if (which !== this.shown) return;  // another questionnaire was shown meanwhile
     this.form.hidden = true;
     this.thanks.hidden = false;
