@@ -193,17 +193,23 @@ def replay_copy(
     predictor: MotionPredictor,
     ticks: NDArray[np.floating[Any]],
     stale_after_s: float = STALE_AFTER_S,
+    judged_s: Sequence[float] | None = None,
 ) -> FloatArray:
     """The copy x a receiving terminal's ``predictor`` renders on each tick (NaN: no copy yet,
     or the partner is stale). A packet is observed on the first tick at or after its arrival,
-    with that tick as its receive time, as the agent's loop hands them over."""
+    with that tick as its receive time, as the agent's loop hands them over.
+
+    ``judged_s``: per packet, the receive time to observe it with instead (an agent's trial
+    log keeps the one its ILMP planned with, when the network process read the packet: the
+    guard's trust depends on it; devices/agent/partner_plans.py)."""
     order = sorted(range(len(packets)), key=lambda k: arrival_s[k])
     out = np.full(len(ticks), np.nan)
     k = 0
     last_rx = -math.inf
     for n, t in enumerate(ticks.tolist()):
         while k < len(order) and arrival_s[order[k]] <= t + _EPS_S:
-            predictor.observe(packets[order[k]], t)
+            at = order[k]
+            predictor.observe(packets[at], t if judged_s is None else judged_s[at])
             last_rx = t
             k += 1
         if t - last_rx > stale_after_s:

@@ -61,8 +61,9 @@ VELOCITY_LAG_S = 0.0025
 class ILMPPlan(NamedTuple):
     """What one packet's MLP step leaves for the 1 kHz reads (:meth:`ILMPredictor.plan`):
     the packet's send time and channel state (the CVMP anchor), the rolled-out 10-ms knots
-    (empty until the history is full: CVMP then) and the guard's trust. Plain floats and
-    lists, so it crosses a process pipe as cheaply as a packet."""
+    (empty until the history is full: CVMP then), the guard's trust and the receive time the
+    guard judged the packet's age at. Plain floats and lists, so it crosses a process pipe as
+    cheaply as a packet."""
 
     t0_s: float
     x0_m: float
@@ -70,6 +71,10 @@ class ILMPPlan(NamedTuple):
     knots_x: list[float]
     knots_v: list[float]
     trust: float
+    #: The ``t_received_s`` :meth:`ILMPredictor.plan` was given: a reader does not need it, but
+    #: a replay of what the reader rendered does (the guard's trust depends on it; the agent's
+    #: trial log keeps it, devices/agent/trial_log.py ``rx``).
+    t_rx_s: float
 
 
 #: The longest gap between received packets the history is interpolated across (a lost packet
@@ -79,7 +84,7 @@ MAX_BRIDGED_GAP_S = 0.06
 RECENT_MAX = 256
 
 #: An :class:`ILMPPlan` as a plain tuple (how it crosses the agent's pipe).
-PlanWire = tuple[float, float, float, list[float], list[float], float]
+PlanWire = tuple[float, float, float, list[float], list[float], float, float]
 
 
 @dataclass(frozen=True)
@@ -282,12 +287,14 @@ class ILMPredictor:
         """
         if not self._observe(packet, t_received_s):
             return None
-        return ILMPPlan(self._t0, self._x0, self._v0, self._knots_x, self._knots_v, self._trust)
+        return ILMPPlan(
+            self._t0, self._x0, self._v0, self._knots_x, self._knots_v, self._trust, t_received_s
+        )
 
     def apply(self, plan: PlanWire) -> None:
         """Follow a plan made by another instance's :meth:`plan` for the same channel (the same
         state as if this instance had planned it; the history and the MLP are not touched)."""
-        t0, x0, v0, knots_x, knots_v, trust = plan
+        t0, x0, v0, knots_x, knots_v, trust, _ = plan
         if t0 <= self._t0:
             return  # an older plan (reordered): never move back
         self._t0 = t0

@@ -341,7 +341,7 @@ class HapticLoop:
                     pending.popleft()
                     session.deliver(0, pkt, g, plans)
                     if rec is not None:
-                        rec.received(g, pkt.sender, pkt.seq)
+                        rec.received(g, pkt.sender, pkt.seq, g if plans is None else plans[0][6])
                 else:
                     break
         if g < 0.0:

@@ -11,7 +11,8 @@ state each tick. The predictor's numbers are the same as planning in the loop: o
 model, target and guard the loop's terminal was built with (``tests/devices/agent/
 test_partner_plans.py`` holds a planned terminal's forces equal to one that observes itself).
 The one difference is the receive time the guard's fallback test uses: when the packet left the
-socket here, up to a tick before the loop would have handed it over. See docs/design.md, "Where
+socket here, up to a tick before the loop would have handed it over (longer after a stall); each
+plan carries it (``ILMPPlan.t_rx_s``) for the trial log. See docs/design.md, "Where
 the ILMP's network runs".
 
 Sans-IO: times are arguments; nothing here reads a clock.
@@ -90,4 +91,4 @@ class PartnerPlans:
 
 def _wire(p: ILMPPlan) -> PlanWire:
     # A plain tuple on the pipe (devices.agent.messages: a NamedTuple pickles by its class).
-    return (p.t0_s, p.x0_m, p.v0_m_s, p.knots_x, p.knots_v, p.trust)
+    return (p.t0_s, p.x0_m, p.v0_m_s, p.knots_x, p.knots_v, p.trust, p.t_rx_s)

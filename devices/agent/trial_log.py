@@ -25,9 +25,12 @@ copy_weight       float64    (n, users − 1): weight of each partner's remote t
 copy_x_m          float64    (n, users − 1): each partner's compensated proxy copy as rendered
                              (the predictor's x̂ of P_ji; what ``haptinet replay`` checks against)
 partner_slots     int32      (users − 1,): the partner slot of each copy_weight / copy_x_m column
-rx                float64    (m, 3), one row per partner packet handed to the terminal: the game
+rx                float64    (m, 4), one row per partner packet handed to the terminal: the game
                              time of the tick that took it, the partner's slot, the packet's seq
-                             (the live arrivals, which ``haptinet replay`` rebuilds from records)
+                             (the live arrivals, which ``haptinet replay`` rebuilds from records),
+                             and the game time the ILMP's guard judged its age at (when the
+                             network process read it, ``devices.agent.partner_plans``; the tick's
+                             time when the loop observed it itself)
 ================  =========  =====================================================================
 
 Scalars: room, trial, slot, users, condition, predictor, trajectory, device (str); t0_s,
@@ -96,7 +99,8 @@ class TrialRecorder:
         # Native ("@": byte order, size and alignment, which puts no padding between doubles):
         # the array's own layout, and the C conversion that is a plain copy.
         self._pack = struct.Struct(f"@{self._width}d").pack
-        self._rx = array("d")  # (t_game_s, slot, seq) per packet taken: ~100 Hz per partner
+        # (t_game_s, slot, seq, judged_s) per packet taken: ~100 Hz per partner
+        self._rx = array("d")
 
     def __len__(self) -> int:
         return len(self._rows) // self._width
@@ -135,9 +139,10 @@ class TrialRecorder:
             )
         )
 
-    def received(self, t_game_s: float, slot: int, seq: int) -> None:
-        """A partner's packet was handed to the terminal on the tick at ``t_game_s``."""
-        self._rx.extend((t_game_s, slot, seq))
+    def received(self, t_game_s: float, slot: int, seq: int, judged_s: float) -> None:
+        """A partner's packet was handed to the terminal on the tick at ``t_game_s``; its age
+        was judged at game time ``judged_s`` (the ILMP's guard, docs/design.md §"The guard")."""
+        self._rx.extend((t_game_s, slot, seq, judged_s))
 
     def arrays(self) -> dict[str, np.ndarray]:
         n = len(self)
@@ -153,7 +158,7 @@ class TrialRecorder:
         k = self.n_partners
         out["copy_weight"] = rows[:, _WEIGHTS_AT : _WEIGHTS_AT + k].copy()
         out["copy_x_m"] = rows[:, _WEIGHTS_AT + k :].copy()
-        out["rx"] = np.array(self._rx, dtype=np.float64).reshape(-1, 3)
+        out["rx"] = np.array(self._rx, dtype=np.float64).reshape(-1, 4)
         for key, value in self.meta.items():
             out[key] = np.asarray(value)
         return out

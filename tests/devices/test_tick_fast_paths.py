@@ -96,10 +96,10 @@ def test_recorder_rows_come_back_as_the_documented_columns():
     assert a["copy_weight"].tolist() == [r[11] for r in rows]
     assert a["copy_x_m"].shape == (50, 2) and a["copy_x_m"].tolist() == [r[12] for r in rows]
     assert str(a["room"]) == "R" and int(a["trial"]) == 3
-    assert a["rx"].shape == (0, 3)  # no partner packet taken yet
-    rec.received(-0.004, 2, 17)  # in the countdown, too
-    rec.received(0.031, 0, 18)
-    assert rec.arrays()["rx"].tolist() == [[-0.004, 2.0, 17.0], [0.031, 0.0, 18.0]]
+    assert a["rx"].shape == (0, 4)  # no partner packet taken yet
+    rec.received(-0.004, 2, 17, -0.0047)  # in the countdown, too
+    rec.received(0.031, 0, 18, 0.012)  # judged when it left the socket, before a stall
+    assert rec.arrays()["rx"].tolist() == [[-0.004, 2.0, 17.0, -0.0047], [0.031, 0.0, 18.0, 0.012]]
     # What np.savez writes and np.load reads back, without pickles.
     buf = io.BytesIO()
     np.savez(buf, **a)  # type: ignore[arg-type]

@@ -105,13 +105,17 @@ async def test_replay_reproduces_the_live_copies_position_error(
             live_mean, live_p95, _, live_n = error_stats(live_x, true_x)
             assert live_n > 0.8 * (SECONDS - WARMUP_S) * 1000, (i, j, live_n)
             # The replay's machinery, given the arrivals as the live loop took them (the log's
-            # rx: the tick of each packet): the very copy the live terminal rendered, tick by
-            # tick. This holds on any machine, however late its packets came.
+            # rx: the tick of each packet, and when its ILMP plan judged the packet's age): the
+            # very copy the live terminal rendered, tick by tick. This holds on any machine,
+            # however late its packets came.
             rx = log["rx"][log["rx"][:, 1] == j]
-            taken = dict(zip(rx[:, 2].astype(int).tolist(), rx[:, 0].tolist(), strict=True))
+            seqs = rx[:, 2].astype(int).tolist()
+            taken = dict(zip(seqs, rx[:, 0].tolist(), strict=True))
+            judged_at = dict(zip(seqs, rx[:, 3].tolist(), strict=True))
             live_arrival = [taken.get(st.seq, np.inf) for st in states]
+            judged = [judged_at.get(st.seq, np.inf) for st in states]
             pred = make_predictor("ilmp", Channel.PROXY, target=target)
-            exact_x = replay_copy(states, live_arrival, pred, g)
+            exact_x = replay_copy(states, live_arrival, pred, g, judged_s=judged)
             on = np.isfinite(live_x) & (g >= WARMUP_S)
             assert np.isfinite(exact_x[on]).all(), (i, j)
             exact = float(np.mean(np.abs(exact_x[on] - live_x[on]) < 1e-9))

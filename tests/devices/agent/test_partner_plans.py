@@ -10,6 +10,7 @@ import math
 import random
 from typing import Any
 
+import numpy as np
 import pytest
 
 from devices.agent import messages as m
@@ -23,6 +24,7 @@ from devices.agent.sim_driver import SimDriver
 from game import protocol
 from game.state import TerminalState
 from game.trial_plan import TrialPlan
+from haptinet.replay import STALE_AFTER_S, replay_copy
 from predictors.base import Channel
 from predictors.ilmp import ILMPredictor, TrajectoryWindow
 from predictors.registry import make_predictor
@@ -86,6 +88,41 @@ def test_a_predictor_following_plans_reads_what_the_planner_reads(channel: Chann
         assert stale is not None
         follower.apply(stale)
     assert follower.predict(1.0) == before
+
+
+def test_a_replay_given_the_judged_receive_times_renders_a_follower_s_copy_after_a_stall() -> None:
+    """The network process plans each packet when it leaves the socket; a 20-ms stall of the
+    loop hands the packets read meanwhile over together, later. The guard's trust depends on
+    the age it judged, so only a replay told those times (the trial log's rx) is exact."""
+    start = _start()
+    # A partner jerking the handle (the packets' velocity off by 1 m/s): the guard trips.
+    stream = [
+        (t, p._replace(proxy_v_m_s=p.proxy_v_m_s + 1.0) if 50 <= p.seq < 56 else p)
+        for t, p in _packets(start, 150)
+    ]
+    packets = [p for _, p in stream]
+    judged = [t for t, _ in stream]
+    handed = [0.57 if 0.55 <= t < 0.57 else t for t in judged]  # the stall
+    ticks = np.arange(1700) * MS
+    planner, follower = _ilmp(Channel.PROXY, start), _ilmp(Channel.PROXY, start)
+    live = np.full(len(ticks), np.nan)
+    order = sorted(range(len(packets)), key=lambda k: handed[k])
+    k, last = 0, -math.inf
+    for n, t in enumerate(ticks.tolist()):
+        while k < len(order) and handed[order[k]] <= t + 1e-9:
+            plan = planner.plan(packets[order[k]], judged[order[k]])
+            if plan is not None:
+                assert plan.t_rx_s == judged[order[k]]  # what the loop logs
+                follower.apply(plan)
+            last, k = t, k + 1
+        p = follower.predict(t)
+        if t - last <= STALE_AFTER_S and p is not None:
+            live[n] = p[0]
+    assert planner.fallbacks > 0
+    told = replay_copy(packets, handed, _ilmp(Channel.PROXY, start), ticks, judged_s=judged)
+    np.testing.assert_array_equal(told, live)
+    untold = replay_copy(packets, handed, _ilmp(Channel.PROXY, start), ticks)
+    assert np.sum(~np.isclose(untold, live, rtol=0.0, atol=1e-12, equal_nan=True)) > 0
 
 
 def _runs(p: object) -> int:
