@@ -15,13 +15,13 @@ dashboards it tells.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Awaitable, Callable, Iterable
 
 from aiohttp import web
 
-from server.api_base import fail
+from server.api_base import DETAIL, fail, read_body
 from server.keys import HUB
-from server.records import Therapist, TrialRecord
+from server.records import RecordsError, Therapist, TrialRecord
 
 
 def may_read(who: Therapist, readers: Iterable[int] | None) -> bool:
@@ -70,3 +70,27 @@ async def readable_patients(request: web.Request, who: Therapist) -> frozenset[s
         return None
     w = request.app[HUB].writer
     return await w.call(w.store.readable_patients, who.id)
+
+
+async def share(
+    request: web.Request,
+    who: Therapist,
+    owner_id: int | None,
+    what: str,
+    grant: Callable[[str], Awaitable[Iterable[int]]],
+) -> tuple[str, list[int]]:
+    """The body of ``POST …/share`` for a room or a patient ``who`` may read already: only its
+    own therapist (``owner_id``) or an administrator shares it, with the therapist the body
+    names; ``grant`` records it and returns the readers' account ids. Returns (that username,
+    the readers, sorted)."""
+    if not who.is_admin and owner_id != who.id:
+        fail(web.HTTPForbidden, f"only the {what}'s own therapist or an administrator shares it")
+    username = (await read_body(request)).get("username")
+    if not isinstance(username, str):
+        fail(web.HTTPBadRequest, 'send {"username": "<the therapist to share with>"}')
+    try:
+        readers = await grant(username)
+    except RecordsError as exc:
+        fail(web.HTTPBadRequest, str(exc))
+    request[DETAIL] = f"shared with {username}"
+    return username, sorted(readers)

@@ -35,7 +35,6 @@ from server.api_base import (
 )
 from server.config import ConfigError, RoomConfig
 from server.keys import HUB, THROTTLE
-from server.records import RecordsError
 from server.room import RoomError
 
 __all__ = ["MAX_BODY_BYTES", "add_routes"]
@@ -294,17 +293,10 @@ async def share_room(request: web.Request) -> web.Response:
     rec = await hub.room_record(room_id)
     if rec is None:
         fail(web.HTTPNotFound, f"no room {room_id!r}")
-    if not who.is_admin and rec.therapist_id != who.id:
-        fail(web.HTTPForbidden, "only the room's own therapist or an administrator shares it")
-    username = (await read_body(request)).get("username")
-    if not isinstance(username, str):
-        fail(web.HTTPBadRequest, 'send {"username": "<the therapist to share with>"}')
-    try:
-        readers = await hub.share_room(room_id, username)
-    except RecordsError as exc:
-        fail(web.HTTPBadRequest, str(exc))
-    request[DETAIL] = f"shared with {username}"
-    return json_response({"room_id": room_id, "shared_with": username, "readers": sorted(readers)})
+    username, readers = await access.share(
+        request, who, rec.therapist_id, "room", functools.partial(hub.share_room, room_id)
+    )
+    return json_response({"room_id": room_id, "shared_with": username, "readers": readers})
 
 
 async def _readable_room_id(request: web.Request) -> str:

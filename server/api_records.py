@@ -4,6 +4,7 @@ results per phase, and the patients' questionnaires (``server.api`` registers th
 
 from __future__ import annotations
 
+import functools
 import statistics
 from typing import Any
 
@@ -196,17 +197,10 @@ async def share_patient(request: web.Request) -> web.Response:
     patient = await hub.patient(code)
     if patient is None:
         fail(web.HTTPNotFound, f"no patient {code!r}")
-    if not who.is_admin and patient.therapist_id != who.id:
-        fail(web.HTTPForbidden, "only the patient's own therapist or an administrator shares it")
-    username = (await read_body(request)).get("username")
-    if not isinstance(username, str):
-        fail(web.HTTPBadRequest, 'send {"username": "<the therapist to share with>"}')
-    try:
-        readers = await hub.share_patient(code, username)
-    except RecordsError as exc:
-        fail(web.HTTPBadRequest, str(exc))
-    request[DETAIL] = f"shared with {username}"
-    return json_response({"code": code, "shared_with": username, "readers": sorted(readers)})
+    username, readers = await access.share(
+        request, who, patient.therapist_id, "patient", functools.partial(hub.share_patient, code)
+    )
+    return json_response({"code": code, "shared_with": username, "readers": readers})
 
 
 async def export_patient(request: web.Request) -> web.Response:

@@ -42,6 +42,14 @@ async def _accounts(srv: Running) -> None:
         await w.call(w.store.add_therapist, user, hashed, time.time(), role)
 
 
+@asynccontextmanager
+async def clinic(tmp_path: Path) -> AsyncIterator[tuple[Running, aiohttp.ClientSession]]:
+    """A server with three accounts (the owner, logged in; OTHER, a therapist; BOSS, an admin)."""
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as owner:
+        await _accounts(srv)
+        yield srv, owner
+
+
 async def _owned(srv: Running, s: aiohttp.ClientSession) -> dict[str, Any]:
     """The owner's patient, live room (the patient seated) and a recorded trial in it."""
     r = await s.post("/api/patients", json={"code": "P01", "notes": f"{SECRET} notes"})
@@ -88,8 +96,7 @@ BODIES: dict[str, dict[str, Any]] = {
 async def test_the_wrong_therapist_reads_and_changes_nothing_through_any_endpoint(
     tmp_path: Path,
 ) -> None:
-    async with running_server(tmp_path) as srv, therapist_session(srv.base) as owner:
-        await _accounts(srv)
+    async with clinic(tmp_path) as (srv, owner):
         owned = await _owned(srv, owner)
         before = await (await owner.get(f"/api/rooms/{owned['room']}")).json()
         walked = []
@@ -135,8 +142,7 @@ async def test_the_wrong_therapist_reads_and_changes_nothing_through_any_endpoin
 async def test_a_shared_room_and_patient_are_read_by_the_colleague_and_an_admin_reads_all(
     tmp_path: Path,
 ) -> None:
-    async with running_server(tmp_path) as srv, therapist_session(srv.base) as owner:
-        await _accounts(srv)
+    async with clinic(tmp_path) as (srv, owner):
         owned = await _owned(srv, owner)
         rid, tid = owned["room"], owned["trial"]
         async with session(srv.base, OTHER, OTHER_PW) as other:
@@ -184,35 +190,34 @@ async def _events(ws: aiohttp.ClientWebSocketResponse, until: str) -> list[dict[
 async def test_each_dashboard_is_pushed_only_the_rooms_its_account_may_read(
     tmp_path: Path,
 ) -> None:
-    async with running_server(tmp_path) as srv, therapist_session(srv.base) as owner:
-        await _accounts(srv)
-        async with (
-            session(srv.base, OTHER, OTHER_PW) as other,
-            session(srv.base, BOSS, BOSS_PW) as boss,
-        ):
-            streams = [await s.ws_connect("/ws/dashboard") for s in (owner, other, boss)]
-            for ws in streams:
-                assert json.loads((await ws.receive(timeout=5.0)).data)["type"] == "welcome"
-            mine = await create_room(owner, users=1, condition="solo", name="mine")
-            await create_room(other, users=1, condition="solo", name="theirs")
-            # The events of one server come in order: by the time the colleague hears of their
-            # own room, they would have heard of the owner's, had it been pushed to them.
-            heard = await _events(streams[1], "theirs")
-            assert "mine" not in json.dumps(heard), heard
-            assert {m["room"]["name"] for m in await _events(streams[0], "mine")} == {"mine"}
-            boss_heard = await _events(streams[2], "theirs")
-            assert {"mine", "theirs"} <= {m.get("room", {}).get("name") for m in boss_heard}
-            # Shared: the colleague is pushed the room now, and its closing later.
-            r = await owner.post(f"/api/rooms/{mine['room']['id']}/share", json={"username": OTHER})
-            assert r.status == 200
-            shared = await _events(streams[1], "mine")
-            assert shared[-1]["type"] in ("room_changed", "room_created"), shared
-            r = await owner.post(f"/api/rooms/{mine['room']['id']}/close", json={})
-            assert r.status == 200
-            closed = await _events(streams[1], mine["room"]["id"])
-            assert closed[-1]["type"] == "room_closed"
-            for ws in streams:
-                await ws.close()
+    async with (
+        clinic(tmp_path) as (srv, owner),
+        session(srv.base, OTHER, OTHER_PW) as other,
+        session(srv.base, BOSS, BOSS_PW) as boss,
+    ):
+        streams = [await s.ws_connect("/ws/dashboard") for s in (owner, other, boss)]
+        for ws in streams:
+            assert json.loads((await ws.receive(timeout=5.0)).data)["type"] == "welcome"
+        mine = await create_room(owner, users=1, condition="solo", name="mine")
+        await create_room(other, users=1, condition="solo", name="theirs")
+        # The events of one server come in order: by the time the colleague hears of their
+        # own room, they would have heard of the owner's, had it been pushed to them.
+        heard = await _events(streams[1], "theirs")
+        assert "mine" not in json.dumps(heard), heard
+        assert {m["room"]["name"] for m in await _events(streams[0], "mine")} == {"mine"}
+        boss_heard = await _events(streams[2], "theirs")
+        assert {"mine", "theirs"} <= {m.get("room", {}).get("name") for m in boss_heard}
+        # Shared: the colleague is pushed the room now, and its closing later.
+        r = await owner.post(f"/api/rooms/{mine['room']['id']}/share", json={"username": OTHER})
+        assert r.status == 200
+        shared = await _events(streams[1], "mine")
+        assert shared[-1]["type"] in ("room_changed", "room_created"), shared
+        r = await owner.post(f"/api/rooms/{mine['room']['id']}/close", json={})
+        assert r.status == 200
+        closed = await _events(streams[1], mine["room"]["id"])
+        assert closed[-1]["type"] == "room_closed"
+        for ws in streams:
+            await ws.close()
 
 
 @pytest.mark.asyncio
