@@ -96,6 +96,28 @@ def memory_figures(
     }
 
 
+#: How long a worker may take to connect its terminals, and to report once the run has ended:
+#: generous bounds (a slow day, hundreds of terminals), there so a worker that died without a
+#: word (an import error in the spawned process) fails the run instead of hanging it.
+WORKER_READY_S = 180.0
+WORKER_REPORT_S = 120.0
+
+
+def _from_worker(pipe: Any, proc: Any, timeout_s: float) -> Any:
+    """The worker's next message, or RuntimeError if it died or said nothing in time."""
+    deadline = time.monotonic() + timeout_s
+    while not pipe.poll(0.5):
+        if not proc.is_alive():
+            raise RuntimeError(f"a load worker exited ({proc.exitcode}) before reporting")
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"a load worker said nothing in {timeout_s:.0f} s")
+    try:
+        return pipe.recv()
+    except EOFError:
+        proc.join(5.0)  # its exit code, once it is reaped
+        raise RuntimeError(f"a load worker exited ({proc.exitcode}) before reporting") from None
+
+
 def _percentile(sorted_vals: list[float], q: float) -> float:
     if not sorted_vals:
         return math.nan
@@ -216,10 +238,11 @@ async def one_point(
                     daemon=True,
                 )
                 pr.start()
+                b_end.close()  # the worker's end lives in the worker: its death ends the pipe
                 procs.append(pr)
                 pipes.append(a_end)
-            for pp in pipes:
-                msg = await asyncio.to_thread(pp.recv)
+            for pp, pr in zip(pipes, procs, strict=True):
+                msg = await asyncio.to_thread(_from_worker, pp, pr, WORKER_READY_S)
                 if "error" in msg:
                     raise RuntimeError(msg["error"])
             rss_connected = srv.rss_bytes()
@@ -250,7 +273,10 @@ async def one_point(
                     )
             cpu1, w1 = srv.cpu_s(), time.monotonic()
             status = await (await s.get("/api/status")).json()
-            results = [await asyncio.to_thread(pp.recv) for pp in pipes]
+            results = [
+                await asyncio.to_thread(_from_worker, pp, pr, WORKER_REPORT_S)
+                for pp, pr in zip(pipes, procs, strict=True)
+            ]
             physics: list[dict[str, Any]] = []
             for a in agents:
                 await asyncio.to_thread(a.wait, seconds + 60)

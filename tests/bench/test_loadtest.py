@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import os
+import re
+import time
 from pathlib import Path
 
 import pytest
 
 from bench.load_agent import client_frame
-from bench.loadtest import ROW_KEYS, memory_figures
+from bench.loadtest import ROW_KEYS, _from_worker, memory_figures
 from game import protocol as p
 from haptinet.cli import main
 
@@ -157,3 +160,33 @@ def test_a_baseline_revision_is_measured_beside_this_tree(
 def test_a_baseline_that_is_not_a_commit_is_refused_by_name() -> None:
     with pytest.raises(SystemExit, match=r"--baseline 'no-such-rev' is not a commit"):
         main(["loadtest", "--terminals", "3", "--baseline", "no-such-rev", "--no-write"])
+
+
+def _exit_at_once() -> None:
+    os._exit(3)
+
+
+def _say_nothing() -> None:
+    time.sleep(30.0)
+
+
+def test_a_worker_that_dies_or_says_nothing_fails_the_run_instead_of_hanging_it() -> None:
+    ctx = multiprocessing.get_context("fork")
+    for target, timeout_s, said in (
+        (_exit_at_once, 60.0, "exited (3)"),
+        (_say_nothing, 1.0, "in 1 s"),
+    ):
+        ours, theirs = ctx.Pipe()
+        proc = ctx.Process(target=target, daemon=True)
+        proc.start()
+        theirs.close()
+        try:
+            with pytest.raises(RuntimeError, match=re.escape(said)):
+                _from_worker(ours, proc, timeout_s)
+        finally:
+            proc.kill()
+            proc.join()
+    # A worker that reports is read.
+    ours, theirs = ctx.Pipe()
+    theirs.send({"ready": True})
+    assert _from_worker(ours, ctx.Process(target=_say_nothing), 1.0) == {"ready": True}
