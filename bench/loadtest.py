@@ -48,6 +48,8 @@ import tempfile
 import time
 from array import array
 from collections.abc import Callable
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import Any
 
@@ -103,7 +105,7 @@ WORKER_READY_S = 180.0
 WORKER_REPORT_S = 120.0
 
 
-def _from_worker(pipe: Any, proc: Any, timeout_s: float) -> Any:
+def _from_worker(pipe: Connection, proc: BaseProcess, timeout_s: float) -> Any:
     """The worker's next message, or RuntimeError if it died or said nothing in time."""
     deadline = time.monotonic() + timeout_s
     while not pipe.poll(0.5):

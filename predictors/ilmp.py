@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import asdict, dataclass
-from typing import NamedTuple, Protocol
+from typing import Final, NamedTuple, Protocol
 
 import numpy as np
 
@@ -85,6 +85,8 @@ RECENT_MAX = 256
 
 #: An :class:`ILMPPlan` as a plain tuple (how it crosses the agent's pipe).
 PlanWire = tuple[float, float, float, list[float], list[float], float, float]
+#: Where a :data:`PlanWire` holds ``t_rx_s`` (the loop reads the pipe's tuples by position).
+PLAN_T_RX_AT: Final = 6
 
 
 @dataclass(frozen=True)

@@ -61,6 +61,7 @@ from devices.interface import HardwareId
 from devices.terminal import Terminal
 from game.params import T_LOC_S
 from game.protocol import Start
+from predictors.ilmp import PLAN_T_RX_AT
 from predictors.model_file import ModelBundle
 from predictors.registry import load_bundle
 
@@ -341,7 +342,8 @@ class HapticLoop:
                     pending.popleft()
                     session.deliver(0, pkt, g, plans)
                     if rec is not None:
-                        rec.received(g, pkt.sender, pkt.seq, g if plans is None else plans[0][6])
+                        judged = g if plans is None else plans[0][PLAN_T_RX_AT]
+                        rec.received(g, pkt.sender, pkt.seq, judged)
                 else:
                     break
         if g < 0.0:

@@ -141,7 +141,8 @@ class TrialRecorder:
 
     def received(self, t_game_s: float, slot: int, seq: int, judged_s: float) -> None:
         """A partner's packet was handed to the terminal on the tick at ``t_game_s``; its age
-        was judged at game time ``judged_s`` (the ILMP's guard, docs/design.md §"The guard")."""
+        was judged at game time ``judged_s`` (the ILMP's guard; docs/design.md, "Where the
+        ILMP's network runs")."""
         self._rx.extend((t_game_s, slot, seq, judged_s))
 
     def arrays(self) -> dict[str, np.ndarray]:
