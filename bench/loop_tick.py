@@ -92,6 +92,8 @@ def _partner_messages(users: int, t0: float, n: int, m: Any, target: Any) -> lis
     """The messages read before each tick: every 10 ms a heartbeat and one packet per partner."""
     out: list[list[Any]] = []
     seq = 0
+    # A tree whose partner message carries the hand energy (wire protocol 2) gets it, as 0.
+    energy: tuple[float, ...] = (0.0,) if "e" in getattr(m.Partner, "_fields", ()) else ()
     for k in range(n):
         batch: list[Any] = []
         if k % PACKET_EVERY == 0:
@@ -104,7 +106,7 @@ def _partner_messages(users: int, t0: float, n: int, m: Any, target: Any) -> lis
             for j in range(1, users):
                 dx = 0.002 * j  # partners a little apart, as real people are
                 f = 2.0 + j
-                batch.append((m.PARTNER, j, seq, t_now - DELAY_S, x + dx, v, x, v, f, 0))
+                batch.append((m.PARTNER, j, seq, t_now - DELAY_S, x + dx, v, x, v, f, 0, *energy))
         out.append(batch)
     return out
 

@@ -123,8 +123,8 @@ def measure_loop_cost(
         def relay(msg: m.FromLoop) -> None:
             if msg[0] != m.STATE:
                 return
-            _tag, seq, t, x, v, bx, bv, f, flags = msg
-            packet = TerminalState(slot, seq, t, x, v, bx, bv, f, flags)
+            _tag, seq, t, x, v, bx, bv, f, flags, e = msg
+            packet = TerminalState(slot, seq, t, x, v, bx, bv, f, flags, e)
             t_rx = clock[0] + delay_s
             for j in range(users):
                 if j != slot:
@@ -146,7 +146,7 @@ def measure_loop_cost(
         core.handle((m.LINK, True), t_base)
         start: m.StartWire = (
             m.START, 1, t_base + T_LOC_S, seconds, "haptic", users, slot, 10.0, predictor,
-            "multisine", 3, 0.0,
+            "multisine", 3, 0.0, "gain", False,
         )  # fmt: skip
         core.handle(start, t_base)
         game_start = start_from_wire(start)

@@ -16,7 +16,7 @@ from devices.safety import Flag, RemoteFade, SafetyLayer, delay_gain
 from game.conditions import Condition
 from game.deadband import DeadbandParams, PerceptualDeadband
 from game.params import T_NET_S, WorldParams
-from game.passivity import HandPort, PassivityPort
+from game.passivity import ROOM_CHANNELS, HandPort, PassivityPort
 from game.state import TerminalState
 from game.trajectory import Trajectory
 from game.world import LocalEnvironment, RemoteTerm
@@ -29,10 +29,10 @@ _tuple_new = tuple.__new__
 # The STALE_REMOTE bit as plain ints: ``IntFlag`` arithmetic costs µs on every 1 ms tick.
 _STALE: Final = int(Flag.STALE_REMOTE)
 _NOT_STALE: Final = ~_STALE
-#: How the remote couplings meet a long delay: "gain" (the delay gain schedule, §3.2),
-#: "passivity" (the paper's gains, held passive by game.passivity, §3.3), or "none" (the paper's
-#: gains unprotected: only for measuring what the other two buy; a room never runs it).
-CHANNELS: Final = ("gain", "passivity", "none")
+#: How the remote couplings meet a long delay: a room's channel (game.passivity.ROOM_CHANNELS:
+#: the delay gain schedule, §3.2, or the passivity layer, §3.3), or "none" (the paper's gains
+#: unprotected: only for measuring what the other two buy; a room never runs it).
+CHANNELS: Final = (*ROOM_CHANNELS, "none")
 #: A partner packet's ILMP plans: (proxy channel, box channel).
 PlanPair = tuple[PlanWire, PlanWire]
 

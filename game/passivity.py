@@ -32,6 +32,13 @@ Sans-IO and deterministic: plain floats in, plain floats out.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Final, Literal
+
+#: How a room's remote couplings meet a long delay, as a therapist picks it and the ``start``
+#: message carries it: "gain", the delay gain schedule (docs/design.md §3.2), or "passivity",
+#: the paper's gains held passive by this module (§3.3).
+RoomChannel = Literal["gain", "passivity"]
+ROOM_CHANNELS: Final[tuple[RoomChannel, ...]] = ("gain", "passivity")
 
 
 @dataclass

@@ -1,4 +1,5 @@
-"""The HaptiNet wire protocol, version 1: messages, encoding, validation. Pure: no I/O, no clock.
+"""The HaptiNet wire protocol, versions 1 and 2: messages, encoding, validation. Pure: no I/O, no
+clock.
 
 Theory of operation (the full description for implementers is ``docs/protocol.md``):
 
@@ -15,11 +16,17 @@ Theory of operation (the full description for implementers is ``docs/protocol.md
   slot is never taken from the client.
 * :class:`Start`, :class:`End` and :class:`Stop` are trial control; :class:`Event` carries game
   events. :class:`Stop` means motors off now.
+* **Versions.** A client offers the newest version it speaks in its hello; the server answers
+  with the newest both speak (:func:`negotiate`), and each side then encodes and decodes at that
+  version. Version 2 adds fields and nothing else (each message's ``SINCE_V2``): the hand energy
+  ``e`` in ``state`` and ``partner`` (the passivity layer's budget, docs/design.md §3.3) and the
+  room's ``channel`` and ``deadband`` in ``start``. A version-1 connection never sees them and may
+  not send them, so a version-1 peer works exactly as before.
 
 Every decoding failure raises :class:`ProtocolError` with a machine-readable ``code`` and a
 sentence for a person; the server sends both back in an :class:`Error` before it closes.
 
-Why one module of ~535 lines: it is the one definition of wire format v1; each message's fields,
+Why one module of ~600 lines: it is the one definition of the wire format; each message's fields,
 the schema checks derived from them and the hand-written fast paths for ``state``/``partner``
 must agree byte for byte, and are read and changed together.
 
@@ -43,7 +50,10 @@ import orjson
 
 from game.state import TerminalState
 
-PROTOCOL_VERSION: Final = 1
+#: The newest version this code speaks (what a client offers, and a server's ceiling).
+PROTOCOL_VERSION: Final = 2
+#: The oldest version still spoken: version-1 agents and pages keep working (docs/protocol.md).
+OLDEST_PROTOCOL_VERSION: Final = 1
 #: Largest frame a client may send (bytes). A state packet is ~140 B; a hello well under 1 kB.
 MAX_CLIENT_FRAME_BYTES: Final = 4096
 #: Longest string field accepted from a client.
@@ -141,6 +151,12 @@ class State:
     bv: float  # box replica velocity (m/s)
     f: float  # handle force (N)
     flags: int  # devices.safety.Flag bits
+    #: Version 2: the energy the terminal's hand has put into the shared box so far (J,
+    #: cumulative, never decreasing; game.passivity.HandPort). 0 from a terminal that does not
+    #: account it.
+    e: float = 0.0
+
+    SINCE_V2: ClassVar[frozenset[str]] = frozenset({"e"})
 
     @classmethod
     def from_terminal_state(cls, s: TerminalState) -> State:
@@ -153,6 +169,7 @@ class State:
             s.box_v_m_s,
             s.handle_force_n,
             s.flags,
+            s.energy_in_j,
         )
 
 
@@ -171,6 +188,10 @@ class Partner:
     f: float
     flags: int
     ts: float  # when the server received it (server clock)
+    #: Version 2: the sender's hand energy (:attr:`State.e`).
+    e: float = 0.0
+
+    SINCE_V2: ClassVar[frozenset[str]] = frozenset({"e"})
 
 
 @dataclass(frozen=True, slots=True)
@@ -246,6 +267,13 @@ class Start:
     trajectory: str  # "multisine" | "strokes"
     trajectory_seed: int
     x0: float  # target position at game time 0: where the handle should start
+    #: Version 2: how the remote couplings meet a long delay, "gain" (the delay gain schedule,
+    #: docs/design.md §3.2) or "passivity" (the paper's gains held passive, §3.3).
+    channel: str = "gain"
+    #: Version 2: send a state only when a partner could feel the change (§3.4).
+    deadband: bool = False
+
+    SINCE_V2: ClassVar[frozenset[str]] = frozenset({"channel", "deadband"})
 
 
 @dataclass(frozen=True, slots=True)
@@ -371,6 +399,18 @@ def _schema(cls: type[Any]) -> _Schema:
 
 
 _SCHEMAS: Final[dict[str, _Schema]] = {c.TYPE: _schema(c) for c in MESSAGE_TYPES}
+#: Each message's fields that version 1 does not have.
+_SINCE_V2: Final[dict[str, frozenset[str]]] = {
+    c.TYPE: getattr(c, "SINCE_V2", frozenset()) for c in MESSAGE_TYPES
+}
+
+
+def negotiate(offered: int) -> int | None:
+    """The version a connection runs when its client offers ``offered`` (the newest it speaks):
+    the newest both sides speak, or None when the client is older than anything spoken here."""
+    if offered < OLDEST_PROTOCOL_VERSION:
+        return None
+    return min(offered, PROTOCOL_VERSION)
 
 
 def _check(name: str, kind: _Kind, value: Any) -> Any:
@@ -415,11 +455,15 @@ def _kind_of(value: Any) -> str:
     }.get(type(value), type(value).__name__)
 
 
-def encode(msg: Message) -> bytes:
-    """One compact JSON object, ``type`` first. Raises ValueError on a non-finite float (a bug:
-    the sender must never put NaN on the wire)."""
+def encode(msg: Message, version: int = PROTOCOL_VERSION) -> bytes:
+    """One compact JSON object, ``type`` first, as protocol ``version`` has it (a version-1 peer
+    gets no version-2 field). Raises ValueError on a non-finite float (a bug: the sender must
+    never put NaN on the wire)."""
     d: dict[str, Any] = {"type": msg.TYPE}
     d.update(asdict(msg))
+    if version < 2:
+        for key in _SINCE_V2[msg.TYPE]:
+            del d[key]
     for key in getattr(msg, "OMIT_EMPTY", ()):
         if d.get(key) == "":
             del d[key]
@@ -429,59 +473,71 @@ def encode(msg: Message) -> bytes:
     return orjson.dumps(d)
 
 
-def encode_state(sender_state: TerminalState) -> bytes:
-    """Fast path for the 100-Hz packet (same bytes as ``encode(State.from_terminal_state(s))``)."""
+def encode_state(sender_state: TerminalState, version: int = PROTOCOL_VERSION) -> bytes:
+    """Fast path for the 100-Hz packet (same bytes as
+    ``encode(State.from_terminal_state(s), version)``)."""
     s = sender_state
-    return orjson.dumps(
-        {
-            "type": "state",
-            "seq": s.seq,
-            "t": s.t_sent_s,
-            "x": s.proxy_x_m,
-            "v": s.proxy_v_m_s,
-            "bx": s.box_x_m,
-            "bv": s.box_v_m_s,
-            "f": s.handle_force_n,
-            "flags": s.flags,
-        }
-    )
+    d = {
+        "type": "state",
+        "seq": s.seq,
+        "t": s.t_sent_s,
+        "x": s.proxy_x_m,
+        "v": s.proxy_v_m_s,
+        "bx": s.box_x_m,
+        "bv": s.box_v_m_s,
+        "f": s.handle_force_n,
+        "flags": s.flags,
+    }
+    if version >= 2:
+        d["e"] = s.energy_in_j
+    return orjson.dumps(d)
 
 
-def encode_partner(slot: int, msg: State, ts: float) -> bytes:
-    """Fast path for the relayed packet: the same bytes as ``encode(Partner(slot, *msg, ts))``.
-    ``msg`` came through :func:`decode`, so its numbers are finite; ``ts`` is the server clock."""
+def encode_partner(slot: int, msg: State, ts: float, version: int = PROTOCOL_VERSION) -> bytes:
+    """Fast path for the relayed packet: the same bytes as
+    ``encode(Partner(slot, *fields of msg but e, ts, msg.e), version)``. ``msg`` came through
+    :func:`decode`, so its numbers are finite; ``ts`` is the server clock."""
     if not math.isfinite(ts):
         raise ValueError(f"refusing to encode non-finite partner.ts={ts!r}")
-    return orjson.dumps(
-        {
-            "type": "partner",
-            "slot": slot,
-            "seq": msg.seq,
-            "t": msg.t,
-            "x": msg.x,
-            "v": msg.v,
-            "bx": msg.bx,
-            "bv": msg.bv,
-            "f": msg.f,
-            "flags": msg.flags,
-            "ts": ts,
-        }
-    )
+    d = {
+        "type": "partner",
+        "slot": slot,
+        "seq": msg.seq,
+        "t": msg.t,
+        "x": msg.x,
+        "v": msg.v,
+        "bx": msg.bx,
+        "bv": msg.bv,
+        "f": msg.f,
+        "flags": msg.flags,
+        "ts": ts,
+    }
+    if version >= 2:
+        d["e"] = msg.e
+    return orjson.dumps(d)
 
 
-_STATE_KEYS: Final = frozenset(("type", *_SCHEMAS[State.TYPE].names))
+_STATE_KEYS_V2: Final = frozenset(("type", *_SCHEMAS[State.TYPE].names))
+_STATE_KEYS: Final = _STATE_KEYS_V2 - State.SINCE_V2
 _M: Final = MAX_ABS_NUMBER
 _new_state = object.__new__
 _set = object.__setattr__
 
 
-def _fast_state(obj: dict[str, Any]) -> State | None:
-    """The 100-Hz ``state`` frame, fully validated in one pass: exactly the nine keys, ints that
-    are ints, floats that are floats, everything within ±2^53 (orjson never yields NaN or inf, and
-    a chained comparison is False for them anyway). None means "not the common case": the general
-    path then decides, with its precise error message (or accepts an integer where a float is
-    meant)."""
-    if obj.keys() != _STATE_KEYS:
+def _fast_state(obj: dict[str, Any], version: int) -> State | None:
+    """The 100-Hz ``state`` frame, fully validated in one pass: exactly the nine keys (ten at
+    version 2, whose ``e`` is a float ≥ 0), ints that are ints, floats that are floats,
+    everything within ±2^53 (orjson never yields NaN or inf, and a chained comparison is False
+    for them anyway). None means "not the common case": the general path then decides, with its
+    precise error message (or accepts an integer where a float is meant)."""
+    keys = obj.keys()
+    if keys == _STATE_KEYS:
+        e = 0.0
+    elif version >= 2 and keys == _STATE_KEYS_V2:
+        e = obj["e"]
+        if type(e) is not float or not 0.0 <= e <= _M:
+            return None
+    else:
         return None
     seq = obj["seq"]
     flags = obj["flags"]
@@ -520,12 +576,16 @@ def _fast_state(obj: dict[str, Any]) -> State | None:
         _set(msg, "bv", bv)
         _set(msg, "f", f)
         _set(msg, "flags", flags)
+        _set(msg, "e", e)
         return msg
     return None
 
 
-def decode(data: bytes | str, max_bytes: int = MAX_CLIENT_FRAME_BYTES) -> Message:
-    """Parse and validate one frame. Raises :class:`ProtocolError` on anything wrong."""
+def decode(
+    data: bytes | str, max_bytes: int = MAX_CLIENT_FRAME_BYTES, version: int = PROTOCOL_VERSION
+) -> Message:
+    """Parse and validate one frame of protocol ``version`` (a version-2 field on a version-1
+    connection is unknown there). Raises :class:`ProtocolError` on anything wrong."""
     if len(data) > max_bytes:
         raise ProtocolError("too_big", f"frame of {len(data)} bytes exceeds {max_bytes}")
     try:
@@ -533,7 +593,7 @@ def decode(data: bytes | str, max_bytes: int = MAX_CLIENT_FRAME_BYTES) -> Messag
     except orjson.JSONDecodeError as exc:
         raise ProtocolError("malformed", f"not valid JSON: {exc}") from None
     if type(obj) is dict and obj.get("type") == "state":
-        fast = _fast_state(obj)
+        fast = _fast_state(obj, version)
         if fast is not None:
             return fast
     if type(obj) is not dict:
@@ -547,6 +607,12 @@ def decode(data: bytes | str, max_bytes: int = MAX_CLIENT_FRAME_BYTES) -> Messag
     extra = obj.keys() - set(schema.names)
     if extra:
         raise ProtocolError("bad_field", f"{tag}: unknown field(s) {sorted(extra)[:5]}")
+    if version < 2:
+        newer = obj.keys() & _SINCE_V2[tag]
+        if newer:
+            raise ProtocolError(
+                "bad_field", f"{tag}: field(s) {sorted(newer)} need protocol 2; this link runs 1"
+            )
     missing = schema.required - obj.keys()
     if missing:
         raise ProtocolError("bad_field", f"{tag}: missing field(s) {sorted(missing)}")
@@ -555,5 +621,7 @@ def decode(data: bytes | str, max_bytes: int = MAX_CLIENT_FRAME_BYTES) -> Messag
         for name, kind in zip(schema.names, schema.kinds, strict=True)
         if name in obj
     }
+    if kwargs.get("e", 0.0) < 0.0:  # State.e, Partner.e: energy booked so far
+        raise ProtocolError("bad_field", f"{tag}.e is energy put in so far and cannot be < 0")
     msg: Message = schema.cls(**kwargs)
     return msg

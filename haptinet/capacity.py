@@ -155,7 +155,7 @@ def measure(ticks: int = 1500, warmup_ticks: int = 200, seed: int = 1) -> Capaci
     t0 = t_start + 0.01  # a short countdown, then the trial renders for every measured tick
     start: m.StartWire = (
         m.START, 1, t0, (total + 100) * period, "haptic", 3, 0, 10.0, "ilmp", "multisine",
-        seed, 0.0,
+        seed, 0.0, "gain", False,
     )  # fmt: skip
     core.handle(start, t_start)
     planner = PartnerPlans(start_from_wire(start))
@@ -176,7 +176,7 @@ def measure(ticks: int = 1500, warmup_ticks: int = 200, seed: int = 1) -> Capaci
                 # thread, so its CPU counts: the demo's agents share this machine).
                 packet = TerminalState(slot, k, t - age, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
                 plans = planner.plans(packet, t, 0.0)
-                core.handle((m.PARTNER, *packet[:9], plans), t)
+                core.handle((m.PARTNER, *packet, plans), t)
         core.tick(t, 0.0)
         if len(out) > 4096:
             out.clear()

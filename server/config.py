@@ -12,9 +12,13 @@ from typing import Any, Literal
 
 from game.conditions import Condition
 from game.latency import LinkProfile, parse_profile
+from game.passivity import ROOM_CHANNELS, RoomChannel
 from predictors.registry import PREDICTORS
 
 DropPolicy = Literal["continue", "pause"]
+#: How a room's remote couplings are kept stable under delay (docs/design.md §3.2–3.3): the
+#: game's one list (game.passivity), which the start message and the records carry too.
+CHANNELS = ROOM_CHANNELS
 #: Up to six terminals share a box (eq. 2–3 normalise by n − 1; bench/README.md, n = 6).
 MAX_USERS = 6
 
@@ -72,6 +76,15 @@ class RoomConfig:
     patients: tuple[str, ...] = field(default_factory=tuple)
     #: The session plan; empty = one phase "training" with ``condition`` and ``trials``.
     plan: tuple[Phase, ...] = ()
+    #: The remote couplings under delay: "gain" = the delay gain schedule (docs/design.md §3.2:
+    #: partners' terms turned down by (50 ms/t_d)² beyond 50 ms), "passivity" = the paper's gains
+    #: with each partner's proxy term held passive by the time-domain passivity layer (§3.3).
+    #: A room whose terminals do not all speak wire protocol 2 runs "gain" (server.room decides).
+    channel: RoomChannel = "gain"
+    #: The perceptual deadband on the terminals' state stream (§3.4): a state is sent only when
+    #: a partner could feel its absence (fewer packets). A room whose terminals do not all speak
+    #: wire protocol 2 runs without it (server.room decides).
+    deadband: bool = False
 
     def __post_init__(self) -> None:
         _require(isinstance(self.name, str) and 0 < len(self.name) <= 80, "name", "1–80 characters")
@@ -121,6 +134,12 @@ class RoomConfig:
             )
         names = [ph.name for ph in self.plan]
         _require(len(set(names)) == len(names), "plan", "distinct phase names")
+        _require(
+            isinstance(self.channel, str) and self.channel in CHANNELS,
+            "channel",
+            " | ".join(CHANNELS),
+        )
+        _require(isinstance(self.deadband, bool), "deadband", "true or false")
 
     def phases(self) -> tuple[Phase, ...]:
         return self.plan or (Phase("training", self.condition, self.trials),)

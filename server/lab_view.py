@@ -99,8 +99,8 @@ async def lab_socket(request: web.Request) -> web.WebSocketResponse:
     tasks: list[asyncio.Task[None]] = []
     try:
         first = next_message(ws, Flood(FLOOD_FRAMES_PER_S), HELLO_TIMEOUT_S)
-        _, room, slot, role = await accept_hello(hub, first, "lab")
-        welcome = p.Welcome(p.PROTOCOL_VERSION, room.id, role, slot, room.config.users, hub.now())
+        _, room, slot, role, version = await accept_hello(hub, first, "lab")
+        welcome = p.Welcome(version, room.id, role, slot, room.config.users, hub.now())
         await ws.send_str(p.encode(welcome).decode())
         pongs: list[str] = []
         tasks = [

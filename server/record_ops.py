@@ -39,6 +39,10 @@ class TrialStarted:
     started_s: float  # server clock
     patients: tuple[str | None, ...]  # patient code per slot (None: no patient assigned)
     phase: str
+    #: What the trial actually ran (server.config.RoomConfig.channel / .deadband, after the
+    #: room's rule for terminals that do not all speak wire protocol 2).
+    channel: str = "gain"
+    deadband: bool = False
 
 
 @dataclass(frozen=True, slots=True)

@@ -168,6 +168,8 @@ class RecordsWriter:
                     self._wall(op.started_s),
                     op.patients,
                     op.phase,
+                    op.channel,
+                    op.deadband,
                 )
                 self._trial_ids[key] = rec.id
             case LogAppended():

@@ -130,6 +130,8 @@ class Slot:
     reconnects: int = 0
     #: Which hardware the terminal on this connection renders on (None: not said yet).
     hardware: p.Hardware | None = None
+    #: The wire protocol version this slot's connection speaks (negotiated in its hello).
+    protocol: int = p.PROTOCOL_VERSION
 
     @property
     def present(self) -> bool:
@@ -209,9 +211,16 @@ class Room:
     # -- hooks -----------------------------------------------------------------------------------
 
     def on_join(
-        self, slot: int, key: int, now_s: float, client: str = "", device: str = ""
+        self,
+        slot: int,
+        key: int,
+        now_s: float,
+        client: str = "",
+        device: str = "",
+        protocol: int = p.PROTOCOL_VERSION,
     ) -> None:
-        """A terminal's hello was accepted for ``slot``. Joining a held slot is a reconnect."""
+        """A terminal's hello was accepted for ``slot`` on a connection speaking wire protocol
+        ``protocol``. Joining a held slot is a reconnect."""
         if self.state is S.CLOSED:
             raise RoomError("the room is closed")
         s = self.slots[slot]
@@ -227,6 +236,7 @@ class Room:
         was_dropped = s.dropped_at_s is not None
         s.key = key
         s.client, s.device = client, device
+        s.protocol = protocol
         s.hardware = None  # a new connection says again which hardware it is
         if was_dropped:
             self.on_reconnect(slot, now_s)
@@ -241,7 +251,7 @@ class Room:
         self._broadcast_event("partner_back", slot)
         if self.trial is not None and s.key is not None:
             # Rejoin the running trial: same number, same t0; the agent resumes at game time now.
-            self.outbox.append((s.key, p.encode(self.trial.start[slot])))
+            self.outbox.append((s.key, p.encode(self.trial.start[slot], s.protocol)))
         self._presence_changed()
 
     def on_drop(self, slot: int, key: int, now_s: float) -> None:
@@ -275,7 +285,15 @@ class Room:
         trial.observe(slot, msg, now_s)
         if self.config.users == 1 or trial.solo:
             return  # a solo game: nobody to relay to
-        self.relay.forward(slot, p.encode_partner(slot, msg, now_s), now_s, self.slots, self.outbox)
+        if trial.passivity:
+            # The hand energy is the partners' budget (docs/design.md §3.3): on the version-2
+            # frame; every terminal of a passivity trial speaks 2, but a slot may come back on
+            # a version-1 connection mid-trial.
+            frame = p.encode_partner(slot, msg, now_s)
+            frame_v1: bytes | None = p.encode_partner(slot, msg, now_s, 1)
+        else:
+            frame, frame_v1 = p.encode_partner(slot, msg, now_s, 1), None
+        self.relay.forward(slot, frame, now_s, self.slots, self.outbox, frame_v1)
 
     def on_report(self, slot: int, msg: p.Report, now_s: float) -> None:
         d = room_views.report(msg, now_s)
@@ -363,14 +381,21 @@ class Room:
         self._go(E.TRIAL_STARTED)
         self.held_between_phases = False
         number = self.trials_done + 1
-        self.trial, started = begin_trial(self.id, number, phase, self.config, now_s)
+        # The passivity layer needs every partner's hand energy, and the deadband receivers
+        # that take irregular states: both are version 2 (docs/protocol.md, "Versions"). A room
+        # with a version-1 terminal runs the paper's channel, and its record says so.
+        v1 = any(s.protocol < 2 for s in self.slots)
+        channel, deadband = ("gain", False) if v1 else (self.config.channel, self.config.deadband)
+        self.trial, started = begin_trial(
+            self.id, number, phase, self.config, now_s, channel=channel, deadband=deadband
+        )
         self.trial.phase_index = self.plan.index
         self.trial.in_phase = self.plan.complete + 1
         for s in self.slots:
             s.stopped_ack_s = None
             s.reports = []
             if s.key is not None:
-                self.outbox.append((s.key, p.encode(self.trial.start[s.index])))
+                self.outbox.append((s.key, p.encode(self.trial.start[s.index], s.protocol)))
         self.records.append(started)
         for s in self.slots:
             self._record_device(s)  # the hardware said before this trial, if any

@@ -103,6 +103,11 @@ def status(room: Room, now_s: float) -> dict[str, Any]:
                 "game_t_s": now_s - trial.t0_s,
                 "countdown_s": max(0.0, trial.t0_s - now_s),
                 "score": statistics.fmean(r.field.score for r in trial.referees),
+                # What the terminals run (the room's settings, or the paper's channel when a
+                # terminal speaks only protocol 1), and the states each sent so far.
+                "channel": trial.start[0].channel,
+                "deadband": trial.start[0].deadband,
+                "states": list(trial.states),
             }
             if trial
             else None
@@ -118,6 +123,8 @@ def status(room: Room, now_s: float) -> dict[str, Any]:
                 # Which hardware it said it renders on (None until its first trial armed it).
                 "hardware": _hardware(s.hardware),
                 "packets": s.packets,
+                # The wire protocol its connection speaks (1: no passivity layer, no deadband).
+                "protocol": s.protocol,
                 "reconnects": s.reconnects,
                 "report": s.report,
                 "stopped_ack_s": s.stopped_ack_s,

@@ -54,12 +54,13 @@ class Flood:
 BINARY_REFUSED = "binary frames are not part of the protocol; send JSON text"
 
 
-def read_message(data: bytes, flood: Flood) -> p.Message:
-    """A client's text frame as a message; :class:`Reject` if it is bad or one too many."""
+def read_message(data: bytes, flood: Flood, version: int = p.PROTOCOL_VERSION) -> p.Message:
+    """A client's text frame, read at the connection's protocol ``version``, as a message;
+    :class:`Reject` if it is bad or one too many."""
     if flood.hit():
         raise Reject("flood", f"more than {flood.limit} frames in one second")
     try:
-        return p.decode(data)
+        return p.decode(data, version=version)
     except p.ProtocolError as exc:
         raise Reject(exc.code, exc.reason) from None
 
@@ -106,17 +107,20 @@ async def _reject(hub: Hub, c: Conn, code: p.ErrorCode, message: str, url: str =
 
 async def accept_hello(
     hub: Hub, first: Awaitable[p.Message | None], endpoint: str
-) -> tuple[p.Hello, Room, int, str]:
-    """Check the first message (``first``: its reading) as the hello of ``/ws/<endpoint>``."""
+) -> tuple[p.Hello, Room, int, str, int]:
+    """Check the first message (``first``: its reading) as the hello of ``/ws/<endpoint>``:
+    the hello, its room, slot and role, and the protocol version the connection runs."""
     msg = await first
     if msg is None:
         raise Reject("unexpected", "closed before hello")
     if not isinstance(msg, p.Hello):
         raise Reject("unexpected", f"the first message must be hello, got {msg.TYPE}")
-    if msg.protocol != p.PROTOCOL_VERSION:
+    version = p.negotiate(msg.protocol)
+    if version is None:
         raise Reject(
             "version",
-            f"this server speaks protocol {p.PROTOCOL_VERSION}, the client {msg.protocol}",
+            f"this server speaks protocol {p.OLDEST_PROTOCOL_VERSION}–{p.PROTOCOL_VERSION}, "
+            f"the client {msg.protocol}",
         )
     rec = hub.lookup_token(msg.token)
     if rec is None:
@@ -137,7 +141,7 @@ async def accept_hello(
     room = hub.live_room(rec.room_id)
     if room is None or room.state is RoomState.CLOSED:
         raise Reject("auth", "the room of this token is closed")
-    return msg, room, rec.slot, rec.role
+    return msg, room, rec.slot, rec.role, version
 
 
 async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
@@ -156,6 +160,7 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
     flood = Flood(FLOOD_FRAMES_PER_S)
     room: Room | None = None
     slot = -1
+    version = p.PROTOCOL_VERSION
 
     def reject(code: p.ErrorCode, message: str) -> None:
         log.info("terminal connection %s rejected: [%s] %s", c.key, code, message)
@@ -165,7 +170,7 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
         if c.closing or room is None:
             return
         try:
-            msg = read_message(data, flood)
+            msg = read_message(data, flood, version)
             now = hub.now()
             if not hub.is_live(room):
                 hub.close_conn(c, 1000, None)
@@ -195,15 +200,13 @@ async def terminal_socket(request: web.Request) -> web.WebSocketResponse:
             reject("malformed", BINARY_REFUSED)
 
     try:
-        hello, room, slot, role = await accept_hello(
+        hello, room, slot, role, version = await accept_hello(
             hub, next_wire_message(wire, flood, HELLO_TIMEOUT_S), "terminal"
         )
         c.role, c.room_id, c.slot = role, room.id, slot
         now = hub.now()
-        hub.send(
-            c, p.encode(p.Welcome(p.PROTOCOL_VERSION, room.id, role, slot, room.config.users, now))
-        )
-        hub.guard(room, room.on_join, slot, c.key, now, hello.client, hello.device)
+        hub.send(c, p.encode(p.Welcome(version, room.id, role, slot, room.config.users, now)))
+        hub.guard(room, room.on_join, slot, c.key, now, hello.client, hello.device, version)
         wire.on_text, wire.on_binary = on_text, on_binary
         wire.deliver_early()
         await wire.done
@@ -230,16 +233,11 @@ async def view_socket(request: web.Request) -> web.WebSocketResponse:
     flood = Flood(FLOOD_FRAMES_PER_S)
     room: Room | None = None
     try:
-        _hello_msg, room, slot, role = await accept_hello(
+        _hello_msg, room, slot, role, version = await accept_hello(
             hub, next_message(c.ws, flood, HELLO_TIMEOUT_S), "view"
         )
         c.role, c.room_id, c.slot = role, room.id, slot
-        hub.send(
-            c,
-            p.encode(
-                p.Welcome(p.PROTOCOL_VERSION, room.id, role, slot, room.config.users, hub.now())
-            ),
-        )
+        hub.send(c, p.encode(p.Welcome(version, room.id, role, slot, room.config.users, hub.now())))
         hub.guard(room, room.add_viewer, c.key, slot if role == "patient" else None)
         while not c.closing:
             msg = await next_message(ws, flood, None)

@@ -234,6 +234,15 @@ class Trial:
     #: stopped or paused trial's re-run has the same number).
     phase_index: int = 0
     in_phase: int = 1
+    #: The trial runs the passivity layer (its partner frames carry the hand energy).
+    passivity: bool = False
+    #: States received per slot while the game ran (game time in [0, seconds)): the relay's
+    #: packet count, which shows what the deadband saves.
+    states: list[int] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not self.states:
+            self.states = [0] * len(self.hands)
 
     @property
     def solo(self) -> bool:
@@ -253,6 +262,8 @@ class Trial:
         """A terminal's state, received at ``now_s``: to its game's referee and the trial log."""
         game_t = msg.t - self.t0_s
         referee, index = self.game_of(slot)
+        if 0.0 <= game_t < referee.seconds:
+            self.states[slot] += 1
         referee.observe(index, msg.bx, msg.bv, msg.f)
         referee.observe_hand(index, game_t, msg.x)
         self.hands[slot] = msg.x
@@ -308,15 +319,28 @@ def phase_end_frame(trial: Trial, room_m: Metrics) -> bytes:
 
 
 def begin_trial(
-    room_id: str, number: int, phase: Phase, cfg: RoomConfig, now_s: float
+    room_id: str,
+    number: int,
+    phase: Phase,
+    cfg: RoomConfig,
+    now_s: float,
+    *,
+    channel: str = "gain",
+    deadband: bool = False,
 ) -> tuple[Trial, TrialStarted]:
-    """Trial ``number`` of ``phase``, its countdown starting at ``now_s``, and its start record."""
+    """Trial ``number`` of ``phase``, its countdown starting at ``now_s``, and its start record.
+    ``channel`` and ``deadband``: what the terminals run (the room's settings, or the paper's
+    channel when a terminal speaks only protocol 1)."""
     traj_seed = room_trajectory_seed(cfg.seed, number)
     target = trial_trajectory(cfg.trajectory, traj_seed, cfg.seconds)
     t0 = now_s + cfg.countdown_s
     x0 = target.position(0.0)
     n = cfg.users
     solo = phase.condition is Condition.SOLO
+    if solo:
+        # Nobody feels anyone: no coupling to keep passive, no partner to spare packets, and
+        # the records keep every 10-ms state.
+        channel, deadband = "gain", False
     # In a solo phase each terminal plays alone: a one-user world (slot 0 of 1), no partners,
     # its own referee; otherwise one shared game of all n.
     starts = [
@@ -332,13 +356,25 @@ def begin_trial(
             cfg.trajectory,
             traj_seed,
             x0,
+            channel,
+            deadband,
         )
         for i in range(n)
     ]
     games = [[i] for i in range(n)] if solo else [list(range(n))]
     field_seed = room_catch_field_seed(traj_seed)
     referees = [Referee(len(g), target, cfg.seconds, cfg.resistance_n, field_seed) for g in games]
-    trial = Trial(number, phase, starts, t0, referees, games, [x0] * n, last_flush_s=now_s)
+    trial = Trial(
+        number,
+        phase,
+        starts,
+        t0,
+        referees,
+        games,
+        [x0] * n,
+        last_flush_s=now_s,
+        passivity=channel == "passivity",
+    )
     started = TrialStarted(
         room_id=room_id,
         number=number,
@@ -353,6 +389,8 @@ def begin_trial(
         started_s=now_s,
         patients=tuple(cfg.patient(i) for i in range(n)),
         phase=phase.name,
+        channel=channel,
+        deadband=deadband,
     )
     return trial, started
 
@@ -387,6 +425,8 @@ def finish_metrics(trial: Trial, slots: Sequence[Slot]) -> tuple[Metrics, list[M
         user_m[s.index]["loop_p99_ms"] = max(lat) if lat else None
         user_m[s.index]["link_delay_ms"] = statistics.fmean(delay) if delay else None
         user_m[s.index]["packets"] = s.packets
+        seconds = trial.game_of(s.index)[0].seconds
+        user_m[s.index]["states_per_s"] = trial.states[s.index] / seconds
     return room_m, user_m
 
 

@@ -160,7 +160,9 @@ class HapticLoop:
             case m.PARTNER:
                 tr = self._trial
                 if tr is not None:
-                    tr.pending.append((now_s, partner_state(msg, tr.start.t0), msg[10]))
+                    tr.pending.append(
+                        (now_s, partner_state(msg, tr.start.t0), msg[m.PARTNER_PLANS_AT])
+                    )
             case m.STOP:
                 self._on_stop(str(msg[1]), now_s)
             case m.START:
@@ -367,6 +369,7 @@ class HapticLoop:
                     st.box_v_m_s,
                     st.handle_force_n,
                     st.flags,
+                    st.energy_in_j,
                 )
             )
         world = term.world

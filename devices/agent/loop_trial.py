@@ -23,6 +23,8 @@ from devices.agent.trial_log import TrialRecorder
 from devices.safety import WallClockSlew
 from devices.terminal import PlanPair, Terminal
 from devices.trial_session import Rig, TrialSession
+from game.deadband import DeadbandParams
+from game.passivity import ROOM_CHANNELS
 from game.protocol import Start
 from game.state import TerminalState
 from game.trial_plan import TrialPlan
@@ -30,7 +32,6 @@ from predictors.model_file import ModelBundle
 from predictors.registry import check_predictor
 
 _tuple_new = tuple.__new__
-_NO_ENERGY: Final[float] = TerminalState._field_defaults["energy_in_j"]
 #: A start received this long after game time 0 is a late join (the handle is placed where the
 #: target is now), not a countdown that the message merely overtook.
 JOIN_AFTER_S: Final = 0.05
@@ -70,19 +71,19 @@ def partner_state(msg: m.PartnerWire, t0_s: float) -> TerminalState:
     (an integer where a float is meant made a float) by ``game.protocol.decode`` in the network
     process, and the message's shape holds them (no per-field conversion in the 1 kHz loop).
     """
-    _tag, slot, seq, t, x, v, bx, bv, f, flags, _plans = msg  # by position: a plain tuple
-    # TerminalState(slot, seq, t − t0, x, v, bx, bv, f, flags), its energy field at its default
-    # (a partner message does not carry it), built as the NamedTuple's __new__ builds it,
-    # without that Python-level call (per packet).
-    return _tuple_new(TerminalState, (slot, seq, t - t0_s, x, v, bx, bv, f, flags, _NO_ENERGY))
+    _tag, slot, seq, t, x, v, bx, bv, f, flags, e, _plans = msg  # by position: a plain tuple
+    # TerminalState(slot, seq, t − t0, x, v, bx, bv, f, flags, e), built as the NamedTuple's
+    # __new__ builds it, without that Python-level call (per packet).
+    return _tuple_new(TerminalState, (slot, seq, t - t0_s, x, v, bx, bv, f, flags, e))
 
 
 def start_from_wire(msg: m.StartWire) -> Start:
     """A ``start`` message off the pipe as the game's :class:`~game.protocol.Start`."""
-    _tag, trial, t0, seconds, condition, users, slot, r_n, pred, traj, seed, x0 = msg
+    _tag, trial, t0, seconds, condition, users, slot, r_n, pred, traj, seed, x0, ch, db = msg
     return Start(
         trial=trial, t0=t0, seconds=seconds, condition=condition, users=users, slot=slot,
         resistance_n=r_n, predictor=pred, trajectory=traj, trajectory_seed=seed, x0=x0,
+        channel=ch, deadband=db,
     )  # fmt: skip
 
 
@@ -107,6 +108,10 @@ def build_trial(
     plan = TrialPlan.from_start(s)
     condition = plan.condition
     predictor = check_predictor(s.predictor)
+    if s.channel not in ROOM_CHANNELS:
+        # A room runs one of these; anything else (the benchmarks' unprotected "none" among
+        # them) is refused rather than rendered on a person's arm.
+        raise ValueError(f"unknown channel {s.channel!r}; a room runs one of {ROOM_CHANNELS}")
     joining = g_now > JOIN_AFTER_S
     target = plan.target()
     x_place = target.position(g_now) if joining else s.x0
@@ -126,6 +131,8 @@ def build_trial(
         x0_m=x0_box,
         target=target,
         model=model() if predictor == "ilmp" else None,
+        channel=s.channel,
+        deadband=DeadbandParams() if s.deadband else None,
     )
     if stopped:
         terminal.stop()  # STOP latches for the trial it hit
@@ -146,6 +153,8 @@ def build_trial(
                 "seconds": s.seconds,
                 "resistance_n": s.resistance_n,
                 "x0_m": s.x0,
+                "channel": s.channel,
+                "deadband": s.deadband,
                 "device": device_text,
                 "end_reason": "",
                 "partner_slots": list(terminal.remotes),

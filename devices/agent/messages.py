@@ -93,6 +93,8 @@ class Start(NamedTuple):
     trajectory: str
     trajectory_seed: int
     x0: float
+    channel: str
+    deadband: bool
 
 
 class Partner(NamedTuple):
@@ -109,9 +111,15 @@ class Partner(NamedTuple):
     bv: float
     f: float
     flags: int
+    #: The partner's hand energy (J, cumulative; 0 on a version-1 link).
+    e: float
     #: The ILMP's (proxy, box) plans for this packet, made in the network process
     #: (:mod:`devices.agent.partner_plans`); None when the trial's predictor is not the ILMP.
     plans: tuple[PlanWire, PlanWire] | None
+
+
+#: Where a partner message off the pipe holds its plans (read in the 1 kHz loop by index).
+PARTNER_PLANS_AT: Final = 11
 
 
 class End(NamedTuple):
@@ -155,6 +163,8 @@ class State(NamedTuple):
     bv: float
     f: float
     flags: int
+    #: The hand energy put into the shared box so far (J; game.passivity.HandPort).
+    e: float
 
 
 class Stopped(NamedTuple):
@@ -236,17 +246,17 @@ WelcomeWire = tuple[Literal["welcome"], str, int, int]
 OffsetWire = tuple[Literal["offset"], float]
 LinkWire = tuple[Literal["link"], bool]
 StartWire = tuple[
-    Literal["start"], int, float, float, str, int, int, float, str, str, int, float
+    Literal["start"], int, float, float, str, int, int, float, str, str, int, float, str, bool
 ]  # fmt: skip
 PartnerWire = tuple[
-    Literal["partner"], int, int, float, float, float, float, float, float, int,
+    Literal["partner"], int, int, float, float, float, float, float, float, int, float,
     tuple[PlanWire, PlanWire] | None,
 ]  # fmt: skip
 EndWire = tuple[Literal["end"], int, str]
 StopWire = tuple[Literal["stop"], str]
 QuitWire = tuple[Literal["quit"]]
 ReadyWire = tuple[Literal["ready"], int]
-StateWire = tuple[Literal["state"], int, float, float, float, float, float, float, int]
+StateWire = tuple[Literal["state"], int, float, float, float, float, float, float, int, float]
 StoppedWire = tuple[Literal["stopped"], float]
 ReportWire = tuple[Literal["report"], float, float, float, int, float, int, bool]
 EndedWire = tuple[Literal["ended"], int, str]

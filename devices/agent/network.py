@@ -53,6 +53,7 @@ from devices.agent.config import AgentConfig, agent_version
 from devices.agent.partner_plans import PartnerPlans
 from game.clock_sync import ClockSync
 from game.protocol import (
+    OLDEST_PROTOCOL_VERSION,
     PROTOCOL_VERSION,
     End,
     Error,
@@ -111,6 +112,11 @@ class LinkError(Exception):
     """The connection is unusable (silence, refusal, a reply out of protocol): reconnect."""
 
 
+class OlderServer(Exception):
+    """The server refused the protocol version offered (``version``) and an older one is left
+    to offer: connect again at once, offering it (docs/protocol.md, "Versions")."""
+
+
 class Unavailable(Exception):
     """The server has our room's token but not the room yet (a cluster is moving it off a dead
     node): the same server, again shortly."""
@@ -155,6 +161,10 @@ class NetworkAgent:
         self._sent_offset = math.nan
         self._slot = 0
         self._seq = 0
+        #: The protocol version the hello offers: the newest, until a server refuses it.
+        self._offer = PROTOCOL_VERSION
+        #: The version the current connection runs (the welcome's).
+        self._version = PROTOCOL_VERSION
         #: (room, slot) of the last welcome: a new seat numbers its states from 1 again.
         self._seat: tuple[str, int] | None = None
         #: Whether the current connection attempt was welcomed (however it ended since).
@@ -292,14 +302,16 @@ class NetworkAgent:
             case m.STATE:
                 if self._out is None:
                     return  # no link: a state is only worth its freshness
-                _, _seq, t_s, x_s, v_s, bx_s, bv_s, f_s, flags = msg
-                t, x, v, bx, bv, f = (float(value) for value in (t_s, x_s, v_s, bx_s, bv_s, f_s))
-                if not all(math.isfinite(value) for value in (t, x, v, bx, bv, f)):
+                _, _seq, t_s, x_s, v_s, bx_s, bv_s, f_s, flags, e_s = msg
+                t, x, v, bx, bv, f, e = (
+                    float(value) for value in (t_s, x_s, v_s, bx_s, bv_s, f_s, e_s)
+                )
+                if not all(math.isfinite(value) for value in (t, x, v, bx, bv, f, e)):
                     self.bad_frames += 1  # orjson would send NaN as null: never put it on the wire
                     return
                 self._seq += 1
-                state = TerminalState(self._slot, self._seq, t, x, v, bx, bv, f, int(flags))
-                self._put(encode_state(state))
+                state = TerminalState(self._slot, self._seq, t, x, v, bx, bv, f, int(flags), e)
+                self._put(encode_state(state, self._version))
             case m.STOPPED:
                 self._put(encode(Stopped(t=float(msg[1]))))
             case m.REPORT:
@@ -398,6 +410,8 @@ class NetworkAgent:
                 return
             except Redirected:
                 redirected = True
+            except OlderServer:
+                continue  # at once, offering the older version
             except Unavailable as exc:
                 unavailable = True
                 reason = str(exc)
@@ -482,7 +496,7 @@ class NetworkAgent:
             ssl=self._tls if self.url.startswith("wss://") else None,
         ) as ws:
             hello = Hello(
-                PROTOCOL_VERSION, self.config.token, self._client, self.config.device.describe()
+                self._offer, self.config.token, self._client, self.config.device.describe()
             )
             await ws.send(encode(hello), text=True)
             raw = await asyncio.wait_for(ws.recv(decode=False), WELCOME_TIMEOUT_S)
@@ -495,6 +509,19 @@ class NetworkAgent:
                 raise Redirected(reply.url)
             if isinstance(reply, Error) and reply.code == "unavailable":
                 raise Unavailable(f"[unavailable] {reply.message}")
+            if (
+                isinstance(reply, Error)
+                and reply.code == "version"
+                and self._offer > OLDEST_PROTOCOL_VERSION
+            ):
+                # A server older than this agent: speak its version (its rooms then run the
+                # paper's channel; the passivity layer and the deadband need version 2).
+                self._status(
+                    f"the server does not speak protocol {self._offer} ({reply.message}); "
+                    f"offering {self._offer - 1}"
+                )
+                self._offer -= 1
+                raise OlderServer(reply.message)
             if isinstance(reply, Error):
                 self._server_error(reply)
                 raise LinkError(f"server error [{reply.code}]")
@@ -502,6 +529,12 @@ class NetworkAgent:
                 raise LinkError(f"expected welcome, got {reply.TYPE}")
             if reply.role != "terminal":
                 raise FatalServerError("auth", f"the token is for a {reply.role}, not a terminal")
+            if not OLDEST_PROTOCOL_VERSION <= reply.protocol <= self._offer:
+                raise LinkError(
+                    f"the server welcomed us at protocol {reply.protocol}; we offered "
+                    f"{self._offer} (and speak {OLDEST_PROTOCOL_VERSION}–{PROTOCOL_VERSION})"
+                )
+            self._version = reply.protocol
             self._welcome(reply, t3)
             self._welcomed = True
             self._status(
@@ -577,6 +610,7 @@ class NetworkAgent:
                         bv=msg.bv,
                         f=msg.f,
                         flags=msg.flags,
+                        e=msg.e,
                         plans=plans,
                     )
                 )
@@ -602,6 +636,8 @@ class NetworkAgent:
                         trajectory=msg.trajectory,
                         trajectory_seed=msg.trajectory_seed,
                         x0=msg.x0,
+                        channel=msg.channel,
+                        deadband=msg.deadband,
                     )
                 )
                 self._trial_running = True

@@ -22,7 +22,7 @@ from server.records.sqlite import SqliteBackend
 
 TRIAL_COLUMNS = (
     "id, room_id, number, condition, resistance_n, predictor, latency_profile, users, seconds, "
-    "trajectory, trajectory_seed, started_s, ended_s, status, phase"
+    "trajectory, trajectory_seed, started_s, ended_s, status, phase, channel, deadband"
 )
 PATIENT_COLUMNS = "id, code, therapist_id, notes, created_s"
 ROOM_COLUMNS = "id, name, config, therapist_id, created_s, closed_s"
@@ -147,9 +147,13 @@ def trial_record(row: Sequence[Any], seats: Mapping[int, str]) -> TrialRecord:
         ended_s,
         status,
         phase,
+        channel,
+        deadband,
     ) = row
     return TrialRecord(
         phase=phase,
+        channel=channel,
+        deadband=bool(deadband),
         id=trial_id,
         room_id=room_id,
         number=number,

@@ -46,8 +46,13 @@ PATIENT_CSV_TRIAL_COLUMNS: tuple[str, ...] = (
     "status",
     "slot",
     "phase",
+    # Schema v9: the haptic channel ("gain" | "passivity") and the deadband (1 on, 0 off).
+    "channel",
+    "deadband",
     *DEVICE_CSV_COLUMNS,
 )
+#: Where a patient_csv query row has the slot (its cells are PATIENT_CSV_TRIAL_COLUMNS' first).
+_SLOT = PATIENT_CSV_TRIAL_COLUMNS.index("slot")
 # Always present, in this order, so analysis scripts can rely on them; other metrics follow sorted.
 PATIENT_CSV_KNOWN_METRICS: tuple[str, ...] = (
     "room_score",
@@ -98,7 +103,8 @@ class ExportRecords(StoreCore):
                 raise RecordsError(f"unknown patient code {code!r}")
             trials = c.execute(
                 "SELECT t.id, t.room_id, t.number, t.started_s, t.condition, t.resistance_n,"
-                " t.predictor, t.latency_profile, t.users, t.seconds, t.status, tp.slot, t.phase"
+                " t.predictor, t.latency_profile, t.users, t.seconds, t.status, tp.slot, t.phase,"
+                " t.channel, t.deadband"
                 " FROM trial_patients tp JOIN trials t ON t.id = tp.trial_id"
                 f" WHERE tp.patient_id = {p} ORDER BY t.started_s, t.id, tp.slot",
                 (patient.id,),
@@ -127,7 +133,7 @@ class ExportRecords(StoreCore):
         for trial_id, slot, *values in answers:
             asked[(trial_id, slot)] = dict(zip(QUESTIONNAIRE_ITEMS, values, strict=True))
         for row in trials:
-            trial_id, slot = row[0], row[-2]
+            trial_id, slot = row[0], row[_SLOT]
             cells = {f"room_{k}": v for k, v in metrics.get((trial_id, -1), {}).items()}
             cells.update({f"user_{k}": v for k, v in metrics.get((trial_id, slot), {}).items()})
             names.update(cells)
@@ -142,7 +148,7 @@ class ExportRecords(StoreCore):
         writer = csv.writer(out)
         writer.writerow([*PATIENT_CSV_TRIAL_COLUMNS, *metric_columns])
         for row, cells in lines:
-            hw = device_cells(devices.get((row[0], row[-2])))  # (trial id, slot)
+            hw = device_cells(devices.get((row[0], row[_SLOT])))  # (trial id, slot)
             writer.writerow(
                 [*map(fmt, row), *hw, *(fmt(cells.get(name)) for name in metric_columns)]
             )

@@ -21,7 +21,7 @@ from server.records.backend import Backend, upsert
 from server.records.model import MOVEMENT_METRICS, RecordsError
 from server.records.schema import TABLES, Column, Index, Table
 
-SCHEMA_VERSION: int = 8
+SCHEMA_VERSION: int = 9
 
 # The bookkeeping table, in SQL both dialects take as it is (its INTEGERs are PostgreSQL's 4-byte
 # ones, as every database created so far has them).
@@ -141,6 +141,10 @@ MIGRATIONS: list[Migration] = [
     Migration(7, schema_steps(7)),
     # 8: rooms and patients shared with other therapists (server.access).
     Migration(8, schema_steps(8)),
+    # 9: each trial's haptic channel ("gain" schedule or "passivity" layer) and whether its state
+    # stream ran the perceptual deadband. Every trial recorded before ran the gain schedule
+    # without a deadband, which the columns' defaults say.
+    Migration(9, schema_steps(9)),
 ]
 
 

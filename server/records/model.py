@@ -9,10 +9,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+from game.passivity import ROOM_CHANNELS
 from game.trial_metrics import MOVEMENT_KEYS
 
 TRIAL_STATUSES: tuple[str, ...] = ("running", "complete", "stopped", "paused", "aborted")
 FINISHED_STATUSES: tuple[str, ...] = tuple(s for s in TRIAL_STATUSES if s != "running")
+#: A trial's haptic channel (schema v9): the delay gain schedule or the passivity layer (the
+#: game's list, which a therapist picks from).
+TRIAL_CHANNELS: tuple[str, ...] = ROOM_CHANNELS
 
 #: The questionnaire items, in the paper's order (Methods, "Questionnaire").
 QUESTIONNAIRE_ITEMS: tuple[str, ...] = (
@@ -129,6 +133,11 @@ class TrialRecord:
     status: str  # one of TRIAL_STATUSES
     patients: tuple[str | None, ...]  # patient code per slot (None = no patient assigned)
     phase: str = "training"  # the session plan's phase (schema v2)
+    #: What the trial ran (schema v9): "gain" (the delay gain schedule) or "passivity" (the
+    #: passivity layer), and whether the state stream had the perceptual deadband. Trials
+    #: recorded before version 9 read "gain" and False.
+    channel: str = "gain"
+    deadband: bool = False
 
 
 class TrialDevice(NamedTuple):

@@ -193,6 +193,12 @@ TABLES: tuple[Table, ...] = (
             # server did not live to finish is recorded as aborted at this time, the end of
             # what its records hold.
             Column("flushed_s", REAL, null=True, since=6),
+            # What the trial ran (version 9; server.config.RoomConfig): the remote couplings'
+            # "gain" schedule or "passivity" layer (checked in Python, like status), and the
+            # state stream's perceptual deadband (1) or not (0). Trials recorded before ran
+            # the schedule without a deadband: the defaults.
+            Column("channel", TEXT, default="'gain'", since=9),
+            Column("deadband", INTEGER, default="0", check="deadband IN (0, 1)", since=9),
         ),
         indexes=(Index("trials_room", ("room_id",)),),
     ),

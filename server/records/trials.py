@@ -16,7 +16,14 @@ from server.records import log_block
 from server.records import validation as v
 from server.records.backend import Tx, marks
 from server.records.core import StoreCore
-from server.records.model import FINISHED_STATUSES, FrameRow, LogRow, RecordsError, TrialRecord
+from server.records.model import (
+    FINISHED_STATUSES,
+    TRIAL_CHANNELS,
+    FrameRow,
+    LogRow,
+    RecordsError,
+    TrialRecord,
+)
 
 LOG_COLUMNS = "slot, seq, t_s, game_t_s, rx_s, x_m, v_m_s, box_x_m, box_v_m_s, force_n, flags"
 FRAME_COLUMNS = "game_t_s, target_x_m, box_x_m, caught, dropped"
@@ -38,10 +45,13 @@ class TrialRecords(StoreCore):
         started_s: float,
         patients: Sequence[str | None],
         phase: str = "training",
+        channel: str = "gain",
+        deadband: bool = False,
     ) -> TrialRecord:
         """Record a trial as 'running'. ``patients[slot]`` is a patient code or None.
 
         ``patients`` may be shorter than ``users`` (the remaining slots have no patient).
+        ``channel`` and ``deadband`` are what the trial runs (server.config.RoomConfig's).
         """
         number_i = v.as_int(number, "trial number")
         users_i = v.as_int(users, "users")
@@ -59,8 +69,14 @@ class TrialRecords(StoreCore):
                 (latency_profile, "latency_profile"),
                 (trajectory, "trajectory"),
                 (phase, "phase"),
+                (channel, "channel"),
             )
         ]
+        if texts[5] not in TRIAL_CHANNELS:
+            raise RecordsError(
+                f"a trial's channel is one of {', '.join(TRIAL_CHANNELS)}; got {channel!r}"
+            )
+        deadband_i = v.as_flag(deadband, "deadband")
         codes = list(patients)
         if len(codes) > users_i:
             raise RecordsError(f"{len(codes)} patients given for a trial with {users_i} users")
@@ -92,7 +108,8 @@ class TrialRecords(StoreCore):
             trial_id = c.insert_returning_id(
                 "INSERT INTO trials (room_id, number, condition, resistance_n, predictor,"
                 " latency_profile, users, seconds, trajectory, trajectory_seed, started_s,"
-                f" ended_s, status, phase) VALUES ({marks(c, 11)}, NULL, 'running', {p})",
+                " ended_s, status, phase, channel, deadband)"
+                f" VALUES ({marks(c, 11)}, NULL, 'running', {marks(c, 3)})",
                 (
                     room_id,
                     number_i,
@@ -106,6 +123,8 @@ class TrialRecords(StoreCore):
                     seed,
                     started,
                     texts[4],
+                    texts[5],
+                    deadband_i,
                 ),
             )
             c.executemany(

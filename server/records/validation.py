@@ -60,6 +60,13 @@ def as_real(value: object, what: str) -> float:
     return x
 
 
+def as_flag(value: object, what: str) -> int:
+    """A yes/no setting as the records store it: 1 or 0. Only a real bool: 1 or "yes" is a bug."""
+    if not isinstance(value, bool):
+        raise RecordsError(f"{what} must be true or false, got {value!r}")
+    return int(value)
+
+
 def as_text(value: object, what: str, max_chars: int, *, empty_ok: bool = False) -> str:
     if not isinstance(value, str):
         raise RecordsError(f"{what} must be a string, got {value!r}")

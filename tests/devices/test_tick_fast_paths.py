@@ -236,11 +236,11 @@ def test_a_one_terminal_session_steps_as_the_general_loop_does():
 
 def test_partner_and_published_states_are_the_namedtuples_their_fields_make():
     # Both are built with tuple.__new__ (no NamedTuple __new__ call): every field, in order.
-    msg = ("partner", 2, 17, 1000.25, 0.01, -0.2, 0.012, -0.19, 3.5, 16, None)
+    msg = ("partner", 2, 17, 1000.25, 0.01, -0.2, 0.012, -0.19, 3.5, 16, 0.75, None)
     got = partner_state(msg, 990.0)  # type: ignore[arg-type]
     want = TerminalState(sender=2, seq=17, t_sent_s=1000.25 - 990.0, proxy_x_m=0.01,
                          proxy_v_m_s=-0.2, box_x_m=0.012, box_v_m_s=-0.19, handle_force_n=3.5,
-                         flags=16)  # fmt: skip
+                         flags=16, energy_in_j=0.75)  # fmt: skip
     assert type(got) is TerminalState and got == want and len(got) == len(TerminalState._fields)
     robot = SimulatedRobot(3)
     term = Terminal(1, 2, robot, WorldParams(), Condition.HAPTIC, "cvmp")

@@ -1,8 +1,10 @@
-"""docs/protocol.md's table of error codes and the code agree: every code the protocol defines
-is in the table with the close code the server sends, and the table's examples hold."""
+"""docs/protocol.md and the code agree: every error code the protocol defines is in the table
+with the close code the server sends, the table's examples hold, and each message's row names
+its fields, the version-2 ones marked."""
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import typing
 from pathlib import Path
@@ -57,3 +59,25 @@ def test_a_string_over_the_limit_is_a_bad_field() -> None:
     with pytest.raises(p.ProtocolError) as err:
         p.decode(hello)
     assert err.value.code == "bad_field"
+
+
+def _message_rows() -> dict[str, str]:
+    text = DOC.read_text()
+    section = text[text.index("## Messages") : text.index("## Errors and closing")]
+    return dict(re.findall(r"^\| `([a-z_]+)` \| (.+) \|$", section, flags=re.MULTILINE))
+
+
+@pytest.mark.parametrize("cls", [c for c in p.MESSAGE_TYPES if c is not p.Error])
+def test_each_message_row_names_its_fields_and_marks_the_version_2_ones(cls: type) -> None:
+    row = _message_rows()[cls.TYPE]
+    names = {f.name for f in dataclasses.fields(cls)}
+    if cls is p.Partner:  # "slot int + all state fields but e + ts float"
+        names = {"slot", "ts", "e"}
+    for name in names:
+        assert f"`{name}`" in row, (cls.TYPE, name)
+    newer = getattr(cls, "SINCE_V2", frozenset())
+    if newer:
+        v2 = row[row.index("*v2*") :]
+        assert all(f"`{name}`" in v2 for name in newer), (cls.TYPE, newer)
+    else:
+        assert "*v2*" not in row

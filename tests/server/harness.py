@@ -93,5 +93,7 @@ async def recv_until(ws: ClientConnection, kind: str, timeout: float = 5.0) -> d
             return msg
 
 
-def state_frame(seq: int, t: float, x: float = 0.0, f: float = 0.0) -> str:
-    return p.encode(p.State(seq, t, x, 0.0, x, 0.0, f, 0)).decode()
+def state_frame(seq: int, t: float, x: float = 0.0, f: float = 0.0, e: float | None = None) -> str:
+    """A state as a version-1 terminal sends it, or with the hand energy ``e`` (version 2)."""
+    version = 1 if e is None else 2
+    return p.encode(p.State(seq, t, x, 0.0, x, 0.0, f, 0, e or 0.0), version).decode()

@@ -414,3 +414,14 @@ CREATE TABLE patient_shares (
 );
 CREATE INDEX patient_shares_therapist ON patient_shares(therapist_id);
 """
+
+# Version 9: what each trial ran — its haptic channel and whether its state stream had the
+# perceptual deadband (trials recorded before ran the gain schedule without one: the defaults).
+SQLITE_V9 = """
+ALTER TABLE trials ADD COLUMN channel TEXT NOT NULL DEFAULT 'gain';
+ALTER TABLE trials ADD COLUMN deadband INTEGER NOT NULL DEFAULT 0 CHECK (deadband IN (0, 1));
+"""
+PG_V9 = """
+ALTER TABLE trials ADD COLUMN channel TEXT COLLATE "C" NOT NULL DEFAULT 'gain';
+ALTER TABLE trials ADD COLUMN deadband BIGINT NOT NULL DEFAULT 0 CHECK (deadband IN (0, 1));
+"""

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
+import functools
 import hashlib
 import io
 import math
@@ -16,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from server import records
+from server.record_ops import TrialStarted
 from server.records import (
     FrameRow,
     LogRow,
@@ -30,6 +33,7 @@ from server.records import (
 from server.records.migrations import AddColumn, CreateIndex, Migration, Sql
 from server.records.schema import TEXT, Column, Index
 from server.records.sqlite import SqliteBackend
+from server.records_writer import RecordsWriter
 
 #: The version a hypothetical next migration would get.
 NEXT = records.SCHEMA_VERSION + 1
@@ -84,6 +88,56 @@ def _start(
         started_s,
         patients,
     )
+
+
+def _old_start(
+    store: Store,
+    number: int,
+    users: int,
+    patients: Sequence[str] = (),
+    phase: str = "training",
+    room_id: str = "r1",
+) -> int:
+    """A trial started as a server of schema versions 2–8 recorded it: without the v9 columns
+    (channel, deadband), which start_trial now always writes. For stores whose migrations were
+    cut short to make an old database."""
+    with store._tx(write=True) as c:
+        p = c.placeholder
+        trial_id = c.insert_returning_id(
+            "INSERT INTO trials (room_id, number, condition, resistance_n, predictor,"
+            " latency_profile, users, seconds, trajectory, trajectory_seed, started_s, ended_s,"
+            f" status, phase) VALUES ({', '.join([p] * 11)}, NULL, 'running', {p})",
+            (room_id, number, "haptic", 10.0, "cvmp", "intercity-ab", users, 20.0, "multisine",
+             7, 10.0, phase),
+        )  # fmt: skip
+        for slot, code in enumerate(patients):
+            c.execute(
+                "INSERT INTO trial_patients (trial_id, slot, patient_id)"
+                f" SELECT {p}, {p}, id FROM patients WHERE code = {p}",
+                (trial_id, slot, code),
+            )
+    return trial_id
+
+
+def _old_finish(
+    store: Store,
+    trial_id: int,
+    ended_s: float,
+    status: str,
+    metrics: dict[int, dict[str, float]],
+) -> None:
+    """finish_trial's writes on a database without the v9 columns (finish_trial reads the trial
+    back): its end, and its metrics by slot (-1: the room)."""
+    with store._tx(write=True) as c:
+        p = c.placeholder
+        c.execute(
+            f"UPDATE trials SET ended_s = {p}, status = {p} WHERE id = {p}",
+            (ended_s, status, trial_id),
+        )
+        c.executemany(
+            f"INSERT INTO metrics (trial_id, slot, name, value) VALUES ({p}, {p}, {p}, {p})",
+            [(trial_id, slot, k, v) for slot, m in metrics.items() for k, v in m.items()],
+        )
 
 
 def _log_rows(n: int, users: int = 3, start_seq: int = 0) -> list[LogRow]:
@@ -439,6 +493,45 @@ def test_start_trial_records_settings_and_seats(store: Store) -> None:
     assert _start(store, patients=["P01"], number=2).patients == ("P01", None, None)
 
 
+def test_a_trial_started_by_the_room_keeps_its_channel_and_deadband(store: Store) -> None:
+    """TrialStarted → the records writer → the trial row, read back by every reader: the trial,
+    the room's and the patient's lists, and the patient CSV (schema v9)."""
+    _room(store)
+    store.add_patient("P01", None, "", 1.0)
+    # What a room hands over; the channel and deadband at their defaults (what v1 rooms run).
+    plain = TrialStarted(
+        "r1", 2, "haptic", 10.0, "ilmp", "100ms", 2, 20.0, "multisine", 7, 40.0, ("P01", None),
+        "training",
+    )  # fmt: skip
+    ran = dataclasses.replace(plain, number=1, started_s=10.0, channel="passivity", deadband=True)
+    writer = RecordsWriter(store, wall=lambda t: t)
+    try:
+        writer.write([ran, plain])
+    finally:
+        writer.shutdown()  # waits for the DB thread
+    first, second = store.list_trials(room_id="r1")
+    assert (first.number, first.channel, first.deadband) == (1, "passivity", True)
+    assert (second.number, second.channel, second.deadband) == (2, "gain", False)
+    assert type(first.deadband) is bool and type(second.deadband) is bool
+    assert store.trial(first.id) == first and store.list_trials(patient="P01") == [first, second]
+    rows = list(csv.DictReader(io.StringIO(store.patient_csv("P01"))))
+    assert [(r["channel"], r["deadband"]) for r in rows] == [("passivity", "1"), ("gain", "0")]
+
+
+def test_start_trial_refuses_an_unknown_channel_and_a_deadband_that_is_not_a_bool(
+    store: Store,
+) -> None:
+    _room(store)
+    start = functools.partial(
+        store.start_trial, "r1", 1, "haptic", 10.0, "cvmp", "0ms", 2, 20.0, "multisine", 7, 10.0, []
+    )
+    with pytest.raises(RecordsError, match="channel is one of gain, passivity; got 'magic'"):
+        start(channel="magic")
+    with pytest.raises(RecordsError, match="deadband must be true or false, got 1"):
+        start(deadband=1)  # type: ignore[arg-type]
+    assert store.list_trials() == []
+
+
 def test_start_trial_with_unknown_patient_raises_and_records_nothing(store: Store) -> None:
     _room(store)
     store.add_patient("P01", None, "", 1.0)
@@ -737,7 +830,7 @@ def test_patient_csv_one_row_per_trial_sat_in(store: Store) -> None:
     reader = csv.DictReader(io.StringIO(store.patient_csv("P01")))
     assert reader.fieldnames == [
         "trial_id", "room_id", "number", "started_s", "condition", "resistance_n", "predictor",
-        "latency_profile", "users", "seconds", "status", "slot", "phase",
+        "latency_profile", "users", "seconds", "status", "slot", "phase", "channel", "deadband",
         "device_id", "device_serial", "device_firmware", "device_calibrated",
         "room_score", "room_caught", "room_dropped", "room_tracking_mae_cm",
         "room_resultant_force_n", "user_applied_force_n", "user_normalised_effort",
@@ -763,7 +856,9 @@ def test_patient_csv_one_row_per_trial_sat_in(store: Store) -> None:
     assert float(first["user_alpha"]) == 2.0 and float(first["room_zeta"]) == 1.5
     assert third["status"] == "running"
     assert third["phase"] == "training"  # the default of trials recorded without a plan
-    assert all(third[c] == "" for c in reader.fieldnames[13:])
+    assert (third["channel"], third["deadband"]) == ("gain", "0")  # start_trial's defaults
+    assert reader.fieldnames[15] == "device_id"
+    assert all(third[c] == "" for c in reader.fieldnames[15:])
 
     p2 = list(csv.DictReader(io.StringIO(store.patient_csv("P02"))))
     assert [(int(r["trial_id"]), r["user_applied_force_n"]) for r in p2] == [
@@ -868,9 +963,7 @@ def test_a_version_2_database_keeps_the_first_answer_and_the_database_then_refus
     with Store(path) as s:
         assert s.schema_version == 2
         _room(s)
-        s.start_trial(
-            "r1", 1, "solo", 10.0, "cvmp", "0ms", 2, 20.0, "multisine", 1, 2.0, [], phase="baseline"
-        )
+        _old_start(s, 1, users=2, phase="baseline")
     raw = sqlite3.connect(path)
     insert = (
         "INSERT INTO questionnaires (room_id, trial_id, phase, slot, engagement, haptic_realism,"
@@ -935,15 +1028,16 @@ def test_movement_metrics_round_trip_per_user_and_in_the_patient_csv(store: Stor
 def _v3_trials(s: Store) -> tuple[int, int, int]:
     """Trials as a version-3 server left them: finished with metrics (2 users), still running
     (no metrics), and finished with one movement name already there (a metric by that name was
-    always allowed)."""
+    always allowed). Written as such a server wrote them (the store now reads and writes the
+    v9 columns)."""
     _room(s)
     s.add_patient("P01", None, "", 1.0)
-    done = _start(s, patients=["P01"], users=2, number=1)
-    s.finish_trial(done.id, 30.0, "complete", {"score": 40.0}, [{"applied_force_n": 3.0}, {}])
-    running = _start(s, users=1, number=2)
-    named = _start(s, users=1, number=3)
-    s.finish_trial(named.id, 60.0, "stopped", {"score": 1.0}, [{"sparc": -2.0}])
-    return done.id, running.id, named.id
+    done = _old_start(s, 1, users=2, patients=["P01"])
+    _old_finish(s, done, 30.0, "complete", {-1: {"score": 40.0}, 0: {"applied_force_n": 3.0}})
+    running = _old_start(s, 2, users=1)
+    named = _old_start(s, 3, users=1)
+    _old_finish(s, named, 60.0, "stopped", {-1: {"score": 1.0}, 0: {"sparc": -2.0}})
+    return done, running, named
 
 
 def _check_v4_upgrade(s: Store, ids: tuple[int, int, int]) -> None:

@@ -16,6 +16,7 @@ from typing import Any
 
 import pytest
 
+from server.config import RoomConfig
 from server.records import RecordsError, Store, log_block, migrations, schema
 from server.records.migrations import Migration, Sql
 from server.records.sqlite import SqliteBackend
@@ -80,7 +81,7 @@ def test_a_new_file_has_the_released_schema(tmp_path: Path) -> None:
     raw.close()
     with Store(tmp_path / "new.db") as s:
         got = _store_structure(s)
-    assert "questionnaires" in expected and len(expected["trials"]["columns"]) == 16
+    assert "questionnaires" in expected and len(expected["trials"]["columns"]) == 18
     assert [c[1:3] for c in expected["trial_log_blocks"]["columns"]] == [
         ("id", "INTEGER"),
         ("trial_id", "INTEGER"),
@@ -188,6 +189,70 @@ def test_a_version_5_file_gets_the_progress_of_its_rooms_and_trials_from_then_on
         s.save_progress("r1", 1, {"index": 0}, 31.0)
         [again] = s.open_rooms(31.0)
         assert (again.room.id, again.trials_done, again.plan) == ("r1", 1, {"index": 0})
+
+
+#: A version-8 database's records, as that release wrote them (trials without the v9 columns):
+#: a room created before the room config had ``channel`` and ``deadband``, a patient, a finished
+#: trial the patient sat in and a trial still running. Each statement runs in both dialects.
+V8_RECORDS = (
+    "INSERT INTO rooms (id, name, config, therapist_id, created_s, closed_s) VALUES"
+    """ ('r1', 'room', '{"users": 2, "predictor": "cvmp", "latency": "100ms"}', NULL, 1.0, NULL)""",
+    "INSERT INTO patients (code, therapist_id, notes, created_s) VALUES ('P01', NULL, '', 1.0)",
+    # Numbered by the database (1, 2: the first rows of a new table, in both backends).
+    "INSERT INTO trials (room_id, number, condition, resistance_n, predictor, latency_profile,"
+    " users, seconds, trajectory, trajectory_seed, started_s, ended_s, status, phase, flushed_s)"
+    " VALUES ('r1', 1, 'haptic', 10.0, 'cvmp', '100ms', 2, 20.0, 'multisine', 7, 2.0, 22.0,"
+    " 'complete', 'training', 21.5),"
+    " ('r1', 2, 'haptic', 10.0, 'cvmp', '100ms', 2, 20.0, 'multisine', 8, 30.0, NULL,"
+    " 'running', 'training', NULL)",
+    "INSERT INTO trial_patients (trial_id, slot, patient_id)"
+    " SELECT t.id, 0, p.id FROM trials t CROSS JOIN patients p WHERE p.code = 'P01'",
+)
+
+
+def check_v9_upgrade(s: Store) -> None:
+    """What a version-8 database holding V8_RECORDS reads as once upgraded: every old trial ran
+    the gain schedule without a deadband (the columns' defaults), the room's config (stored
+    without the new keys) loads with the same defaults, and new trials keep what they ran."""
+    assert s.schema_version == migrations.SCHEMA_VERSION >= 9
+    old = s.list_trials(room_id="r1")
+    assert [(t.id, t.status, t.channel, t.deadband) for t in old] == [
+        (1, "complete", "gain", False),
+        (2, "running", "gain", False),
+    ]
+    assert all(type(t.deadband) is bool for t in old)
+    room = s.room("r1")
+    assert room is not None and "channel" not in room.config
+    cfg = RoomConfig.from_json(room.config)
+    assert (cfg.predictor, cfg.channel, cfg.deadband) == ("cvmp", "gain", False)
+    # The running trial goes on as it was; the next one records what it runs.
+    s.finish_trial(2, 50.0, "stopped", {"score": 3.0}, [])
+    new = s.start_trial(
+        "r1", 3, "haptic", 10.0, "cvmp", "100ms", 2, 20.0, "multisine", 9, 60.0, ["P01"],
+        channel="passivity", deadband=True,
+    )  # fmt: skip
+    assert s.trial(new.id) == new and (new.channel, new.deadband) == ("passivity", True)
+    rows = list(csv.DictReader(io.StringIO(s.patient_csv("P01"))))
+    assert [(r["trial_id"], r["status"], r["channel"], r["deadband"]) for r in rows] == [
+        ("1", "complete", "gain", "0"),
+        ("2", "stopped", "gain", "0"),
+        (str(new.id), "running", "passivity", "1"),
+    ]
+    # The database holds the deadband to 0 or 1 itself (the store refuses anything else first).
+    with pytest.raises(RecordsError, match="refused"), s._tx(write=True) as c:
+        c.execute("UPDATE trials SET deadband = 2 WHERE id = 1")
+
+
+def test_a_version_8_file_reads_its_trials_as_gain_without_deadband(tmp_path: Path) -> None:
+    path = tmp_path / "v8.db"
+    _legacy_file(path, *RELEASED[:8])
+    raw = sqlite3.connect(path)
+    for statement in V8_RECORDS:
+        raw.execute(statement)
+    raw.commit()
+    raw.close()
+    with Store(path) as s:
+        check_v9_upgrade(s)
 
 
 @pytest.fixture

@@ -14,6 +14,7 @@ from server.relay import RELAY_BATCH_S, Relay
 @dataclass
 class _Slot:
     key: int | None
+    protocol: int = 2
 
 
 def test_zero_delay_links_hand_frames_straight_to_connected_partners() -> None:
@@ -69,3 +70,24 @@ def test_links_are_seeded_per_room_and_pair() -> None:
     assert arrivals(1) == arrivals(1)  # the same room seed: the same jitter draws
     assert arrivals(1) != arrivals(2)  # another room: other draws
     assert len(set(arrivals(1))) > 1  # the jitter does vary the delay
+
+
+@pytest.mark.parametrize("latency", ["0ms", "30ms"])
+def test_each_partner_gets_the_encoding_its_connection_speaks(latency: str) -> None:
+    relay = Relay(RoomConfig(users=3, latency=latency))
+    slots = [_Slot(10), _Slot(11, protocol=1), _Slot(12, protocol=2)]
+    out: list[tuple[int, bytes]] = []
+    relay.forward(0, b"v2", 5.0, slots, out, frame_v1=b"v1")
+    relay.poll(6.0, slots, out)
+    assert sorted(out) == [(11, b"v1"), (12, b"v2")]
+
+
+def test_a_held_frame_is_encoded_for_the_connection_it_reaches() -> None:
+    # Slot 1 comes back on a version-1 connection while the frame is in the link.
+    relay = Relay(RoomConfig(users=2, latency="30ms"))
+    slots = [_Slot(10), _Slot(11)]
+    out: list[tuple[int, bytes]] = []
+    relay.forward(0, b"v2", 5.0, slots, out, frame_v1=b"v1")
+    slots[1] = _Slot(21, protocol=1)
+    relay.poll(6.0, slots, out)
+    assert out == [(21, b"v1")]

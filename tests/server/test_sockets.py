@@ -101,10 +101,10 @@ async def test_hello_errors(tmp_path: Path) -> None:
     async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
         a = await create_room(s, users=1, condition="solo")
         b = await create_room(s, users=1, condition="solo")
-        # Wrong protocol version.
-        ws, first = await hello(srv.ws_base, a["tokens"]["terminals"][0], protocol=2)
+        # A protocol version older than any this server speaks.
+        ws, first = await hello(srv.ws_base, a["tokens"]["terminals"][0], protocol=0)
         assert first["type"] == "error" and first["code"] == "version"
-        assert "protocol 1" in first["message"]
+        assert "protocol 1–2" in first["message"]
         # A made-up token.
         ws, first = await hello(srv.ws_base, "x" * 43)
         assert first == {"type": "error", "code": "auth", "message": "unknown or expired token"}

@@ -6,12 +6,18 @@ keyboard-only use and WCAG text contrast.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import time
 from pathlib import Path
 from typing import Any
 
+import orjson
+from websockets.sync.client import connect as ws_connect
+
+from game import protocol as p
+from server.app import open_store
 from tests.web.conftest import PASSWORD, USER
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
@@ -339,8 +345,15 @@ def test_home_contrast_and_screenshots(server: Any, api: Any, page: Any, shot: A
     assert [f["text"] for f in failures] == ["low contrast"] and 2.7 < failures[0]["ratio"] < 2.9
 
 
+def _recorded_config(data_dir: Path, room_id: str) -> dict[str, Any] | None:
+    """The room's config as the server's records hold it (read beside the running server)."""
+    with open_store(data_dir) as store:
+        rec = store.room(room_id)
+    return None if rec is None else rec.config
+
+
 def test_plan_custom_link_and_patient_notes_through_the_form(
-    server: Any, api: Any, page: Any
+    server: Any, api: Any, page: Any, tmp_path: Path
 ) -> None:
     api.call("POST", "/api/patients", {"code": "P-200", "notes": "first visit"})
     login(page, server)
@@ -353,6 +366,14 @@ def test_plan_custom_link_and_patient_notes_through_the_form(
     page.fill("#lat-jitter", "2")
     page.fill("#lat-loss", "0.01")
     page.select_option("#slot-patient-1", "P-200")
+    # the haptic channel and the deadband: offered with their defaults, each with its hint
+    assert page.eval_on_selector("#room-channel", "s => s.value") == "gain"
+    assert not page.is_checked("#room-deadband")
+    for control, hint in (("#room-channel", "#channel-help"), ("#room-deadband", "#deadband-help")):
+        assert page.get_attribute(control, "aria-describedby") == hint[1:]
+        assert page.is_visible(hint) and page.inner_text(hint).strip()
+    page.select_option("#room-channel", "passivity")
+    page.check("#room-deadband")
     page.check("#plan-on")
     page.fill("#plan-baseline", "1")
     page.fill("#plan-training", "3")
@@ -364,6 +385,17 @@ def test_plan_custom_link_and_patient_notes_through_the_form(
     cfg = st["config"]
     assert cfg["latency"] == "delay=30,jitter=2,loss=0.01" and cfg["resistance_n"] == 7.5
     assert cfg["patients"] == ["", "P-200"] and cfg["condition"] == "visual"
+    assert (cfg["channel"], cfg["deadband"]) == ("passivity", True)
+    # ... as the records keep the room (what a restarted server reopens it with)
+    deadline = time.monotonic() + 5.0
+    while (stored := _recorded_config(tmp_path / "server", rid)) is None:
+        assert time.monotonic() < deadline, "the room never reached the records"
+        time.sleep(0.05)
+    assert (stored["channel"], stored["deadband"]) == ("passivity", True)
+    page.wait_for_function(
+        "document.getElementById('room-settings').textContent.includes('passivity layer')"
+    )
+    assert "passivity layer · deadband on" in page.inner_text("#room-settings")
     assert [(p["phase"], p["condition"], p["trials"]) for p in st["plan"]] == [
         ("baseline", "solo", 1),
         ("training", "visual", 3),
@@ -383,3 +415,33 @@ def test_plan_custom_link_and_patient_notes_through_the_form(
     page.locator(".msg:has-text('saved')").first.wait_for()
     _, body = api.call("GET", "/api/patients")
     assert {p["code"]: p["notes"] for p in body["patients"]}["P-200"] == "second visit: tired"
+
+
+def test_a_room_that_falls_back_to_the_gain_schedule_says_why(
+    server: Any, api: Any, page: Any
+) -> None:
+    # A passivity room whose second terminal speaks only wire protocol 1: its trial runs the
+    # gain schedule without the deadband, and the therapist reads which terminal is the reason.
+    room = api.room(
+        users=2, condition="haptic", seconds=30, countdown_s=0, channel="passivity", deadband=True
+    )
+    rid = room["room"]["id"]
+    with contextlib.ExitStack() as stack:
+        for token, version in zip(room["tokens"]["terminals"], (2, 1), strict=True):
+            ws = stack.enter_context(ws_connect(f"{server.ws_base}/ws/terminal", open_timeout=5))
+            ws.send(p.encode(p.Hello(version, token, "test", "scripted")).decode())
+            assert orjson.loads(ws.recv(timeout=5))["protocol"] == version
+        login(page, server)
+        page.goto(server.base + f"/#/room/{rid}")
+        page.wait_for_selector("#room-view:not([hidden])")
+        status, _ = api.call("POST", f"/api/rooms/{rid}/start", {})
+        assert status == 200
+        page.wait_for_function(
+            "document.getElementById('room-settings').textContent.includes('this trial runs')"
+        )
+        text = page.inner_text("#room-settings")
+        assert "passivity layer · deadband on" in text  # what the room asks for
+        assert (
+            "this trial runs the gain schedule, deadband off "
+            "(terminal 2 speaks only protocol 1)" in text
+        )

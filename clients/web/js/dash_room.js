@@ -155,6 +155,8 @@ export class RoomPage {
     $("#room-settings").textContent = [
       `${cfg.users} ${cfg.users === 1 ? "user" : "users"}`, cfg.condition, `R ${fmt(cfg.resistance_n, 0, "N")}`,
       (cfg.predictor || "").toUpperCase(), `latency ${cfg.latency}`, `${fmt(cfg.seconds, 0, "s")} trials`,
+      channelText(cfg.channel), cfg.deadband ? "deadband on" : "deadband off",
+      fallbackText(tr, cfg, st.terminals),
       plan && plan.length > 1 ? `plan: ${plan.map((p) => `${p.phase} (${p.condition}) ${p.trials}`).join(" → ")}` : null,
       cfg.autostart ? "autostart" : null,
       cfg.pause_between_phases ? "pause between phases" : null,
@@ -384,4 +386,20 @@ function hardwareText(t) {
   if (hw.firmware) parts.push(`fw ${hw.firmware}`);
   parts.push(hw.calibrated ? `calibrated ${hw.calibrated}` : "not calibrated");
   return parts.join(" · ");
+}
+
+/** What the running trial runs instead of the room's channel and deadband, and why (a terminal
+ * that speaks only wire protocol 1 cannot run them: docs/protocol.md, "Versions"); null when it
+ * runs what the room asks, or no trial runs. */
+function fallbackText(tr, cfg, terminals) {
+  if (!tr || typeof tr.channel !== "string") return null;
+  if (tr.channel === (cfg.channel || "gain") && tr.deadband === Boolean(cfg.deadband)) return null;
+  const old = (terminals || []).filter((t) => t.protocol === 1).map((t) => t.slot + 1);
+  const why = old.length ? `terminal ${old.join(", ")} speaks only protocol 1` : "a solo phase";
+  return `this trial runs the ${channelText(tr.channel)}, deadband ${tr.deadband ? "on" : "off"} (${why})`;
+}
+
+/** The room's haptic channel in the settings line (a config without one ran the gain schedule). */
+function channelText(channel) {
+  return channel === "passivity" ? "passivity layer" : "gain schedule";
 }

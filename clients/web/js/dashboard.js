@@ -206,6 +206,8 @@ export function roomConfigFromForm() {
     users: Number($("#room-users").value),
     condition: $("#room-condition").value,
     predictor: $("#room-predictor").value,
+    channel: $("#room-channel").value,
+    deadband: $("#room-deadband").checked,
     seconds: num("#room-seconds"),
     autostart: $("#room-autostart").checked,
     pause_between_phases: $("#room-pause-phases").checked,

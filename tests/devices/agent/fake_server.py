@@ -1,4 +1,9 @@
-"""A small fake HaptiNet game server for the agent's tests: protocol v1, one terminal at a time.
+"""A small fake HaptiNet game server for the agent's tests: one terminal at a time.
+
+It speaks wire protocol ``speaks`` (1 by default: what the agent must always be able to talk
+to). It negotiates as the real server does (the welcome names the older of its version and the
+hello's) unless ``strict``: then it refuses any other version with ``version``, as servers did
+before version 2 existed.
 
 It welcomes (or refuses) a hello, answers pings, records every frame with its server-clock
 arrival time, and lets a test send ``start``/``stop``/``end``/``partner`` frames. Its clock is
@@ -62,7 +67,13 @@ class FakeServer:
         slot: int = 0,
         users: int = 1,
         refuse: tuple[str, str] | tuple[str, str, str] | None = None,
+        speaks: int = 1,
+        strict: bool = False,
     ) -> None:
+        self.speaks = speaks
+        self.strict = strict
+        #: The version of the current connection (the welcome's).
+        self.version = speaks
         self.offset_s = offset_s
         self.room = room
         self.slot = slot
@@ -123,9 +134,15 @@ class FakeServer:
             await ws.send(encode(Error(code, message, *url)))
             await ws.close(1008, code)
             return
+        if self.strict and hello.protocol != self.speaks:
+            await ws.send(encode(Error("version", f"this server speaks protocol {self.speaks}")))
+            await ws.close(1002, "version")
+            return
         self.connections += 1
         self.ws = ws
-        await ws.send(encode(Welcome(1, self.room, "terminal", self.slot, self.users, self.now())))
+        self.version = min(hello.protocol, self.speaks)
+        welcome = Welcome(self.version, self.room, "terminal", self.slot, self.users, self.now())
+        await ws.send(encode(welcome, self.version))
         if self.on_welcome is not None:
             result = self.on_welcome(self)
             if asyncio.iscoroutine(result):
@@ -133,7 +150,7 @@ class FakeServer:
         try:
             async for raw in ws:
                 t = self.now()
-                msg = decode(raw)
+                msg = decode(raw, version=self.version)
                 self.received.append((t, msg))
                 if isinstance(msg, Ping):
                     await ws.send(encode(Pong(msg.id, msg.t0, t, self.now())))
@@ -147,7 +164,7 @@ class FakeServer:
     async def send(self, msg: Message) -> None:
         ws = self.ws
         assert ws is not None, "no agent connected"
-        await ws.send(encode(msg))
+        await ws.send(encode(msg, self.version))
 
     def start_msg(
         self,
@@ -163,6 +180,8 @@ class FakeServer:
         trajectory: str = "multisine",
         trajectory_seed: int = 7,
         x0: float = 0.0,
+        channel: str = "gain",
+        deadband: bool = False,
     ) -> Start:
         return Start(
             trial,
@@ -176,6 +195,8 @@ class FakeServer:
             trajectory,
             trajectory_seed,
             x0,
+            channel,
+            deadband,
         )
 
     async def partners(

@@ -113,7 +113,8 @@ async def test_hello_then_states_at_100_hz_on_the_server_clock(agents, tmp_path:
         agent = await agents(server, "--exit-after-trials", "1")
         await server.wait_for(lambda: server.ws is not None, STARTUP_S)
         hello = server.hellos[0]
-        assert hello.protocol == 1
+        assert hello.protocol == 2  # the newest it speaks; this server welcomes it at 1
+        assert server.version == 1
         assert hello.token == "tok-1"
         assert hello.client.startswith("haptinet-agent/")
         assert hello.device.startswith("sim:seed=1")
@@ -497,3 +498,44 @@ async def test_a_dropped_connection_resumes_the_trial_when_the_server_resends_st
     # Its states went on numbering across the reconnect: one record per (trial, slot, seq).
     seqs = [st.seq for _t, st in server.states()]
     assert len(seqs) > 100 and all(b > a for a, b in itertools.pairwise(seqs)), seqs
+
+
+async def test_a_server_that_speaks_only_version_1_gets_version_1(agents) -> None:
+    # A server from before version 2 refused any other version (``version``): the agent asks
+    # again at once offering 1, and then sends nothing version 1 does not have (this server's
+    # decoder, strict at version 1, would refuse the energy field).
+    async with FakeServer(speaks=1, strict=True) as server:
+        agent = await agents(server, "--exit-after-trials", "1")
+        await server.wait_for(lambda: server.ws is not None, STARTUP_S)
+        await server.send(server.start_msg(seconds=1.0))
+        assert await agent.wait(STARTUP_S) == 0, agent.stderr
+    assert [h.protocol for h in server.hellos] == [2, 1]
+    assert "offering 1" in agent.stderr
+    assert len(server.states()) >= 50 and all(s.e == 0.0 for _, s in server.states())
+
+
+async def test_a_passivity_start_with_the_deadband_is_run_as_asked(agents, tmp_path: Path) -> None:
+    async with FakeServer(users=2, speaks=2) as server:
+        agent = await agents(server, "--exit-after-trials", "1")
+        await server.wait_for(lambda: server.ws is not None, STARTUP_S)
+        start = server.start_msg(
+            seconds=2.0, condition="haptic", users=2, slot=0, channel="passivity", deadband=True
+        )
+        await server.send(start)
+        await server.partners(1, start.t0 + 2.0, age_s=0.030, x_m=start.x0)
+        assert await agent.wait(STARTUP_S) == 0, agent.stderr
+    assert server.version == 2
+    log = load_log(tmp_path)
+    assert str(log["channel"]) == "passivity" and bool(log["deadband"])
+    states = [s for _, s in server.states()]
+    # The hand's energy rides along, cumulative: it never decreases, and the hand pushing the
+    # box against its 10-N resistance has put some in.
+    energy = [s.e for s in states]
+    assert all(b >= a for a, b in itertools.pairwise(energy)) and energy[-1] > 0.0
+    # The deadband: fewer than a state per 10 ms of the ticks stepped, never silent for more
+    # than its 50 ms (on the tick clock the states are stamped with), numbered without gaps.
+    n_ticks = len(log["t_game_s"])
+    assert len(states) < (n_ticks + 9) // 10
+    if _skipped_ticks(agent.stderr) == 0:  # a stall beyond the catch-up skips ticks, and says so
+        assert max(b.t - a.t for a, b in itertools.pairwise(states)) <= 0.0511
+    assert [s.seq for s in states] == list(range(1, len(states) + 1))

@@ -110,7 +110,7 @@ def test_states_carry_server_time_and_partner_packets_are_aged_on_game_time() ->
     def partner(h: Harness) -> None:
         if h.k % 10 == 0:  # a still partner whose packets are 30 ms old on arrival
             now = h.server_now()
-            h.send(m.PARTNER, 1, h.k, now - 0.030, 0.0, 0.0, 0.0, 0.0, 0.0, 0, None)
+            h.send(m.PARTNER, 1, h.k, now - 0.030, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, None)
 
     before = len(h.out)
     h.run(1.01, partner)
@@ -279,7 +279,7 @@ def test_catch_up_substeps_hand_over_a_packet_when_it_could_first_have_arrived()
     # A 12-ms stall: the packet is read at the wake, sent 5 ms into the stall.
     wake = h.t + 0.012
     g_sent = h.t + 0.005 + h.offset_s - s.t0
-    h.core.handle((m.PARTNER, 1, 1, g_sent + s.t0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, None), wake)
+    h.core.handle((m.PARTNER, 1, 1, g_sent + s.t0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, None), wake)
     term = h.core.terminal
     assert term is not None
     arrivals = []

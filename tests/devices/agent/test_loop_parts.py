@@ -101,7 +101,10 @@ def test_a_loop_on_a_simulated_robot_runs_a_trial_after_its_warm_up() -> None:
     core.warm_up()
     core.handle((m.OFFSET, 0.0), 10.0)
     core.handle((m.LINK, True), 10.0)
-    core.handle((m.START, 1, 10.0, 1.0, "solo", 1, 0, 10.0, "cvmp", "multisine", 3, 0.0), 10.0)
+    core.handle(
+        (m.START, 1, 10.0, 1.0, "solo", 1, 0, 10.0, "cvmp", "multisine", 3, 0.0, "gain", False),
+        10.0,
+    )
     for k in range(1, 101):
         core.handle((m.HB,), 10.0 + k * T_LOC_S)
         core.tick(10.0 + k * T_LOC_S, 0.0)

@@ -70,8 +70,10 @@ def test_messages_that_carry_a_wire_message_keep_its_field_order() -> None:
     assert m.Start._fields[1:] == tuple(f.name for f in fields(protocol.Start))
     # The partner message: the protocol's fields without the server's receive time, then the
     # plans the network process made for it (devices.agent.partner_plans).
-    assert m.Partner._fields[1:-1] == tuple(f.name for f in fields(protocol.Partner))[:-1]
+    partner = tuple(f.name for f in fields(protocol.Partner))
+    assert m.Partner._fields[1:-1] == tuple(n for n in partner if n != "ts")
     assert m.Partner._fields[-1] == "plans"
+    assert m.Partner._fields.index("plans") == m.PARTNER_PLANS_AT
     assert m.State._fields[1:] == tuple(f.name for f in fields(protocol.State))
     report = tuple(f.name for f in fields(protocol.Report))
     assert m.Report._fields[1:] == tuple(n for n in report if n != "rtt_ms")
@@ -85,13 +87,13 @@ def _pipe() -> tuple[Connection, Connection]:
 def test_the_loop_sends_plain_tuples_the_same_bytes_as_before() -> None:
     rx, tx = _pipe()
     out = _PipeOut(tx)
-    msg = m.State(m.STATE, seq=7, t=1000.5, x=0.1, v=-0.2, bx=0.05, bv=0.0, f=1.25, flags=4)
+    msg = m.State(m.STATE, seq=7, t=1000.5, x=0.1, v=-0.2, bx=0.05, bv=0.0, f=1.25, flags=4, e=0.5)
     out(msg)
     got = rx.recv()
     assert type(got) is tuple
-    assert got == ("state", 7, 1000.5, 0.1, -0.2, 0.05, 0.0, 1.25, 4)
-    # What went through the pipe is what the hand-written tuple of earlier trees pickled to.
-    handmade = ("state", 7, 1000.5, 0.1, -0.2, 0.05, 0.0, 1.25, 4)
+    assert got == ("state", 7, 1000.5, 0.1, -0.2, 0.05, 0.0, 1.25, 4, 0.5)
+    # What went through the pipe is what the hand-written tuple pickles to.
+    handmade = ("state", 7, 1000.5, 0.1, -0.2, 0.05, 0.0, 1.25, 4, 0.5)
     assert pickle.dumps(tuple(msg)) == pickle.dumps(handmade)
     assert len(pickle.dumps(tuple(msg))) < len(pickle.dumps(msg))  # a NamedTuple names its class
     rx.close()
@@ -103,7 +105,7 @@ def test_the_loops_frames_are_the_bytes_connection_send_writes() -> None:
     # that the network process's recv reads them (here: every message kind, and a long one).
     msgs = [
         m.Ready(m.READY, pid=41),
-        m.State(m.STATE, seq=7, t=1000.5, x=0.1, v=-0.2, bx=0.05, bv=0.0, f=1.25, flags=4),
+        m.State(m.STATE, seq=7, t=1000.5, x=0.1, v=-0.2, bx=0.05, bv=0.0, f=1.25, flags=4, e=0.5),
         m.Stopped(m.STOPPED, t=3.25),
         m.Report(m.REPORT, 0.1, 0.5, 2.0, 3, -1.0, 16, True),
         m.Ended(m.ENDED, trial=2, reason="complete"),
@@ -159,10 +161,11 @@ def test_the_network_process_passes_the_servers_messages_on_field_by_field() -> 
     agent = _agent(tx)
     start = protocol.Start(
         trial=4, t0=110.5, seconds=3.0, condition="haptic", users=3, slot=1, resistance_n=20.0,
-        predictor="nmp", trajectory="strokes", trajectory_seed=11, x0=0.01,
+        predictor="nmp", trajectory="strokes", trajectory_seed=11, x0=0.01, channel="passivity",
+        deadband=True,
     )  # fmt: skip
     partner = protocol.Partner(
-        slot=2, seq=17, t=110.75, x=0.2, v=0.3, bx=0.4, bv=0.5, f=0.6, flags=16, ts=110.8
+        slot=2, seq=17, t=110.75, x=0.2, v=0.3, bx=0.4, bv=0.5, f=0.6, flags=16, ts=110.8, e=0.125
     )
     frames = [protocol.encode(x) for x in (start, partner)]
     frames += [protocol.encode(protocol.Stop(reason="therapist"))]
@@ -173,8 +176,23 @@ def test_the_network_process_passes_the_servers_messages_on_field_by_field() -> 
     got = [rx.recv() for _ in range(4)]
     assert all(type(x) is tuple for x in got)
     assert got == [
-        ("start", 4, 110.5, 3.0, "haptic", 3, 1, 20.0, "nmp", "strokes", 11, 0.01),
-        ("partner", 2, 17, 110.75, 0.2, 0.3, 0.4, 0.5, 0.6, 16, None),  # NMP: nothing to plan
+        (
+            "start",
+            4,
+            110.5,
+            3.0,
+            "haptic",
+            3,
+            1,
+            20.0,
+            "nmp",
+            "strokes",
+            11,
+            0.01,
+            "passivity",
+            True,
+        ),
+        ("partner", 2, 17, 110.75, 0.2, 0.3, 0.4, 0.5, 0.6, 16, 0.125, None),  # NMP: no plans
         ("stop", "therapist"),
         ("end", 4, "aborted"),
     ]
@@ -188,10 +206,23 @@ def test_the_network_process_reads_each_field_of_the_loops_messages() -> None:
     frames: asyncio.Queue[bytes] = asyncio.Queue()
     agent._out = frames
     agent._slot = 2
-    state = m.State(m.STATE, seq=99, t=1000.5, x=0.1, v=-0.2, bx=0.05, bv=0.01, f=1.25, flags=4)
+    state = m.State(
+        m.STATE, seq=99, t=1000.5, x=0.1, v=-0.2, bx=0.05, bv=0.01, f=1.25, flags=4, e=0.75
+    )
     agent._from_loop(off_the_pipe(state))  # as it comes off the pipe
     sent = protocol.decode(frames.get_nowait())
-    assert sent == protocol.State(seq=1, t=1000.5, x=0.1, v=-0.2, bx=0.05, bv=0.01, f=1.25, flags=4)
+    assert sent == protocol.State(
+        seq=1, t=1000.5, x=0.1, v=-0.2, bx=0.05, bv=0.01, f=1.25, flags=4, e=0.75
+    )
+    # On a version-1 link the same state goes without the energy (a version-1 server would
+    # refuse the field).
+    agent._version = 1
+    agent._from_loop(off_the_pipe(state))
+    raw = frames.get_nowait()
+    assert b'"e"' not in raw
+    assert protocol.decode(raw, version=1) == protocol.State(
+        seq=2, t=1000.5, x=0.1, v=-0.2, bx=0.05, bv=0.01, f=1.25, flags=4
+    )
     report = m.Report(
         m.REPORT, loop_p50_ms=0.1, loop_p99_ms=0.2, loop_max_ms=0.3, late_ticks=5,
         link_delay_ms=30.0, flags=8, enabled=True,
@@ -252,14 +283,16 @@ def test_the_loop_reads_each_field_of_the_network_processs_messages() -> None:
     start = m.Start(
         m.START, trial=4, t0=110.5, seconds=3.0, condition="haptic", users=3, slot=1,
         resistance_n=20.0, predictor="nmp", trajectory="strokes", trajectory_seed=11, x0=0.01,
+        channel="passivity", deadband=True,
     )  # fmt: skip
     core.handle(off_the_pipe(start), 10.0)  # as it comes off the pipe
     assert core.trial == protocol.Start(
         trial=4, t0=110.5, seconds=3.0, condition="haptic", users=3, slot=1, resistance_n=20.0,
-        predictor="nmp", trajectory="strokes", trajectory_seed=11, x0=0.01,
+        predictor="nmp", trajectory="strokes", trajectory_seed=11, x0=0.01, channel="passivity",
+        deadband=True,
     )  # fmt: skip
     partner = m.Partner(
-        m.PARTNER, slot=2, seq=17, t=110.75, x=0.2, v=0.3, bx=0.4, bv=0.5, f=0.6, flags=16,
+        m.PARTNER, slot=2, seq=17, t=110.75, x=0.2, v=0.3, bx=0.4, bv=0.5, f=0.6, flags=16, e=0.125,
         plans=((0.25, 0.2, 0.3, [0.2, 0.203], [0.31], 1.0), (0.25, 0.4, 0.5, [0.4], [], 0.9)),
     )  # fmt: skip
     core.handle(off_the_pipe(partner), 10.1)
@@ -270,6 +303,7 @@ def test_the_loop_reads_each_field_of_the_network_processs_messages() -> None:
     assert plans == ((0.25, 0.2, 0.3, [0.2, 0.203], [0.31], 1.0), (0.25, 0.4, 0.5, [0.4], [], 0.9))
     assert (pkt.sender, pkt.seq, pkt.proxy_x_m, pkt.proxy_v_m_s) == (2, 17, 0.2, 0.3)
     assert (pkt.box_x_m, pkt.box_v_m_s, pkt.handle_force_n, pkt.flags) == (0.4, 0.5, 0.6, 16)
+    assert pkt.energy_in_j == 0.125
     assert pkt.t_sent_s == pytest.approx(0.25)  # server time 110.75 on game time (t0 110.5)
     core.handle(m.Stop(m.STOP, reason="therapist"), 10.2)
     assert [x for x in out if x[0] == m.STOPPED] == [(m.STOPPED, pytest.approx(110.2))]

@@ -165,8 +165,8 @@ def test_a_loop_that_follows_plans_renders_what_a_loop_that_observes_renders() -
             wire = pkt._replace(t_sent_s=pkt.t_sent_s + start.t0)  # on the server clock
             # Received at the tick it is handed over: the planner's age is the loop's.
             plans = planners.plans(wire, t, 0.0)
-            planned.handle((m.PARTNER, *wire[:9], plans), t)
-            itself.handle((m.PARTNER, *wire[:9], None), t)
+            planned.handle((m.PARTNER, *wire, plans), t)
+            itself.handle((m.PARTNER, *wire, None), t)
         planned.tick(t, 0.0)
         itself.tick(t, 0.0)
         for core, forces in ((planned, forces_planned), (itself, forces_itself)):
@@ -235,11 +235,13 @@ def test_the_network_process_plans_each_partner_packet_of_an_ilmp_trial() -> Non
         on_game_time = pkt._replace(t_sent_s=(pkt.t_sent_s + start.t0) - start.t0)  # as it came
         want = tuple(r.plan(on_game_time, on_game_time.t_sent_s) for r in ref)
         if None in want:
-            assert msg[10] is None  # the reordered older packet: nothing to follow
+            assert msg[m.PARTNER_PLANS_AT] is None  # the reordered older packet: nothing to follow
         else:
-            assert msg[10] == tuple(tuple(w) for w in want if w is not None)
-    assert any(msg[10] is not None and msg[10][0][3] for msg in partners)  # a full rollout
-    assert partners[-2][10] is None  # own echo
-    assert partners[-1][10] is None  # after the trial's end: no planners
+            assert msg[m.PARTNER_PLANS_AT] == tuple(tuple(w) for w in want if w is not None)
+    assert any(
+        msg[m.PARTNER_PLANS_AT] is not None and msg[m.PARTNER_PLANS_AT][0][3] for msg in partners
+    )  # a full rollout
+    assert partners[-2][m.PARTNER_PLANS_AT] is None  # own echo
+    assert partners[-1][m.PARTNER_PLANS_AT] is None  # after the trial's end: no planners
     rx.close()
     tx.close()

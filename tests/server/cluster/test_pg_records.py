@@ -292,7 +292,7 @@ def _scenario(s: Store) -> dict[str, Any]:
     )
     t2 = s.start_trial(
         "r1", 2, "haptic", users=3, started_s=40.0, patients=["P02", "P10"], phase="training",
-        **base,
+        channel="passivity", deadband=True, **base,
     )  # fmt: skip
     s.append_log(t2.id, _log_rows(30, start_seq=5))
     s.finish_trial(t2.id, 41.5, "stopped", {"score": 12.0}, [{"applied_force_n": 1e-310}])
@@ -335,8 +335,14 @@ def test_same_records_and_identical_csv_as_sqlite(store: Store) -> None:
         assert got[key] == value, key
     # Not just equal values: the same bytes, and the same Python types in the records.
     assert "".join(got["patient_csv"]) == "".join(expected["patient_csv"])
-    assert [type(v) for v in vars(got["trials"][0]).values()] == [
-        type(v) for v in vars(expected["trials"][0]).values()
+    for got_t, expected_t in zip(got["trials"], expected["trials"], strict=True):
+        assert [type(v) for v in vars(got_t).values()] == [
+            type(v) for v in vars(expected_t).values()
+        ]
+    assert [(t.channel, t.deadband) for t in got["trials"]] == [
+        ("gain", False),
+        ("passivity", True),
+        ("gain", False),
     ]
 
 

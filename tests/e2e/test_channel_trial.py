@@ -1,0 +1,85 @@
+"""End to end over loopback: a room set to the passivity layer and the perceptual deadband
+(docs/design.md §3.3–3.4) runs them in its agents, not only headless. A server process and two
+agent processes play an 8-s haptic co-op trial at 30 ms emulated delay; each agent's hand energy
+reaches its partner in the state packets (wire protocol 2), and the deadband's packet savings
+show in the relay's counts."""
+
+from __future__ import annotations
+
+import statistics
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from devices.people.population import sample_group
+from game.deadband import DeadbandParams
+from server.records import Store
+from tests.e2e.agreement import agreement_room, band_limit, headless_band, recorded_figures
+from tests.e2e.cluster import agent_output, agents, cluster, load_log, stop_all, wait_exit
+
+SEED = 3
+SECONDS = 8.0
+USERS = 2
+#: The deadband's longest silence (game.deadband: half the 100-ms stale threshold), plus a tick.
+MAX_GAP_S = DeadbandParams().max_interval_s + 0.0011
+
+
+@pytest.mark.asyncio
+async def test_a_passivity_room_with_the_deadband_runs_both_over_the_network(
+    tmp_path: Path,
+) -> None:
+    room_cfg = agreement_room(SECONDS, USERS, predictor="cvmp", channel="passivity", deadband=True)
+    async with cluster(tmp_path) as (srv, s):
+        room = await (await s.post("/api/rooms", json=room_cfg)).json()
+        rid = room["room"]["id"]
+        procs = agents(srv, room["tokens"]["terminals"], tmp_path, seed=SEED)
+        try:
+            codes = await wait_exit(procs, 60.0)
+            assert codes == [0] * USERS, agent_output(tmp_path)
+        finally:
+            stop_all(procs)
+        trials = (await (await s.get(f"/api/rooms/{rid}/trials")).json())["trials"]
+        assert [(t["status"], t["channel"], t["deadband"]) for t in trials] == [
+            ("complete", "passivity", True)
+        ]
+        tid = trials[0]["id"]
+    store = Store(tmp_path / "server" / "haptinet.sqlite")
+    try:
+        logged = store.trial_log(tid)
+        recorded = store.trial_metrics(tid)
+    finally:
+        store.close()
+    out = agent_output(tmp_path)
+
+    logs = [load_log(tmp_path / f"agent{i}") for i in range(USERS)]
+    for log in logs:
+        # Each agent ran what the room asked for (its start said so).
+        assert str(log["channel"]) == "passivity" and bool(log["deadband"])
+        # The partner's hand energy arrived: the passivity controller let its proxy term act
+        # nearly all the time at 30 ms. Without the energy on the wire the budget would be
+        # only what the box stored in the term, and the weight near zero.
+        w = log["copy_weight"][:, 0]
+        assert float(np.mean(w)) > 0.9, float(np.mean(w))
+
+    # The deadband: never a silence longer than its maximum interval (on the agents' tick
+    # clock, unless a loop says it skipped ticks), and about as many states as the same room
+    # sends headless (within 4 SD of the seed-to-seed spread, or 10 a second).
+    for i in range(USERS):
+        t = np.array([row.t_s for row in logged if row.slot == i])
+        if "ticks skipped" not in out:
+            assert float(np.max(np.diff(t))) <= MAX_GAP_S, i
+    measured_ms = statistics.fmean(u["link_delay_ms"] for u in recorded["users"])
+    people = sample_group(SEED, size=USERS, kind="healthy")
+    band = headless_band(
+        people, measured_ms, SECONDS, n_seeds=3, predictor="cvmp", channel="passivity",
+        deadband=DeadbandParams(),
+    )  # fmt: skip
+    mean, sd = band.pop("states_per_s")
+    assert mean < 80.0  # the headless room itself sends far fewer than 100 a second
+    for u in recorded["users"]:
+        assert abs(u["states_per_s"] - mean) <= max(4 * sd, 10.0), (u["states_per_s"], mean, sd)
+    # And the trial's figures agree with the headless runner's, as a gain-schedule room's do.
+    for key, value in recorded_figures(recorded).items():
+        mean, sd = band[key]
+        assert abs(value - mean) <= band_limit(key, sd), (key, value, mean, sd)
