@@ -18,6 +18,11 @@ relaxed arms 95 mm apart, docs/design.md §3.3.)
   cumulative input, sent in its state packets and only ever growing, so a late, lost or reordered
   packet can only understate it) plus what O_i has stored in these same terms (a spring pushed
   in by the box may push back). Budget = e_remote + e_reflected − e_out ≥ 0 is passivity.
+* **Tank** (Franken et al. 2011, the two-layer approach's bounded energy tank): the budget is
+  held to at most ``tank_cap_j``; what the partner's hand puts in beyond it is forfeited. Energy
+  banked while the hands pushed steadily would otherwise be there to spend all at once later, on
+  a delayed spring pulling the box the wrong way: with the cap, rooms of active people at
+  100–150 ms reach the force limit far less often (docs/design.md §3.3 has the sweep).
 * **Controller** (Ryu & Hannaford 2002; Artigas et al. 2010 for the bookkeeping): before a step,
   if the partner's force over the predicted displacement would need more than the budget, the
   force is scaled down to what the budget pays for (never reversed, never amplified: the scale is
@@ -39,12 +44,18 @@ from typing import Final, Literal
 #: the paper's gains held passive by this module (§3.3).
 RoomChannel = Literal["gain", "passivity"]
 ROOM_CHANNELS: Final[tuple[RoomChannel, ...]] = ("gain", "passivity")
+#: The most energy a partner's terms may hold in store (J). Swept on the channel benchmark's
+#: cohort at 100 and 150 ms (docs/design.md §3.3): 0.2 J had the fewest trials at the force limit
+#: (1 J and no cap let more through, 0.05 J cut the ILMP's force fidelity).
+TANK_CAP_J: Final = 0.2
 
 
 @dataclass
 class PassivityPort:
     """The observer and controller for one partner's terms at one terminal."""
 
+    #: The budget's ceiling (J; ``math.inf``: no tank, the plain energy-reflection books).
+    tank_cap_j: float = TANK_CAP_J
     #: Energy the partner's hand has put in, as last received (J; only grows).
     e_remote: float = 0.0
     #: Energy the partner's terms have delivered to the box (J).
@@ -53,7 +64,10 @@ class PassivityPort:
     e_reflected: float = 0.0
     #: Energy the controller has dissipated (J): what the terms would have delivered beyond it.
     e_dissipated: float = 0.0
-    #: Worst overdraw seen, max of e_out − e_remote − e_reflected (J; 0 = never generated).
+    #: Energy forfeited to the tank's cap (J): received or reflected, never to be delivered.
+    e_forfeit: float = 0.0
+    #: Worst overdraw of the budget seen (J; 0 = never generated). The budget is never more than
+    #: e_remote + e_reflected − e_out, so neither is this overdraw less than the plain one.
     worst_generated_j: float = 0.0
     #: Steps on which the controller cut the force, and all steps seen.
     active_steps: int = 0
@@ -65,10 +79,17 @@ class PassivityPort:
         """The partner's cumulative input energy from a packet; a smaller (older) one is ignored."""
         if e_j > self.e_remote:
             self.e_remote = e_j
+            self._spill()
 
     @property
     def budget_j(self) -> float:
-        return self.e_remote + self.e_reflected - self.e_out
+        return self.e_remote + self.e_reflected - self.e_out - self.e_forfeit
+
+    def _spill(self) -> None:
+        """Forfeit what the budget holds beyond the tank's cap."""
+        over = self.budget_j - self.tank_cap_j
+        if over > 0.0:
+            self.e_forfeit += over
 
     def book(self, dx_m: float) -> None:
         """The box moves ``dx_m`` this step under the force held since the last one: its work."""
@@ -80,6 +101,7 @@ class PassivityPort:
                 self.worst_generated_j = over
         elif w < 0.0:
             self.e_reflected -= w
+            self._spill()
 
     def limit(self, force_n: float, dx_next_m: float) -> float:
         """The scale in [0, 1] for the partner's ``force_n`` over a step predicted to move the box

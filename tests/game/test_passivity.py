@@ -3,6 +3,7 @@ store, and a hand's report."""
 
 from __future__ import annotations
 
+import math
 import random
 
 import pytest
@@ -90,3 +91,28 @@ def test_a_hand_that_is_only_shaken_reports_nothing_and_a_pushing_hand_reports_i
     assert pushing.reported_j == pytest.approx(1.0) and pushing.debt_j == pytest.approx(0.01)
     pushing.book(10.0, 2e-3)
     assert pushing.reported_j == pytest.approx(1.01) and pushing.debt_j == 0.0
+
+
+def test_the_tank_holds_no_more_than_its_cap_and_forfeits_the_rest() -> None:
+    port = PassivityPort(tank_cap_j=0.2)
+    port.on_remote_energy(1.0)  # a second of steady pushing arrives in one report
+    assert port.budget_j == pytest.approx(0.2) and port.e_forfeit == pytest.approx(0.8)
+    # A step that would deliver 0.5 J gets what the tank holds.
+    assert port.limit(10.0, 0.05) == pytest.approx(0.4)
+    port.book(0.05)
+    assert port.budget_j == pytest.approx(0.0, abs=1e-12)
+    # The forfeited energy never comes back: the next report counts only what is new.
+    port.on_remote_energy(1.1)
+    assert port.budget_j == pytest.approx(0.1)
+    # What the box pushes into the terms fills the tank up to the cap, and no further.
+    port.limit(-10.0, 0.03)
+    port.book(0.03)  # 0.3 J reflected
+    assert port.budget_j == pytest.approx(0.2)
+    assert port.e_out <= port.e_remote + port.e_reflected - port.e_forfeit + 1e-12
+
+
+def test_without_a_cap_the_books_are_the_plain_energy_reflection_ones() -> None:
+    port = PassivityPort(tank_cap_j=math.inf)
+    port.on_remote_energy(1.0)
+    assert port.budget_j == 1.0 and port.e_forfeit == 0.0
+    assert port.limit(10.0, 0.05) == 1.0
