@@ -22,6 +22,11 @@ from tests.server.harness import (
 )
 
 V2_START_FIELDS = {"channel", "deadband"}
+#: Two terminals, a trial at once, the passivity layer and the deadband asked for.
+PASSIVITY_ROOM: dict[str, Any] = {
+    "users": 2, "countdown_s": 0, "seconds": 30, "predictor": "cvmp", "channel": "passivity",
+    "deadband": True,
+}  # fmt: skip
 
 
 @pytest.mark.asyncio
@@ -51,10 +56,7 @@ async def test_a_passivity_room_of_version_2_terminals_runs_it_and_relays_the_en
     tmp_path: Path,
 ) -> None:
     async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
-        room = await create_room(
-            s, users=2, countdown_s=0, seconds=30, predictor="cvmp", channel="passivity",
-            deadband=True,
-        )  # fmt: skip
+        room = await create_room(s, **PASSIVITY_ROOM)
         rid = room["room"]["id"]
         conns = [(await hello(srv.ws_base, t, protocol=2))[0] for t in room["tokens"]["terminals"]]
         starts = await _trial_of(s, rid, conns)
@@ -73,10 +75,7 @@ async def test_a_version_1_terminal_sees_version_1_and_the_room_runs_the_papers_
     tmp_path: Path,
 ) -> None:
     async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
-        room = await create_room(
-            s, users=2, countdown_s=0, seconds=30, predictor="cvmp", channel="passivity",
-            deadband=True,
-        )  # fmt: skip
+        room = await create_room(s, **PASSIVITY_ROOM)
         rid = room["room"]["id"]
         toks = room["tokens"]["terminals"]
         old = (await hello(srv.ws_base, toks[0], protocol=1))[0]
