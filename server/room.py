@@ -287,10 +287,14 @@ class Room:
             return  # a solo game: nobody to relay to
         if trial.passivity:
             # The hand energy is the partners' budget (docs/design.md §3.3): on the version-2
-            # frame; every terminal of a passivity trial speaks 2, but a slot may come back on
-            # a version-1 connection mid-trial.
+            # frame. Every terminal of a passivity trial spoke 2 at its start, but a slot may
+            # come back on a version-1 connection mid-trial: only then a version-1 frame too.
             frame = p.encode_partner(slot, msg, now_s)
-            frame_v1: bytes | None = p.encode_partner(slot, msg, now_s, 1)
+            frame_v1: bytes | None = None
+            for other in self.slots:
+                if other.protocol < 2:
+                    frame_v1 = p.encode_partner(slot, msg, now_s, 1)
+                    break
         else:
             frame, frame_v1 = p.encode_partner(slot, msg, now_s, 1), None
         self.relay.forward(slot, frame, now_s, self.slots, self.outbox, frame_v1)

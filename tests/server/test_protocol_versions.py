@@ -97,3 +97,23 @@ async def test_a_version_1_terminal_sees_version_1_and_the_room_runs_the_papers_
         trials = await (await s.get(f"/api/rooms/{rid}/trials")).json()
         assert [(t["channel"], t["deadband"]) for t in trials["trials"]] == [("gain", False)]
         await new.close()
+
+
+@pytest.mark.asyncio
+async def test_a_slot_back_on_version_1_mid_trial_gets_version_1_frames(tmp_path: Path) -> None:
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
+        room = await create_room(s, **PASSIVITY_ROOM)
+        rid = room["room"]["id"]
+        toks = room["tokens"]["terminals"]
+        conns = [(await hello(srv.ws_base, t, protocol=2))[0] for t in toks]
+        await _trial_of(s, rid, conns)
+        await conns[1].close()
+        back, welcome = await hello(srv.ws_base, toks[1], protocol=1)
+        assert welcome["protocol"] == 1
+        start = await recv_until(back, "start")  # the running trial, re-sent at version 1
+        assert not V2_START_FIELDS & start.keys()
+        await conns[0].send(state_frame(1, srv.hub.now(), 0.03, e=0.25))
+        got = await recv_until(back, "partner")
+        assert got["x"] == 0.03 and "e" not in got
+        await conns[0].close()
+        await back.close()
