@@ -26,6 +26,12 @@ from dataclasses import dataclass
 from game.params import WorldParams
 from game.state import TerminalState
 
+#: The maximum interval is judged this much early. A networked terminal's game clock is the
+#: server's, slewed toward each new estimate by up to 10 µs a tick (the agent's loop clock), so
+#: five 10-ms publications can span 49.95 ms of game time: judged exactly, the interval would
+#: end at the sixth, 60 ms after the last state. A tick of slack keeps it at the fifth.
+CLOCK_SLACK_S = 1e-3
+
 
 @dataclass(frozen=True)
 class DeadbandParams:
@@ -70,7 +76,7 @@ class PerceptualDeadband:
     def _perceptible(self, last: TerminalState, now: TerminalState) -> bool:
         p = self.params
         age = now.t_sent_s - last.t_sent_s
-        if age >= p.max_interval_s - 1e-9 or now.flags != last.flags:
+        if age >= p.max_interval_s - CLOCK_SLACK_S or now.flags != last.flags:
             return True
         threshold = p.k * abs(now.handle_force_n) + p.floor_n
         # What the receiver has without this packet: the last one at constant velocity.

@@ -6,6 +6,7 @@ show in the relay's counts."""
 
 from __future__ import annotations
 
+import re
 import statistics
 from pathlib import Path
 
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 
 from devices.people.population import sample_group
+from devices.safety import Flag
 from game.deadband import DeadbandParams
 from server.records import Store
 from tests.e2e.agreement import agreement_room, band_limit, headless_band, recorded_figures
@@ -56,19 +58,28 @@ async def test_a_passivity_room_with_the_deadband_runs_both_over_the_network(
     for log in logs:
         # Each agent ran what the room asked for (its start said so).
         assert str(log["channel"]) == "passivity" and bool(log["deadband"])
-        # The partner's hand energy arrived: the passivity controller let its proxy term act
-        # nearly all the time at 30 ms. Without the energy on the wire the budget would be
-        # only what the box stored in the term, and the weight near zero.
-        w = log["copy_weight"][:, 0]
+        # The partner's hand energy arrived: while the partner was fresh (not fading out as
+        # stale: a loaded machine can hold packets back past the 100-ms threshold), the
+        # passivity controller let its proxy term act nearly all the time at 30 ms. Without
+        # the energy on the wire the budget would be only what the box stored in the term, and
+        # the weight near zero.
+        fresh = (log["flags"] & int(Flag.STALE_REMOTE)) == 0
+        w = log["copy_weight"][fresh, 0]
+        assert w.size > 0.5 * len(fresh), (w.size, len(fresh))
         assert float(np.mean(w)) > 0.9, float(np.mean(w))
 
-    # The deadband: never a silence longer than its maximum interval (on the agents' tick
-    # clock, unless a loop says it skipped ticks), and about as many states as the same room
-    # sends headless (within 4 SD of the seed-to-seed spread, or 10 a second).
+    # The deadband: never a silence longer than its maximum interval on the agent's own game
+    # clock (the states' stamps; a loop that skips ticks after a stall says so, and a clock
+    # correction the loop jumps rather than slews, devices.agent.loop_clock, shows in its
+    # 1 kHz log as a tick longer than 1 ms), and about as many states as the same room sends
+    # headless (within 4 SD of the seed-to-seed spread, or 10 a second).
+    skipped = [int(n) for n in re.findall(r"\((\d+) ticks skipped\)", out)]
+    assert len(skipped) == USERS, out  # each agent's exit summary says how many
     for i in range(USERS):
         t = np.array([row.t_s for row in logged if row.slot == i])
-        if "ticks skipped" not in out:
-            assert float(np.max(np.diff(t))) <= MAX_GAP_S, i
+        jump = float(np.max(np.diff(logs[i]["t_game_s"]))) - 0.001
+        if not any(skipped):
+            assert float(np.max(np.diff(t))) <= MAX_GAP_S + max(0.0, jump), (i, jump)
     measured_ms = statistics.fmean(u["link_delay_ms"] for u in recorded["users"])
     people = sample_group(SEED, size=USERS, kind="healthy")
     band = headless_band(

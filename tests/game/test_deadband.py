@@ -25,6 +25,16 @@ def test_a_steady_motion_is_sent_once_per_interval() -> None:
     assert (db.offered, db.sent) == (100, 20)
 
 
+@pytest.mark.parametrize("tick_s", [0.001 - 1e-5, 0.001, 0.001 + 1e-5])
+def test_a_slewed_clock_keeps_the_interval_at_its_fifth_publication(tick_s: float) -> None:
+    # The agent's loop slews its game clock by up to 10 µs a 1-ms tick toward a new clock
+    # estimate: publications every 10 ticks are then 9.99 or 10.01 ms apart on that clock. A
+    # still hand must still be sent every fifth one, never a sixth (60 ms: past the interval).
+    db = PerceptualDeadband()
+    sent = [k for k in range(100) if db.decide(_s(k * 10 * tick_s))]
+    assert sent == list(range(0, 100, 5))
+
+
 def test_what_a_partner_would_feel_is_sent_at_once() -> None:
     w = WorldParams()
     db = PerceptualDeadband(DeadbandParams(k=0.1, floor_n=0.3), w)

@@ -536,6 +536,9 @@ async def test_a_passivity_start_with_the_deadband_is_run_as_asked(agents, tmp_p
     # than its 50 ms (on the tick clock the states are stamped with), numbered without gaps.
     n_ticks = len(log["t_game_s"])
     assert len(states) < (n_ticks + 9) // 10
-    if _skipped_ticks(agent.stderr) == 0:  # a stall beyond the catch-up skips ticks, and says so
-        assert max(b.t - a.t for a, b in itertools.pairwise(states)) <= 0.0511
+    # (A stall beyond the catch-up skips ticks, and says so; a clock correction the loop jumps
+    # rather than slews shows in its log as a tick longer than 1 ms.)
+    jump = max(0.0, float(np.max(np.diff(log["t_game_s"]))) - 0.001)
+    if _skipped_ticks(agent.stderr) == 0:
+        assert max(b.t - a.t for a, b in itertools.pairwise(states)) <= 0.0511 + jump
     assert [s.seq for s in states] == list(range(1, len(states) + 1))
