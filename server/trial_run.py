@@ -234,8 +234,6 @@ class Trial:
     #: stopped or paused trial's re-run has the same number).
     phase_index: int = 0
     in_phase: int = 1
-    #: The trial runs the passivity layer (its partner frames carry the hand energy).
-    passivity: bool = False
     #: States received per slot while the game ran (game time in [0, seconds)): the relay's
     #: packet count, which shows what the deadband saves.
     states: list[int] = field(default_factory=list)
@@ -243,6 +241,12 @@ class Trial:
     def __post_init__(self) -> None:
         if not self.states:
             self.states = [0] * len(self.hands)
+
+    @property
+    def passivity(self) -> bool:
+        """The trial runs the passivity layer (its partner frames carry the hand energy): what
+        its starts say."""
+        return bool(self.start) and self.start[0].channel == "passivity"
 
     @property
     def solo(self) -> bool:
@@ -373,7 +377,6 @@ def begin_trial(
         games,
         [x0] * n,
         last_flush_s=now_s,
-        passivity=channel == "passivity",
     )
     started = TrialStarted(
         room_id=room_id,
