@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --disable-pip-version-check --upgrade pip
 	$(BIN)/python -m pip install -q --disable-pip-version-check "torch==2.13.0"
-	$(BIN)/python -m pip install -q --disable-pip-version-check -e ".[dev,train,viz,cluster]"
+	$(BIN)/python -m pip install -q --disable-pip-version-check -e ".[dev,train,viz,cluster,physio]"
 	touch $(STAMP)
 
 setup: $(STAMP)

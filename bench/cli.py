@@ -16,6 +16,7 @@ COHORT_STUDIES: dict[str, str] = {
     "clinical": "Fig. 5: patients in Solo and Co-op groups, baseline → training",
     "ablation": "the ILMP as the paper built it beside ours, and each of our additions removed",
     "channel": "beyond the paper: 0-150 ms with jitter and loss, gain schedule vs passivity, n=3/6",
+    "physiology": "Fig. 2: EEG engagement and sEMG coherence, Solo vs Co-op, on SYNTHETIC signals",
 }
 
 

@@ -251,6 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
     from haptinet.replay import add_parser as add_replay_parser
 
     add_replay_parser(sub)
+    from haptinet.physio_cli import add_parser as add_physio_parser
+
+    add_physio_parser(sub)
 
     from server.cli import (
         cmd_backup,

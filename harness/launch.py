@@ -160,9 +160,11 @@ def start_agent(
     stderr: int | IO[bytes] | None = subprocess.DEVNULL,
     cpu: int | None = None,
     more_servers: Sequence[str] = (),
+    extra_args: Sequence[str] = (),
 ) -> subprocess.Popen[bytes]:
     """``haptinet agent`` as a child process (``cpu``: pin its loop to that core;
-    ``more_servers``: the other nodes of a cluster, tried in turn after ``ws_base``)."""
+    ``more_servers``: the other nodes of a cluster, tried in turn after ``ws_base``;
+    ``extra_args``: more of its options, e.g. ``--physio``)."""
     cmd = [
         sys.executable,
         "-m",
@@ -185,4 +187,5 @@ def start_agent(
         cmd.append("--quiet")
     if cpu is not None:
         cmd += ["--cpu", str(cpu)]
+    cmd += list(extra_args)
     return subprocess.Popen(cmd, stderr=stderr, env=dict(os.environ, PYTHONUNBUFFERED="1"))

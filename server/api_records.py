@@ -4,13 +4,14 @@ results per phase, and the patients' questionnaires (``server.api`` registers th
 
 from __future__ import annotations
 
+import asyncio
 import functools
 import statistics
 from typing import Any
 
 from aiohttp import web
 
-from server import access
+from server import access, physio_files
 from server.api_base import (
     DETAIL,
     administrator,
@@ -20,7 +21,7 @@ from server.api_base import (
     room_token,
     therapist,
 )
-from server.keys import HUB
+from server.keys import DATA_DIR, HUB
 from server.patient_export import patient_export
 from server.records import MOVEMENT_METRICS, RecordsError, TrialRecord
 from server.records.model import RecordsConflict
@@ -184,8 +185,15 @@ async def _readable_patient(request: web.Request) -> str:
 
 
 async def patient_csv(request: web.Request) -> web.Response:
+    from server.api_physio import patient_physio_cells  # it reads trials as this module does
+
     code = await _readable_patient(request)
-    return _csv(await request.app[HUB].patient_csv(code), f"haptinet-patient-{code}.csv")
+    try:
+        physio = await patient_physio_cells(request, code)
+    except RecordsError as exc:
+        fail(web.HTTPNotFound, str(exc))
+    text = await request.app[HUB].patient_csv(code, physio)
+    return _csv(text, f"haptinet-patient-{code}.csv")
 
 
 async def share_patient(request: web.Request) -> web.Response:
@@ -230,10 +238,13 @@ async def erase_patient(request: web.Request) -> web.Response:
         )
     writer = request.app[HUB].writer
     try:
+        # Their own slots' physiological files go with their rows (the partners' stay).
+        files = await writer.call(writer.store.patient_physio_paths, code)
         erased = await writer.call(writer.store.erase_patient, code)
     except RecordsError as exc:
         fail(web.HTTPNotFound, str(exc))
-    request[DETAIL] = erased.said()
+    removed = await asyncio.to_thread(physio_files.remove, request.app[DATA_DIR], files)
+    request[DETAIL] = erased.said() + (f", {removed} physiological recordings" if removed else "")
     return json_response(erased.__dict__)
 
 

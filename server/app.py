@@ -14,11 +14,13 @@ from typing import TYPE_CHECKING
 
 from aiohttp import web
 
-from server import api, lab_view, metrics, pages, sockets
+from server import api, api_physio, lab_view, metrics, pages, sockets
 from server.audit import audit_middleware
 from server.hub import Hub
-from server.keys import DATA_DIR, HUB, STORE, THROTTLE
+from server.keys import DATA_DIR, HUB, PHYSIO, PHYSIO_MAX_BYTES, STORE, THROTTLE
 from server.login_throttle import LoginThrottle
+from server.physio_analysis import ReportCache
+from server.physio_files import DEFAULT_MAX_BYTES
 from server.proxy import proxy_middleware
 from server.records import Store
 from server.request_log import request_id_middleware
@@ -55,8 +57,12 @@ def make_app(
     records: str | None = None,
     metrics_token: str | None = None,
     trusted_proxies: Sequence[str] = (),
+    physio_max_bytes: int = DEFAULT_MAX_BYTES,
 ) -> web.Application:
     """The whole server as an aiohttp application (tests run it on an ephemeral port).
+
+    ``physio_max_bytes`` caps one uploaded physiological recording (``POST
+    /api/terminal/physio``: 413 beyond).
 
     With ``cluster`` the server is one node of several: rooms are listed and join tokens
     resolved through Redis (``server.cluster``), and ``records`` is usually a shared PostgreSQL.
@@ -71,7 +77,10 @@ def make_app(
     hub = Hub(st)
     app[HUB] = hub
     app[THROTTLE] = LoginThrottle()
+    app[PHYSIO] = ReportCache()
+    app[PHYSIO_MAX_BYTES] = physio_max_bytes
     api.add_routes(app)
+    api_physio.add_routes(app)
     metrics.install(app, hub, metrics_token)
     app.router.add_get("/ws/terminal", sockets.terminal_socket)
     app.router.add_get("/ws/view", sockets.view_socket)

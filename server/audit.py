@@ -46,6 +46,8 @@ ACTIONS: Final[dict[tuple[str, str], str]] = {
     ("POST", "/api/therapists"): "account.create",
     ("POST", "/api/therapists/{username}/password"): "account.password_reset",
     ("POST", "/api/password"): "account.password",
+    ("POST", "/api/terminal/physio"): "physio.upload",
+    ("POST", "/api/terminal/physio/status"): "physio.status",
 }
 #: The room actions (``POST /api/rooms/{room_id}/{action}``), by the name in the path.
 ROOM_ACTION_ROUTE: Final = "/api/rooms/{room_id}/{action}"

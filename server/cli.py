@@ -13,7 +13,7 @@ from pathlib import Path
 
 import orjson
 
-from server import auth, request_log
+from server import auth, physio_files, request_log
 from server import backup as backup_mod
 from server.app import DEFAULT_HOST, DEFAULT_PORT, open_records, open_store, serve
 from server.metrics import read_token
@@ -339,8 +339,12 @@ def cmd_records(args: argparse.Namespace) -> int:
             print(f"{args.code}: {len(doc['trials'])} trials written to {args.out}")
             return 0
         if args.records_command == "erase-patient":
+            files = store.patient_physio_paths(args.code)
             erased = store.erase_patient(args.code)
             detail = erased.said()
+            removed = physio_files.remove(args.data_dir, files)
+            if removed:
+                detail += f", {removed} physiological recordings"
             action, target = "patient.erase", f"code={args.code}"
         else:
             trials, rows = store.purge_logs(time.time() - args.older_than * 86400.0)

@@ -22,6 +22,10 @@ class ServerClock:
         """The Unix time of a server time (for dates in the records)."""
         return t_server_s + self._wall_minus_server_s
 
+    def from_wall(self, wall_s: float) -> float:
+        """The server time of a Unix time (the inverse of :meth:`wall`, in this process)."""
+        return wall_s - self._wall_minus_server_s
+
     def loop_time(self, t_server_s: float) -> float:
         """``loop.time()`` is ``time.monotonic()``: the event loop's time of a server time."""
         return t_server_s - self.offset_s

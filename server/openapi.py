@@ -16,7 +16,15 @@ from aiohttp import web
 
 from server.api_base import json_response
 
-Access = Literal["public", "session", "admin", "session_or_room_token", "patient_token", "metrics"]
+Access = Literal[
+    "public",
+    "session",
+    "admin",
+    "session_or_room_token",
+    "patient_token",
+    "terminal_token",
+    "metrics",
+]
 
 _OBJ: Final = {"type": "object"}
 _NOTES: Final = {"type": "object", "properties": {"notes": {"type": "string"}},
@@ -93,6 +101,16 @@ OPERATIONS: Final[tuple[Operation, ...]] = (
               "session", answers=(404,), produces="text/csv"),
     Operation("POST", "/api/questionnaire", "a patient's answers after a phase",
               "patient_token", _OBJ, (400, 409), ok=201),
+    Operation("POST", "/api/terminal/physio",
+              "a terminal's physiological recording of a trial (multipart: summary, file)",
+              "terminal_token", None, (400, 403, 404, 413, 415), ok=201),
+    Operation("POST", "/api/terminal/physio/status",
+              "a terminal's LSL streams, found and missing, before trials", "terminal_token",
+              {"type": "object", "properties": {"streams": {"type": "array"},
+                                                "missing": {"type": "array"}}}, (400, 403)),
+    Operation("GET", "/api/trials/{trial_id}/physio",
+              "a trial's physiological recordings and their report", "session",
+              answers=(400, 404)),
     Operation("GET", "/api/audit", "the audit log (?format=csv, since, until, limit)", "admin",
               answers=(400,)),
     Operation("GET", "/api/therapists", "the accounts and their roles", "admin"),
@@ -118,6 +136,7 @@ _SECURITY: Final[dict[Access, list[dict[str, list[str]]]]] = {
     "admin": [{"session": []}],
     "session_or_room_token": [{"session": []}, {"roomToken": []}],
     "patient_token": [{"roomToken": []}],
+    "terminal_token": [{"roomToken": []}],
     "metrics": [{"metricsToken": []}],
 }
 

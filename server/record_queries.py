@@ -62,9 +62,13 @@ class RecordQueries:
         w = self.writer
         return await w.call(w.store.update_patient, code, notes)
 
-    async def patient_csv(self, code: str) -> str:
+    async def patient_csv(
+        self, code: str, physio: Mapping[tuple[int, int], Mapping[str, object]] | None = None
+    ) -> str:
+        """The patient's trials as CSV; ``physio``: the physiological analysis cells by
+        (trial id, slot) (server.api_physio computes them from the recordings' files)."""
         w = self.writer
-        return await w.call(w.store.patient_csv, code)
+        return await w.call(w.store.patient_csv, code, physio)
 
     # -- rooms and trials ------------------------------------------------------------------------
 

@@ -132,6 +132,10 @@ class Slot:
     hardware: p.Hardware | None = None
     #: The wire protocol version this slot's connection speaks (negotiated in its hello).
     protocol: int = p.PROTOCOL_VERSION
+    #: The agent's physiological streams (issue 18, ``POST /api/terminal/physio/status``):
+    #: ``{"streams", "missing", "t_s"}``, and ``last_upload`` once it uploaded a trial's file.
+    #: None: it never said (an agent recording no physiology).
+    physio: dict[str, Any] | None = None
 
     @property
     def present(self) -> bool:
@@ -305,6 +309,30 @@ class Room:
         s.report = d
         if self.trial is not None:
             s.reports.append(d)
+
+    def on_physio_status(
+        self, slot: int, streams: list[dict[str, Any]], missing: list[str], now_s: float
+    ) -> None:
+        """The slot's agent said which physiological streams it found (and which it did not)."""
+        s = self.slots[slot]
+        last = (s.physio or {}).get("last_upload")
+        s.physio = {"streams": streams, "missing": missing, "t_s": now_s, "last_upload": last}
+
+    def on_physio_upload(
+        self, slot: int, trial: int, streams: int, missing: list[str], dropped: dict[str, int]
+    ) -> None:
+        """The slot's agent uploaded trial ``trial``'s recording: what it lacked is shown too."""
+        s = self.slots[slot]
+        base = s.physio or {"streams": [], "missing": [], "t_s": None}
+        s.physio = {
+            **base,
+            "last_upload": {
+                "trial": trial,
+                "streams": streams,
+                "missing": missing,
+                "dropped": dropped,
+            },
+        }
 
     def on_hardware(self, slot: int, msg: p.Hardware, now_s: float) -> None:
         """The terminal said which hardware it renders on: kept for the slot, and recorded for

@@ -128,6 +128,8 @@ def status(room: Room, now_s: float) -> dict[str, Any]:
                 "reconnects": s.reconnects,
                 "report": s.report,
                 "stopped_ack_s": s.stopped_ack_s,
+                # The physiological streams its agent found and those it did not (issue 18).
+                "physio": s.physio,
             }
             for s in room.slots
         ],

@@ -10,18 +10,29 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("game", "predictors", "devices", "server", "bench", "harness", "haptinet")
+PACKAGES = (
+    "game",
+    "predictors",
+    "physio",
+    "devices",
+    "server",
+    "bench",
+    "harness",
+    "haptinet",
+)
 
 #: Which of our packages each package may import (itself always). A package missing from a set
 #: is forbidden to it.
 ALLOWED: dict[str, frozenset[str]] = {
     "game": frozenset(),
     "predictors": frozenset({"game"}),
-    "devices": frozenset({"game", "predictors"}),
-    "server": frozenset({"game", "predictors"}),
+    # Arrays in, arrays out (and LSL at the edge): nothing of ours below it.
+    "physio": frozenset(),
+    "devices": frozenset({"game", "predictors", "physio"}),
+    "server": frozenset({"game", "predictors", "physio"}),
     # The bench login is written into a data directory before the server process starts.
     "harness": frozenset({"game", "predictors", "server"}),
-    "bench": frozenset({"game", "predictors", "devices", "harness"}),
+    "bench": frozenset({"game", "predictors", "physio", "devices", "harness"}),
     "haptinet": frozenset(PACKAGES),
 }
 

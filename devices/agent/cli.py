@@ -153,6 +153,30 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
         "proxy's self-signed certificate); the server's certificate is always verified",
     )
     p.add_argument(
+        "--physio",
+        action="append",
+        default=None,
+        metavar="NAME[,NAME]",
+        help="record these LSL streams (EEG, sEMG amplifiers; by stream name) with each trial, "
+        "on the server clock, and upload them to the server after the trial (repeatable); a "
+        "stream not found is reported to the lobby and with the trial",
+    )
+    p.add_argument(
+        "--physio-emulate",
+        default=None,
+        metavar="NAME",
+        help="also publish SYNTHETIC EEG and sEMG streams NAME-eeg and NAME-emg driven by this "
+        "terminal's hand force (demos, tests); record them with --physio NAME-eeg,NAME-emg",
+    )
+    p.add_argument(
+        "--physio-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also keep each trial's recording as DIR/trial-<n>.xdf (a recording the server "
+        "did not take is always kept, here or in the working directory)",
+    )
+    p.add_argument(
         "--quiet",
         action="store_true",
         help="no status lines (errors and the final lateness line still print)",
@@ -194,6 +218,11 @@ def main(args: argparse.Namespace) -> int:
             allow_no_realtime=args.allow_no_realtime,
             give_up_after_s=args.give_up_after if args.give_up_after > 0 else None,
             ca_file=args.ca_file,
+            physio=tuple(
+                n.strip() for arg in args.physio or [] for n in arg.split(",") if n.strip()
+            ),
+            physio_emulate=args.physio_emulate,
+            physio_dir=args.physio_dir,
         )
     except ValueError as exc:
         print(f"haptinet agent: error: {exc}", file=sys.stderr)

@@ -80,6 +80,13 @@ class AgentConfig:
     #: A CA certificate (PEM) trusted for wss:// besides the system's (a clinic's own authority,
     #: a proxy's self-signed certificate). The server's certificate is always verified.
     ca_file: Path | None = None
+    #: LSL streams to record with each trial and upload (``--physio``, docs/design.md §11.1).
+    physio: tuple[str, ...] = ()
+    #: Run an emulated amplifier of this name fed by this terminal's hand force (synthetic).
+    physio_emulate: str | None = None
+    physio_seed: int = 1
+    #: Where each trial's recording is also kept (``None``: only uploaded; kept here if not).
+    physio_dir: Path | None = None
 
     def __post_init__(self) -> None:
         if self.realtime not in REALTIME_MODES:

@@ -51,6 +51,7 @@ from websockets.exceptions import ConnectionClosed
 from devices.agent import messages as m
 from devices.agent.config import AgentConfig, agent_version
 from devices.agent.partner_plans import PartnerPlans
+from devices.agent.physio_link import PhysioLink, physio_link
 from game.clock_sync import ClockSync
 from game.protocol import (
     OLDEST_PROTOCOL_VERSION,
@@ -187,6 +188,18 @@ class NetworkAgent:
         #: handed a trial it cannot render from game time 0 (on a slow PC spawning the loop
         #: process takes seconds): the server would see it connected yet silent.
         self._loop_ready = asyncio.Event()
+        #: LSL recording and emulated amplifiers (``--physio``, ``--physio-emulate``), if asked.
+        self.physio: PhysioLink | None = None
+        if config.physio or config.physio_emulate:
+            self.physio = physio_link(
+                config.physio,
+                config.physio_emulate,
+                config.physio_seed,
+                config.physio_dir,
+                offset=lambda: self._sent_offset,
+                say=self._status,
+                warn=self._error,
+            )
 
     # -- lifecycle ------------------------------------------------------------------------------
     async def run(self) -> int:
@@ -202,6 +215,8 @@ class NetworkAgent:
             except (ValueError, RuntimeError, NotImplementedError):
                 pass  # not the main thread: the caller owns the signals
         heartbeat = asyncio.create_task(self._heartbeat())
+        if self.physio is not None:
+            await self.physio.start()
         network = asyncio.create_task(self._connect_forever())
         network.add_done_callback(self._network_done)
         try:
@@ -209,6 +224,8 @@ class NetworkAgent:
         finally:
             # Motors first: the loop process goes quiet before the socket closes.
             await self._stop_loop()
+            if self.physio is not None:  # the last trial's recording is uploaded (or kept)
+                await self.physio.close()
             for task in (heartbeat, network):
                 task.cancel()
             await asyncio.gather(heartbeat, network, return_exceptions=True)
@@ -312,6 +329,8 @@ class NetworkAgent:
                 self._seq += 1
                 state = TerminalState(self._slot, self._seq, t, x, v, bx, bv, f, int(flags), e)
                 self._put(encode_state(state, self._version))
+                if self.physio is not None:
+                    self.physio.on_state(t, f)
             case m.STOPPED:
                 self._put(encode(Stopped(t=float(msg[1]))))
             case m.REPORT:
@@ -336,6 +355,12 @@ class NetworkAgent:
             case m.ENDED:
                 self._trial_running = False
                 self.trials_ended += 1
+                if self.physio is not None:
+                    # The loop may end a trial before the server's ``end`` arrives (it knows
+                    # the trial's length): the recording is cut then, before any exit below.
+                    self.physio.on_end(
+                        int(msg[1]), str(msg[2]), time.monotonic() + self._sent_offset
+                    )
                 limit = self.config.exit_after_trials
                 if limit is not None and self.trials_ended >= limit:
                     self._request_exit(0)
@@ -572,6 +597,8 @@ class NetworkAgent:
         self._to_loop(m.Offset(m.OFFSET, self._sent_offset))
         self._to_loop(m.Link(m.LINK, True))
         self._link_up = True
+        if self.physio is not None:
+            self.physio.on_welcome(self.url, self.config.token, self._tls)
 
     def _server_error(self, err: Error) -> None:
         self._error(f"server error [{err.code}]: {err.message}")
@@ -642,9 +669,13 @@ class NetworkAgent:
                 )
                 self._trial_running = True
                 self._plan_for(msg)
+                if self.physio is not None:
+                    self.physio.on_start(msg.trial, msg.t0, msg.seconds)
             elif isinstance(msg, End):
                 self._to_loop(m.End(m.END, msg.trial, msg.reason))
                 self._trial_running = False
+                if self.physio is not None:
+                    self.physio.on_end(msg.trial, msg.reason, now + self._sent_offset)
                 if self._plans is not None and self._plans.trial == msg.trial:
                     self._plans = None
             elif isinstance(msg, Error):

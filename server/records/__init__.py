@@ -10,7 +10,8 @@ shared records (server.cluster.pg_records). Both run the same code: the package 
 - ``backend``: the protocol a database implements (connection and transactions, placeholder
   style, type mapping, insert returning id, upsert); ``sqlite``: SQLite's implementation;
 - ``core`` (open, transactions, shared readers), ``people``, ``rooms``, ``progress`` (where live
-  rooms stand, to reopen them), ``trials``, ``export`` (CSV), ``questionnaires``: the stores by
+  rooms stand, to reopen them), ``trials``, ``export`` (CSV), ``questionnaires``, ``physio`` (the
+  physiological recordings, schema v10): the stores by
   job, which ``store.Store`` puts together.
 
 Why a small protocol and not SQLAlchemy Core with Alembic: the records' SQL is some fifty
@@ -32,6 +33,8 @@ from server.records.backend import Backend, Cursor, Tx
 from server.records.export import (
     PATIENT_CSV_KNOWN_METRICS,
     PATIENT_CSV_TRIAL_COLUMNS,
+    PHYSIO_CSV_COLUMNS,
+    PHYSIO_RESULT_COLUMNS,
     TRIAL_CSV_COLUMNS,
 )
 from server.records.migrations import MIGRATIONS, SCHEMA_VERSION, Migration
@@ -53,6 +56,7 @@ from server.records.model import (
     TrialDevice,
     TrialRecord,
 )
+from server.records.physio import PhysioRecording
 from server.records.store import Store
 
 __all__ = [
@@ -61,6 +65,8 @@ __all__ = [
     "MOVEMENT_METRICS",
     "PATIENT_CSV_KNOWN_METRICS",
     "PATIENT_CSV_TRIAL_COLUMNS",
+    "PHYSIO_CSV_COLUMNS",
+    "PHYSIO_RESULT_COLUMNS",
     "QUESTIONNAIRE_ITEMS",
     "SCHEMA_VERSION",
     "TRIAL_CHANNELS",
@@ -74,6 +80,7 @@ __all__ = [
     "Migration",
     "OpenRoomRecord",
     "Patient",
+    "PhysioRecording",
     "RecordsError",
     "RoomRecord",
     "Store",

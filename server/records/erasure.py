@@ -2,9 +2,12 @@
 
 Erasure (a patient's right to it): everything recorded of the patient goes, in one transaction —
 
-* a trial they played alone (one user): the whole trial (its log, frames, metrics, devices);
+* a trial they played alone (one user): the whole trial (its log, frames, metrics, devices,
+  physiological recordings);
 * a trial they shared: their slot's part only — its rows of the 100 Hz log (blocks are rewritten
-  without them), its per-user metrics, its hardware row, its seat. The partners' rows, the room's
+  without them), its per-user metrics, its hardware row, its physiological recording's row
+  (schema v10; the records do not know the data directory: the API's and the command's erase
+  remove the file too, server.physio_files), its seat. The partners' rows, the room's
   metrics and the shared box's frames stay: they are the other patients' records (and the box
   is the room's, not one arm's);
 * their questionnaire answers; their code in the configs of the rooms they were seated in;
@@ -54,6 +57,7 @@ _WHOLE_TRIAL_TABLES = (
     "trial_frames",
     "metrics",
     "trial_devices",
+    "physio_recordings",
     "trial_patients",
     "questionnaires",
 )
@@ -83,7 +87,13 @@ class ErasureRecords(StoreCore):
                     deleted += 1
                     continue
                 rows += self._log_rows(c, trial_id, int(slot))
-                for table in ("trial_log", "metrics", "trial_devices", "trial_patients"):
+                for table in (
+                    "trial_log",
+                    "metrics",
+                    "trial_devices",
+                    "physio_recordings",
+                    "trial_patients",
+                ):
                     c.execute(
                         f"DELETE FROM {table} WHERE trial_id = {p} AND slot = {p}",
                         (trial_id, slot),

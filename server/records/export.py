@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import csv
 import io
+import json
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from server.records.backend import Tx
@@ -65,6 +67,27 @@ PATIENT_CSV_KNOWN_METRICS: tuple[str, ...] = (
     # The slot's movement quality (schema v4): empty for trials recorded before it.
     *(f"user_{name}" for name in MOVEMENT_METRICS),
 )
+#: The physiological results of the slot (schema v10), last in each patient CSV row, blank when
+#: the slot has no recording: the file's SHA-256, the streams the agent could not find and the
+#: samples it lost (``name=n``, ``;``-separated), whether the signals were synthetic (1/0), the
+#: engagement index's mean over 3–13 s at F3, F4 and their average, and the 1–3 Hz sEMG
+#: coherence with each partner (mean over the muscles): over all of them (``coherence_1_3``)
+#: and per pair (``coherence_1_3_pairs``: ``a-b=value;…``). The analysis columns are what the
+#: caller computed from the files (server.physio_files, ``PHYSIO_RESULT_COLUMNS``).
+PHYSIO_RESULT_COLUMNS: tuple[str, ...] = (
+    "physio_synthetic",
+    "ei_3_13_F3",
+    "ei_3_13_F4",
+    "ei_3_13_F3_F4",
+    "coherence_1_3",
+    "coherence_1_3_pairs",
+)
+PHYSIO_CSV_COLUMNS: tuple[str, ...] = (
+    "physio_sha256",
+    "physio_missing",
+    "physio_dropped",
+    *PHYSIO_RESULT_COLUMNS,
+)
 
 
 def fmt(value: object) -> str:
@@ -93,9 +116,15 @@ class ExportRecords(StoreCore):
             writer.writerow([fmt(trial_id), fmt(slot), fmt(code), *map(fmt, row[1:]), *hw])
         return out.getvalue()
 
-    def patient_csv(self, code: str) -> str:
+    def patient_csv(
+        self,
+        code: str,
+        physio: Mapping[tuple[int, int], Mapping[str, object]] | None = None,
+    ) -> str:
         """One row per (trial, slot) the patient sat in, oldest first, with the trial's settings,
-        its room metrics as ``room_<name>`` and the slot's metrics as ``user_<name>``."""
+        its room metrics as ``room_<name>`` and the slot's metrics as ``user_<name>``, its
+        questionnaire answers, and last its physiological recording (PHYSIO_CSV_COLUMNS; the
+        analysis cells from ``physio``, by (trial id, slot), blank where it has none)."""
         with self._tx() as c:
             p = c.placeholder
             patient = self._patient(c, code)
@@ -119,6 +148,15 @@ class ExportRecords(StoreCore):
                 f"trial_id IN (SELECT trial_id FROM trial_patients WHERE patient_id = {p})",
                 (patient.id,),
             )
+            recordings = {
+                (int(r[0]), int(r[1])): r[2:]
+                for r in c.execute(
+                    "SELECT trial_id, slot, sha256, missing, dropped FROM physio_recordings"
+                    " WHERE trial_id IN"
+                    f" (SELECT trial_id FROM trial_patients WHERE patient_id = {p})",
+                    (patient.id,),
+                ).fetchall()
+            }
             answers = c.execute(
                 "SELECT trial_id, slot, " + ", ".join(QUESTIONNAIRE_ITEMS) + " FROM questionnaires"
                 f" WHERE patient_id = {p} ORDER BY created_s, id",
@@ -146,13 +184,34 @@ class ExportRecords(StoreCore):
         )
         out = io.StringIO()
         writer = csv.writer(out)
-        writer.writerow([*PATIENT_CSV_TRIAL_COLUMNS, *metric_columns])
+        writer.writerow([*PATIENT_CSV_TRIAL_COLUMNS, *metric_columns, *PHYSIO_CSV_COLUMNS])
         for row, cells in lines:
-            hw = device_cells(devices.get((row[0], row[_SLOT])))  # (trial id, slot)
+            key = (row[0], row[_SLOT])  # (trial id, slot)
+            hw = device_cells(devices.get(key))
             writer.writerow(
-                [*map(fmt, row), *hw, *(fmt(cells.get(name)) for name in metric_columns)]
+                [
+                    *map(fmt, row),
+                    *hw,
+                    *(fmt(cells.get(name)) for name in metric_columns),
+                    *_physio_cells(recordings.get(key), (physio or {}).get(key, {})),
+                ]
             )
         return out.getvalue()
+
+
+def _physio_cells(recorded: Sequence[Any] | None, results: Mapping[str, object]) -> list[str]:
+    """The PHYSIO_CSV_COLUMNS cells of one slot: blank without a recording."""
+    if recorded is None:
+        return [""] * len(PHYSIO_CSV_COLUMNS)
+    sha, missing_json, dropped_json = recorded
+    missing = json.loads(missing_json)
+    dropped = json.loads(dropped_json)
+    return [
+        str(sha),
+        ";".join(missing),
+        ";".join(f"{k}={n}" for k, n in sorted(dropped.items())),
+        *(fmt(results.get(name)) for name in PHYSIO_RESULT_COLUMNS),
+    ]
 
 
 def _devices(c: Tx, where: str, params: tuple[object, ...]) -> dict[tuple[int, int], TrialDevice]:

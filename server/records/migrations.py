@@ -21,7 +21,7 @@ from server.records.backend import Backend, upsert
 from server.records.model import MOVEMENT_METRICS, RecordsError
 from server.records.schema import TABLES, Column, Index, Table
 
-SCHEMA_VERSION: int = 9
+SCHEMA_VERSION: int = 10
 
 # The bookkeeping table, in SQL both dialects take as it is (its INTEGERs are PostgreSQL's 4-byte
 # ones, as every database created so far has them).
@@ -145,6 +145,9 @@ MIGRATIONS: list[Migration] = [
     # stream ran the perceptual deadband. Every trial recorded before ran the gain schedule
     # without a deadband, which the columns' defaults say.
     Migration(9, schema_steps(9)),
+    # 10 (issue 18): the physiological recordings uploaded per (trial, slot). Trials recorded
+    # before have none, which is what an empty table says.
+    Migration(10, schema_steps(10)),
 ]
 
 

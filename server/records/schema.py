@@ -367,4 +367,27 @@ TABLES: tuple[Table, ...] = (
         indexes=(Index("patient_shares_therapist", ("therapist_id",), since=8),),
         since=8,
     ),
+    # Version 10 (issue 18): the physiological recordings (EEG, sEMG) a terminal's agent
+    # uploaded after a trial, one XDF file per (trial, slot); a re-upload replaces the row. The
+    # file is under the data directory (``path``, relative to it); ``streams`` is a JSON list
+    # (per stream: name, type, channels, nominal_srate, samples, first_s, last_s, synthetic),
+    # ``missing`` a JSON list of the stream names asked for but not found, ``dropped`` a JSON
+    # object {stream name: samples lost}. ``path`` and ``sha256`` are "" when the agent had no
+    # stream to record (the row still says what was missing).
+    Table(
+        "physio_recordings",
+        (
+            _ref("trial_id", "trials", on_delete="CASCADE", since=10),
+            _int("slot", since=10),
+            _text("path", since=10),
+            _text("sha256", since=10),
+            Column("bytes", INTEGER, check="bytes >= 0", since=10),
+            Column("uploaded_s", REAL, since=10),
+            _text("streams", since=10),
+            _text("missing", since=10),
+            _text("dropped", since=10),
+        ),
+        primary_key=("trial_id", "slot"),
+        since=10,
+    ),
 )

@@ -8,6 +8,7 @@ from server.records.devices import DeviceRecords
 from server.records.erasure import ErasureRecords
 from server.records.export import ExportRecords
 from server.records.people import PeopleRecords
+from server.records.physio import PhysioRecords
 from server.records.progress import ProgressRecords
 from server.records.questionnaires import QuestionnaireRecords
 from server.records.rooms import RoomRecords
@@ -25,6 +26,7 @@ class Store(
     AuditRecords,
     ErasureRecords,
     AccessRecords,
+    PhysioRecords,
 ):
     """The records in one database, schema upgraded on open: ``Store(path)`` for a SQLite file
     (or ``":memory:"``); server.cluster.pg_records.PgStore for PostgreSQL.

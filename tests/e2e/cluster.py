@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import subprocess
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
@@ -35,10 +35,15 @@ async def cluster(tmp: Path) -> AsyncIterator[tuple[ServerProcess, aiohttp.Clien
 
 
 def agents(
-    srv: ServerProcess, tokens: list[str], tmp: Path, seed: int = 3, exit_after: int | None = 1
+    srv: ServerProcess,
+    tokens: list[str],
+    tmp: Path,
+    seed: int = 3,
+    exit_after: int | None = 1,
+    extra_args: Callable[[int], list[str]] | None = None,
 ) -> list[subprocess.Popen[bytes]]:
     """One agent per token; each one's stderr goes to ``tmp/agent<i>.err`` (read by
-    :func:`agent_output` when a test fails)."""
+    :func:`agent_output` when a test fails); ``extra_args(i)``: more options for agent i."""
     procs = []
     for i, tok in enumerate(tokens):
         with open(tmp / f"agent{i}.err", "wb") as err:
@@ -51,6 +56,7 @@ def agents(
                     exit_after_trials=exit_after,
                     quiet=False,
                     stderr=err,
+                    extra_args=extra_args(i) if extra_args is not None else (),
                 )
             )
     return procs

@@ -21,6 +21,7 @@ from server import auth
 from server.app import make_app, open_store
 from server.hub import Hub
 from server.keys import HUB
+from server.physio_files import DEFAULT_MAX_BYTES
 
 USER = "ther"
 PASSWORD = "correct horse battery"
@@ -40,12 +41,18 @@ async def running_server(
     with_user: bool = True,
     metrics_token: str | None = None,
     trusted_proxies: tuple[str, ...] = (),
+    physio_max_bytes: int | None = None,
 ) -> AsyncIterator[Running]:
     if with_user:
         store = open_store(data_dir)
         store.add_therapist(USER, auth.hash_password(PASSWORD, n=2**10), time.time())
         store.close()
-    app = make_app(data_dir, metrics_token=metrics_token, trusted_proxies=trusted_proxies)
+    app = make_app(
+        data_dir,
+        metrics_token=metrics_token,
+        trusted_proxies=trusted_proxies,
+        physio_max_bytes=DEFAULT_MAX_BYTES if physio_max_bytes is None else physio_max_bytes,
+    )
     runner = web.AppRunner(app, handle_signals=False, shutdown_timeout=1.0)
     await runner.setup()
     site = web.TCPSite(runner, "127.0.0.1", 0)

@@ -425,3 +425,33 @@ PG_V9 = """
 ALTER TABLE trials ADD COLUMN channel TEXT COLLATE "C" NOT NULL DEFAULT 'gain';
 ALTER TABLE trials ADD COLUMN deadband BIGINT NOT NULL DEFAULT 0 CHECK (deadband IN (0, 1));
 """
+
+# Version 10 (issue 18): the physiological recordings (one XDF file per trial and slot).
+SQLITE_V10 = """
+CREATE TABLE physio_recordings (
+    trial_id   INTEGER NOT NULL REFERENCES trials(id) ON DELETE CASCADE,
+    slot       INTEGER NOT NULL,
+    path       TEXT NOT NULL,
+    sha256     TEXT NOT NULL,
+    bytes      INTEGER NOT NULL CHECK (bytes >= 0),
+    uploaded_s REAL NOT NULL,
+    streams    TEXT NOT NULL,
+    missing    TEXT NOT NULL,
+    dropped    TEXT NOT NULL,
+    PRIMARY KEY (trial_id, slot)
+);
+"""
+PG_V10 = """
+CREATE TABLE physio_recordings (
+    trial_id   BIGINT NOT NULL REFERENCES trials(id) ON DELETE CASCADE,
+    slot       BIGINT NOT NULL,
+    path       TEXT COLLATE "C" NOT NULL,
+    sha256     TEXT COLLATE "C" NOT NULL,
+    bytes      BIGINT NOT NULL CHECK (bytes >= 0),
+    uploaded_s DOUBLE PRECISION NOT NULL,
+    streams    TEXT COLLATE "C" NOT NULL,
+    missing    TEXT COLLATE "C" NOT NULL,
+    dropped    TEXT COLLATE "C" NOT NULL,
+    PRIMARY KEY (trial_id, slot)
+);
+"""

@@ -102,7 +102,7 @@ async def test_the_wrong_therapist_reads_and_changes_nothing_through_any_endpoin
         walked = []
         async with session(srv.base, OTHER, OTHER_PW) as other:
             for op in OPERATIONS:
-                if op.access in ("public", "metrics", "patient_token"):
+                if op.access in ("public", "metrics", "patient_token", "terminal_token"):
                     continue  # no therapist session involved (tests/server/test_api.py)
                 if op.path == "/api/password":
                     continue  # one's own account only: below

@@ -103,12 +103,14 @@ async def test_no_endpoint_works_without_a_credential(tmp_path: Path) -> None:
                 assert r.status == 401, (method, url, r.status)
                 assert "error" in await r.json()
                 # A room token is no therapist credential: only the read-only room status (and
-                # the server status filtered to that room) accept it.
+                # the server status filtered to that room) accept it, and a terminal's its own
+                # physiological stream report (an empty one here: JSON {}).
                 for tok in (viewer, terminal):
                     r = await anon.request(
                         method, url, json={}, headers={"Authorization": f"Bearer {tok}"}
                     )
                     readable = method == "GET" and url in (f"/api/rooms/{rid}", "/api/status")
+                    readable |= tok == terminal and url == "/api/terminal/physio/status"
                     assert (r.status == 200) == readable, (method, url, r.status)
 
 

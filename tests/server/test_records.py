@@ -838,6 +838,9 @@ def test_patient_csv_one_row_per_trial_sat_in(store: Store) -> None:
         "user_path_length_ratio", "user_peak_speed_m_s", "user_n_movements",
         "room_zeta", "user_alpha",
         "q_engagement", "q_haptic_realism", "q_cooperation_difficulty", "q_cooperation_realism",
+        # Schema v10: the slot's physiological recording, last.
+        "physio_sha256", "physio_missing", "physio_dropped", "physio_synthetic",
+        "ei_3_13_F3", "ei_3_13_F4", "ei_3_13_F3_F4", "coherence_1_3", "coherence_1_3_pairs",
     ]  # fmt: skip
     rows = list(reader)
     assert [(int(r["trial_id"]), int(r["slot"])) for r in rows] == [(t1.id, 0), (t3.id, 2)]

@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 
 from server.config import RoomConfig
-from server.records import RecordsError, Store, log_block, migrations, schema
+from server.records import PhysioRecording, RecordsError, Store, log_block, migrations, schema
 from server.records.migrations import Migration, Sql
 from server.records.sqlite import SqliteBackend
 from tests.server import records_legacy as legacy
@@ -253,6 +253,43 @@ def test_a_version_8_file_reads_its_trials_as_gain_without_deadband(tmp_path: Pa
     raw.close()
     with Store(path) as s:
         check_v9_upgrade(s)
+
+
+def check_v10_upgrade(s: Store) -> None:
+    """What a version-9 database holding V8_RECORDS reads as once upgraded to version 10: no
+    trial has a physiological recording; one per (trial, slot) can be recorded, a second
+    replaces it, and the database holds what the schema declares."""
+    assert s.schema_version == migrations.SCHEMA_VERSION >= 10
+    assert s.physio_recordings(1) == [] and s.physio_recordings(2) == []
+    first = PhysioRecording(
+        1, 1, "physio/r1/trial-1-terminal-1.xdf", "a" * 64, 1000, 5.0,
+        [{"name": "emu-eeg-1", "type": "EEG", "samples": 10}], ["emu-emg-1"], {"emu-eeg-1": 3},
+    )  # fmt: skip
+    s.set_physio_recording(first)
+    assert s.physio_recordings(1) == [first]
+    again = PhysioRecording(1, 1, "physio/r1/trial-1-terminal-1.xdf", "b" * 64, 999, 6.0)
+    s.set_physio_recording(again)
+    assert s.physio_recordings(1) == [again]
+    # Slot 1 of trial 1 has no patient; P01 sat in slot 0, so erasing P01 leaves this row.
+    assert s.patient_physio_paths("P01") == []
+    with pytest.raises(RecordsError, match="slots 0–1"):
+        s.set_physio_recording(PhysioRecording(1, 2, "", "", 0, 1.0))
+    with pytest.raises(RecordsError, match="unknown trial"):
+        s.set_physio_recording(PhysioRecording(99, 0, "", "", 0, 1.0))
+    with pytest.raises(RecordsError, match="refused"), s._tx(write=True) as c:
+        c.execute("UPDATE physio_recordings SET bytes = -1")
+
+
+def test_a_version_9_file_gets_physiological_recordings(tmp_path: Path) -> None:
+    path = tmp_path / "v9.db"
+    _legacy_file(path, *RELEASED[:9])
+    raw = sqlite3.connect(path)
+    for statement in V8_RECORDS:  # the v9 columns take their defaults
+        raw.execute(statement)
+    raw.commit()
+    raw.close()
+    with Store(path) as s:
+        check_v10_upgrade(s)
 
 
 @pytest.fixture

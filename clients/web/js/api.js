@@ -69,6 +69,7 @@ export const api = {
   roomTrials: (id) => get(`/api/rooms/${enc(id)}/trials`),
   results: (id) => get(`/api/rooms/${enc(id)}/results`),
   trial: (tid) => get(`/api/trials/${enc(tid)}`),
+  trialPhysio: (tid) => get(`/api/trials/${enc(tid)}/physio`),
   patients: () => get("/api/patients"),
   addPatient: (code, notes) => post("/api/patients", { code, notes }),
   editPatient: (code, notes) => post(`/api/patients/${enc(code)}`, { notes }),

@@ -158,3 +158,46 @@ export function lineChart({ title, xLabel, yLabel, points, yMax = null, width = 
   }
   return svg;
 }
+
+/**
+ * Several lines over a shared x axis: series [{name, points: [[x, y], …]}], one colour each;
+ * ref: optional {value, label} drawn as a dashed horizontal line (e.g. the mean, 1).
+ */
+export function multiLine({ title, xLabel, yLabel, series, ref = null, width = 560, height = 260, digits = 2 }) {
+  const xs = series.flatMap((s) => s.points.map((p) => p[0])).filter(Number.isFinite);
+  const ys = series.flatMap((s) => s.points.map((p) => p[1])).filter(Number.isFinite);
+  const x0v = xs.length ? Math.min(...xs) : 0;
+  const x1v = xs.length ? Math.max(...xs) : 1;
+  const yMax = niceMax(Math.max(ref ? ref.value * 1.15 : 0, ...ys, 0) * 1.05);
+  const mean = (v) => (v.length ? v.reduce((a, b) => a + b, 0) / v.length : null);
+  const desc = series.map((s) => `${s.name}: ${s.points.length} points, mean ${fmt(mean(s.points.map((p) => p[1]).filter(Number.isFinite)), digits)}`);
+  if (ref) desc.push(`${ref.label}: ${fmt(ref.value, digits)}`);
+  const svg = frame(title, desc.join("; ") + ".", width, height);
+  const box = { x0: 56, y0: 34, w: width - 76, h: height - 34 - 58 };
+  yAxis(svg, box, yMax, yLabel);
+  const px = (x) => box.x0 + (x1v > x0v ? (box.w * (x - x0v)) / (x1v - x0v) : box.w / 2);
+  const py = (y) => box.y0 + box.h - (box.h * y) / yMax;
+  for (const x of [x0v, (x0v + x1v) / 2, x1v]) {
+    svg.append(el("text", { x: px(x), y: box.y0 + box.h + 14, "text-anchor": "middle", class: "chart-tick", fill: "#1a1a1a" }, fmt(x, 1)));
+  }
+  svg.append(el("text", { x: box.x0 + box.w / 2, y: box.y0 + box.h + 30, "text-anchor": "middle", class: "chart-axis", fill: "#1a1a1a" }, xLabel));
+  series.forEach((s, i) => {
+    const pts = s.points.filter((p) => Number.isFinite(p[0]) && Number.isFinite(p[1]));
+    if (!pts.length) return;
+    const line = el("polyline", {
+      points: pts.map((p) => `${px(p[0])},${py(p[1])}`).join(" "), fill: "none",
+      stroke: PALETTE[i % PALETTE.length], "stroke-width": 2, class: "series-line",
+    });
+    line.append(el("title", {}, s.name));
+    svg.append(line);
+  });
+  if (ref) {
+    const y = py(ref.value);
+    svg.append(el("line", { x1: box.x0, x2: box.x0 + box.w, y1: y, y2: y, stroke: "#b00020",
+      "stroke-width": 1.5, "stroke-dasharray": "6 4", class: "ref-line" }));
+    svg.append(el("text", { x: box.x0 + box.w - 4, y: y - 5, "text-anchor": "end", class: "chart-tick",
+      fill: "#8a0018" }, `${ref.label} = ${fmt(ref.value, digits)}`));
+  }
+  legend(svg, series.map((s) => s.name), series.map((_, i) => PALETTE[i % PALETTE.length]), box.x0, height - 8);
+  return svg;
+}

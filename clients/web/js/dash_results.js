@@ -1,10 +1,12 @@
 // The room page's results: per phase and per trial, the improvement, the questionnaire answers,
-// and the force plot (Fig. 1D). Pure rendering from the results JSON; no requests of its own.
+// and the force plot (Fig. 1D). Rendering from the results JSON; a trial's physiology is fetched
+// when asked for (dash_physio.js).
 
 import { urls } from "./api.js";
 import { groupedBars, PALETTE, RESULTANT_COLOR } from "./charts.js";
 import { h, fmt } from "./dash_util.js";
 import { answersTable } from "./dash_session.js";
+import { showPhysio } from "./dash_physio.js";
 
 export function summarise(trials) {
   const mean = (xs) => { const v = xs.filter((x) => Number.isFinite(x)); return v.length ? v.reduce((a, b) => a + b, 0) / v.length : null; };
@@ -65,7 +67,9 @@ export function renderResults(box, res, cfg) {
   nodes.push(h("h3", {}, "Per phase"), phaseTable(phases, series), charts);
   const answers = answersTable(res.phases || [], patients);
   if (answers) nodes.push(h("h3", {}, "Questionnaire answers"), answers);
-  nodes.push(h("h3", {}, "Per trial"), trialTable(all, patients, charts));
+  // A trial's physiological recordings, shown when its "Physiology" button is pressed.
+  const physio = h("div#physio-view", {});
+  nodes.push(h("h3", {}, "Per trial"), trialTable(all, patients, charts, physio), physio);
   nodes.push(h("h3", {}, "Movement quality per trial and user"), movementTable(all, patients),
     h("p.muted.small", {}, "SPARC and LDLJ: smoothness, median over the trial's movements (negative; closer to 0 is smoother). "
       + "Movement time: time moving faster than 1 cm/s. Peaks/s: speed peaks (sub-movements) per second. "
@@ -113,7 +117,7 @@ function phaseTable(phases, series) {
       }))))));
 }
 
-function trialTable(trials, patients, charts) {
+function trialTable(trials, patients, charts, physio) {
   const nUsers = Math.max(0, ...trials.map((t) => (t.metrics?.users || []).length));
   const userCols = Array.from({ length: nUsers }, (_, s) => `F ${userLabel(s, patients)}`);
   return h("div.table-wrap", {}, h("table#trial-table", {},
@@ -135,7 +139,10 @@ function trialTable(trials, patients, charts) {
             const old = charts.querySelector("#chart-forces");
             const svg = forceChart(t, patients);
             if (old) old.replaceWith(svg); else charts.append(svg);
-          } }, `Forces ${t.number}`) : null));
+          } }, `Forces ${t.number}`) : null,
+          " ",
+          h("button.secondary.small.physio-button", { type: "button", onclick: () => showPhysio(physio, t, patients) },
+            `Physiology ${t.number}`)));
     }))));
 }
 

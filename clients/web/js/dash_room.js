@@ -190,6 +190,8 @@ export class RoomPage {
         h("td.small", {}, hardwareText(t)));
     });
     $("#lobby-table tbody").replaceChildren(...rows);
+    const lines = $("#physio-lines");
+    if (lines) lines.replaceChildren(...physioLines(st.terminals));
   }
 
   // -- actions -----------------------------------------------------------------------------------
@@ -374,6 +376,30 @@ export class RoomPage {
 
 async function copy(text, msg) {
   try { await navigator.clipboard.writeText(text); announce(msg, "ok"); } catch { announce("Copy is not available here: select the text instead.", "info"); }
+}
+
+/** The lobby's physiological lines (issue 18): per terminal whose agent reported its LSL
+ * streams, a warning for each stream it did not find and for what its last upload lacked or
+ * lost, else one plain line naming its streams. Nothing for a terminal that never reported. */
+export function physioLines(terminals) {
+  const out = [];
+  for (const t of terminals || []) {
+    const ph = t.physio;
+    if (!ph) continue;
+    const who = `terminal ${t.slot + 1}`;
+    const warn = (text) => out.push(h("li.warn-text.physio-warning", { dataset: { slot: t.slot } }, `⚠ ${text}`));
+    for (const name of ph.missing || []) warn(`${who}: LSL stream '${name}' not found`);
+    const up = ph.last_upload;
+    if (up) {
+      for (const name of up.missing || []) warn(`${who}: trial ${up.trial} was recorded without LSL stream '${name}'`);
+      for (const [name, n] of Object.entries(up.dropped || {})) if (n > 0) warn(`${who}: trial ${up.trial} lost ${n} samples of '${name}'`);
+    }
+    if (!(ph.missing || []).length && (ph.streams || []).length) {
+      const names = ph.streams.map((s) => `${s.name} (${s.type}, ${Array.isArray(s.channels) ? s.channels.length : s.channels} ch, ${fmt(s.srate, 0, "Hz")})`);
+      out.push(h("li.physio-ok", { dataset: { slot: t.slot } }, `${who}: LSL streams ${names.join(", ")}`));
+    }
+  }
+  return out;
 }
 
 /** The lobby's Device cell: the board the terminal said it drives (model, serial, firmware,

@@ -20,7 +20,11 @@ from server.records import SCHEMA_VERSION, Store, log_block  # noqa: E402
 from tests.server import records_legacy as legacy  # noqa: E402
 from tests.server.cluster.services import PostgresService  # noqa: E402
 from tests.server.test_records import EXTREME_ROWS, _bits, _log_rows, _stored_log  # noqa: E402
-from tests.server.test_records_schema import V8_RECORDS, check_v9_upgrade  # noqa: E402
+from tests.server.test_records_schema import (  # noqa: E402
+    V8_RECORDS,
+    check_v9_upgrade,
+    check_v10_upgrade,
+)
 
 
 def _raw(pg: PostgresService, schema: str) -> psycopg.Connection[Any]:
@@ -189,10 +193,11 @@ def test_a_new_database_has_the_released_schema(pg: PostgresService, schema: str
     expected = _pg_structure(pg, released)
     PgStore(pg.dsn, schema=schema).close()
     got = _pg_structure(pg, schema)
-    # The released scripts ran: 109 columns in 18 tables (v7: the accounts' role, the audit
-    # log's 8; v8: the two share tables' 2 each; v9: the trials' channel and deadband), the v2
-    # index among the indices, the v5 table's checks among the constraints.
-    assert len(expected["columns"]) == 109
+    # The released scripts ran: 118 columns in 19 tables (v7: the accounts' role, the audit
+    # log's 8; v8: the two share tables' 2 each; v9: the trials' channel and deadband; v10: the
+    # physiological recordings' 9), the v2 index among the indices, the v5 table's checks among
+    # the constraints.
+    assert len(expected["columns"]) == 118
     assert ("trial_log_blocks", "CHECK ((length(data) = (88 * n_rows)))") in [
         (t, definition) for t, _name, definition in expected["constraints"]
     ]
@@ -288,3 +293,15 @@ def test_a_version_8_database_reads_its_trials_as_gain_without_deadband(
             raw.execute(statement)
     with PgStore(pg.dsn, schema=schema) as s:
         check_v9_upgrade(s)
+
+
+def test_a_version_9_database_gets_physiological_recordings(
+    pg: PostgresService, schema: str
+) -> None:
+    """The SQLite test's version-9 file (tests/server/test_records_schema.py), on PostgreSQL."""
+    _legacy_schema(pg, schema, *RELEASED[:9])
+    with _raw(pg, schema) as raw:
+        for statement in V8_RECORDS:
+            raw.execute(statement)
+    with PgStore(pg.dsn, schema=schema) as s:
+        check_v10_upgrade(s)
