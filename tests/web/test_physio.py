@@ -44,7 +44,7 @@ def _xdf_at(slot: int, start_s: float) -> bytes:
             s.name, s.type, s.channels, s.nominal_srate, s.timestamps - T0 + start_s,
             s.samples, synthetic=True,
         )
-        for s in _streams(slot)
+        for s in _streams(slot, seconds=9.0)
     ]  # fmt: skip
     buf = io.BytesIO()
     write_xdf(buf, shifted)
@@ -54,7 +54,8 @@ def _xdf_at(slot: int, start_s: float) -> bytes:
 def test_a_trial_with_recordings_shows_both_plots(
     server: Any, api: Any, agents: Any, page: Any, shot: Any
 ) -> None:
-    room = api.room(name="physio", users=2, condition="solo", seconds=16, trials=1)
+    # 9 s: enough for the coherence's two 4-s segments and the engagement's windows.
+    room = api.room(name="physio", users=2, condition="solo", seconds=9, trials=1)
     rid = room["room"]["id"]
     tokens = room["tokens"]["terminals"]
     agents(tokens)
