@@ -96,7 +96,8 @@ def check(path: Path) -> Summary:
     return Summary(path, path.stat().st_size, version, trials, finished, patients)
 
 
-def _fsync(path: Path) -> None:
+def fsync_path(path: Path) -> None:
+    """Flush a file, or a directory's entries (a rename into it), to the disk."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -125,7 +126,7 @@ def backup(db: Path, out: Path) -> Summary:
                 dst.close()
         finally:
             src.close()
-        _fsync(partial)
+        fsync_path(partial)
         summary = check(partial)
         partial.rename(out)
     except (sqlite3.Error, OSError) as exc:
@@ -134,7 +135,7 @@ def backup(db: Path, out: Path) -> Summary:
     except BackupError:
         partial.unlink(missing_ok=True)
         raise
-    _fsync(out.parent)
+    fsync_path(out.parent)
     return dataclasses.replace(summary, path=out)
 
 
@@ -179,7 +180,7 @@ def restore(backup_file: Path, data_dir: Path) -> tuple[Summary, Path | None]:
     kept: Path | None = None
     try:
         incoming.write_bytes(backup_file.read_bytes())
-        _fsync(incoming)
+        fsync_path(incoming)
         if db.exists():
             kept = data_dir / f"{DB_NAME}.before-restore-{_stamp()}"
             db.rename(kept)
@@ -191,7 +192,7 @@ def restore(backup_file: Path, data_dir: Path) -> tuple[Summary, Path | None]:
             elif stale.exists():
                 stale.unlink()  # no main file to go with: SQLite must not replay it onto ours
         incoming.rename(db)
-        _fsync(data_dir)
+        fsync_path(data_dir)
     except OSError as exc:
         incoming.unlink(missing_ok=True)
         if kept is not None and not db.exists():

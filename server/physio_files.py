@@ -19,6 +19,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from server.backup import fsync_path
+
 if TYPE_CHECKING:
     from physio.xdf import Stream
 
@@ -97,10 +99,10 @@ def check_and_place(temp: Path, data_dir: Path, relative: str) -> tuple[str, lis
             for chunk in iter(lambda: f.read(1 << 20), b""):
                 digest.update(chunk)
         streams = parse(temp)
-        _fsync(temp)
+        fsync_path(temp)
         final = resolve(data_dir, relative)
         os.replace(temp, final)
-        _fsync(final.parent)
+        fsync_path(final.parent)
     except BaseException:
         with contextlib.suppress(OSError):
             temp.unlink()
@@ -147,11 +149,3 @@ def remove(data_dir: Path, relatives: Iterable[str]) -> int:
         except (OSError, ValueError):
             continue
     return n
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
