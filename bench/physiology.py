@@ -120,19 +120,22 @@ def signal_seed(seed: int, group: int, trial: int, member: int) -> int:
     return (seed * 1_000_003 + group * 1009 + trial * 31 + member) & 0x7FFFFFFF
 
 
-def signals(force: np.ndarray, seed: int, resistance_n: float) -> tuple[np.ndarray, np.ndarray]:
-    """A person's synthetic EEG (500 Hz) and sEMG (1 kHz) from its 1-kHz hand force."""
-    from physio.emulate import GRIP, MAX_FORCE_N
-    from physio.signals import engagement_gain, muscle_activations, synth_eeg, synth_semg
+def synthetic_eeg(force: np.ndarray, seed: int, resistance_n: float) -> np.ndarray:
+    """A person's synthetic EEG (500 Hz) from its 1-kHz hand force (its own noise stream)."""
+    from physio.signals import engagement_gain, synth_eeg
 
-    rng_eeg = np.random.default_rng([seed, 1])
-    rng_emg = np.random.default_rng([seed, 2])
     f_eeg = force[:: int(EMG_FS / EEG_FS)]
     gain = engagement_gain(f_eeg, EEG_FS, reference_n=resistance_n)
-    eeg = synth_eeg(f_eeg.size, EEG_FS, rng_eeg, beta_gain=gain)
+    return synth_eeg(f_eeg.size, EEG_FS, np.random.default_rng([seed, 1]), beta_gain=gain)
+
+
+def synthetic_emg(force: np.ndarray, seed: int) -> np.ndarray:
+    """A person's synthetic sEMG (1 kHz) from its 1-kHz hand force (its own noise stream)."""
+    from physio.emulate import GRIP, MAX_FORCE_N
+    from physio.signals import muscle_activations, synth_semg
+
     act = muscle_activations(force, max_force_n=MAX_FORCE_N, grip=GRIP)
-    emg = synth_semg(act, EMG_FS, rng_emg)
-    return eeg, emg
+    return synth_semg(act, EMG_FS, np.random.default_rng([seed, 2]))
 
 
 def force_coherence(a: np.ndarray, b: np.ndarray) -> float:
@@ -168,7 +171,7 @@ def analyse(
                 for cond in CONDITIONS:
                     p = by_key[(g, k, f"solo:{member}" if cond == "solo" else "coop")]
                     force = np.asarray(p["force"][member], dtype=np.float64)
-                    eeg, _emg = signals(force, signal_seed(seed, g, k, member), resistance_n)
+                    eeg = synthetic_eeg(force, signal_seed(seed, g, k, member), resistance_n)
                     series.append(engagement_series(eeg, EEG_FS, channels=EEG_CHANNELS, t0_s=0.0))
                     labels.append(cond)
             normed = normalise(series)
@@ -191,7 +194,7 @@ def analyse(
                 for member in (0, 1):
                     p = by_key[(g, k, f"solo:{member}" if cond == "solo" else "coop")]
                     force = np.asarray(p["force"][member], dtype=np.float64)
-                    emgs.append(signals(force, signal_seed(seed, g, k, member), resistance_n)[1])
+                    emgs.append(synthetic_emg(force, signal_seed(seed, g, k, member)))
                 res = inter_participant(
                     emgs[0], emgs[1], EMG_FS, MUSCLES, segment_s=COHERENCE_SEGMENT_S
                 )

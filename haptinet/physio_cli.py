@@ -107,7 +107,8 @@ def _load(path: Path) -> tuple[dict[str, str], list[Any]]:
 
 
 def cmd_engagement(args: argparse.Namespace) -> int:
-    from physio.engagement import engagement_series, normalise, span_mean
+    from physio.engagement import normalise, span_mean
+    from physio.report import raw_engagement
 
     raw, names, synthetic = [], [], False
     for path in args.files:
@@ -117,15 +118,8 @@ def cmd_engagement(args: argparse.Namespace) -> int:
         if eeg is None:
             raise SystemExit(f"haptinet physio: {path}: no EEG stream in it")
         synthetic = synthetic or eeg.synthetic
-        keep = (eeg.timestamps >= t0) & (eeg.timestamps < t0 + seconds)
         try:
-            series = engagement_series(
-                eeg.samples[keep],
-                eeg.nominal_srate,
-                t0_s=float(eeg.timestamps[keep][0] - t0) if keep.any() else 0.0,
-                channels=eeg.channels,
-                formula=args.formula,
-            )
+            series = raw_engagement(eeg, t0, seconds, args.formula)
         except ValueError as exc:
             raise SystemExit(f"haptinet physio: {path}: {exc}") from None
         raw.append(series)

@@ -44,7 +44,13 @@ import numpy.typing as npt
 
 from physio.channels import COHERENCE_BAND_HZ, EEG_TYPE, EMG_TYPE, TASK_SPAN_S
 from physio.coherence import emg_envelope, from_envelopes
-from physio.engagement import Formula, engagement_series, normalise, span_mean
+from physio.engagement import (
+    EngagementSeries,
+    Formula,
+    engagement_series,
+    normalise,
+    span_mean,
+)
 
 if TYPE_CHECKING:
     from physio.xdf import Stream
@@ -102,12 +108,20 @@ def _finite(values: Any) -> bool:
     return True
 
 
-def _engagement(stream: Stream, start_s: float, seconds: float, formula: Formula) -> dict[str, Any]:
+def raw_engagement(
+    stream: Stream, start_s: float, seconds: float, formula: Formula = "beta/alpha"
+) -> EngagementSeries:
+    """The raw EI of an EEG stream over the trial [start_s, start_s + seconds), its samples
+    picked by timestamp (ValueError with a sentence when it cannot be computed)."""
     ts, x = _select(stream, start_s, start_s + seconds)
     fs = _rate(stream, ts)
-    raw = engagement_series(
+    return engagement_series(
         x, fs, t0_s=float(ts[0] - start_s), channels=stream.channels, formula=formula
     )
+
+
+def _engagement(stream: Stream, start_s: float, seconds: float, formula: Formula) -> dict[str, Any]:
+    raw = raw_engagement(stream, start_s, seconds, formula)
     (norm,) = normalise([raw])  # the trial's own mean: one trial has nothing else to divide by
     return {
         "stream": stream.name,

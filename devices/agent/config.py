@@ -84,7 +84,6 @@ class AgentConfig:
     physio: tuple[str, ...] = ()
     #: Run an emulated amplifier of this name fed by this terminal's hand force (synthetic).
     physio_emulate: str | None = None
-    physio_seed: int = 1
     #: Where each trial's recording is also kept (``None``: only uploaded; kept here if not).
     physio_dir: Path | None = None
 

@@ -194,7 +194,6 @@ class NetworkAgent:
             self.physio = physio_link(
                 config.physio,
                 config.physio_emulate,
-                config.physio_seed,
                 config.physio_dir,
                 offset=lambda: self._sent_offset,
                 say=self._status,

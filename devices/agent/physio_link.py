@@ -52,7 +52,6 @@ UPLOAD_TIMEOUT_S: Final = 30.0
 def physio_link(
     names: tuple[str, ...],
     emulate: str | None,
-    seed: int,
     directory: Path | None,
     offset: Callable[[], float],
     say: Callable[[str], None],
@@ -61,9 +60,7 @@ def physio_link(
     """The agent's link from its options (``--physio``, ``--physio-emulate``)."""
     # Each amplifier's noise is its own (seeded by its name): two with one seed would be
     # coherent by construction.
-    amplifier = (
-        EmulatedAmplifier(emulate, seed * 7919 + zlib.crc32(emulate.encode())) if emulate else None
-    )
+    amplifier = EmulatedAmplifier(emulate, zlib.crc32(emulate.encode())) if emulate else None
     return PhysioLink(
         Recorder(names) if names else None,
         amplifier,

@@ -13,6 +13,7 @@ clock's offset from this machine's monotonic clock, which the test measures itse
 
 from __future__ import annotations
 
+import hashlib
 import json
 import subprocess
 import sys
@@ -141,8 +142,6 @@ async def test_two_emulated_amplifiers_are_recorded_on_the_server_clock_within_2
     assert rows[0]["missing"] == [] and rows[1]["missing"] == [missing]
     for i in range(USERS):
         local = (tmp_path / f"physio{i}" / "trial-1.xdf").read_bytes()
-        import hashlib
-
         assert rows[i]["sha256"] == hashlib.sha256(local).hexdigest()
     report = physio["report"]
     assert report["synthetic"] is True
