@@ -33,8 +33,12 @@ lint: setup
 typecheck: setup
 	$(BIN)/mypy
 
+# Two passes (tests/conftest.py says why): two workers for all but the live tests, then the
+# live ones alone. Both run, whatever the first gives; either failing fails the target.
 unit: setup sysdeps
-	$(BIN)/pytest
+	$(BIN)/pytest -n 2 --dist loadgroup -m "not live"; first=$$?; \
+	$(BIN)/pytest -m live; second=$$?; \
+	test $$first -eq 0 && test $$second -eq 0
 
 test: lint typecheck unit
 

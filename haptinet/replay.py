@@ -69,7 +69,8 @@ HALF_TICK_S: Final = 0.5 * T_LOC_S
 #: loopback (a packet handed over a tick apart moves the copy by about a tick of the partner's
 #: motion), and a stall of the receiving PC's network or loop process delays packets where the
 #: records cannot see it (the live copy is then worse than the replay's for those ticks; one
-#: pair's mean can move by 0.2 mm on a loaded PC, its p95 and the trial's figure much less).
+#: pair's mean can move by 0.2 mm on a loaded PC, and on a slow day, with a 32-ms stall, a pair's
+#: p95 moved by 0.6 mm: the tolerance holds once those late reads are put back).
 #: Measured on loopback (tests/e2e/test_replay_trial.py, 30 ms, ILMP, ≈ 0.45 mm): figures
 #: agree to ≤ 0.02 mm per pair when the PC keeps up, and 92–94 % of ticks render the identical
 #: copy.

@@ -11,7 +11,13 @@ live one from the packets as they really arrived, the replay's from the arrival 
 of the records (server receive time + emulated 30 ms + the calibrated way down). Given the
 arrivals as the live loop took them (the log's ``rx``), the replay renders the identical copy on
 every tick: that is asserted exactly, since it holds however late a busy machine delivers the
-packets; the rebuilt arrivals are held to the replay's stated tolerance.
+packets. The rebuilt arrivals miss one thing: a packet the receiving PC read late (a stall of its
+network or loop process; the records cannot see it), after which the live copy is worse than the
+replay's. So the replay from the records alone is held never to be worse than the live figure
+by more than the stated tolerance, and the replay from the records with only those late reads put
+back (each packet the log shows taken more than LATE_READ_S after its rebuilt arrival) is held to
+it both ways. On a quiet PC the two are the same replay; on a loaded one (a 32-ms stall of one
+receiver, live p95 3.0 mm where the records' replay gave 2.4) only the second is.
 """
 
 from __future__ import annotations
@@ -47,6 +53,9 @@ from tests.e2e.agreement import agreement_room
 from tests.e2e.cluster import agent_output, agents, cluster, load_log, stop_all, wait_exit
 
 SECONDS = 8.0
+#: Beyond the way down's own spread (the rebuilt arrival − the tick the live loop took a packet
+#: on a quiet PC: 1st–99th percentile −1.5 … +3.4 ms), a read is late.
+LATE_READ_S = 4e-3
 
 
 @pytest.mark.asyncio
@@ -88,6 +97,7 @@ async def test_replay_reproduces_the_live_copies_position_error(
         trial_trajectory(trial.trajectory, trial.trajectory_seed, trial.seconds)
     )
     live_means: list[float] = []
+    fixed_means: list[float] = []
     replay_means: list[float] = []
     on_live_ticks: list[float] = []
     for i in range(3):
@@ -127,6 +137,14 @@ async def test_replay_reproduces_the_live_copies_position_error(
             pred = make_predictor("ilmp", Channel.PROXY, target=target)
             rep_x = replay_copy(states, arrival, pred, g)
             rep_mean, rep_p95, _, _ = error_stats(rep_x, true_x)
+            # The same, with the packets this PC read late put back at the tick it took them.
+            late = [
+                took if np.isfinite(took) and took - at > LATE_READ_S else at
+                for took, at in zip(live_arrival, arrival, strict=True)
+            ]
+            n_late = sum(a != b for a, b in zip(late, arrival, strict=True))
+            pred = make_predictor("ilmp", Channel.PROXY, target=target)
+            fix_mean, fix_p95, _, _ = error_stats(replay_copy(states, late, pred, g), true_x)
             both = np.isfinite(rep_x) & np.isfinite(live_x) & np.isfinite(true_x)
             diff_mm = np.abs(rep_x[both] - live_x[both]) * 1e3
             same = float(np.mean(diff_mm < 1e-6))
@@ -138,19 +156,23 @@ async def test_replay_reproduces_the_live_copies_position_error(
             live_means.append(live_mean)
             replay_means.append(pair["mean_mm"])
             on_live_ticks.append(rep_mean)
+            fixed_means.append(fix_mean)
             late_ms = float(np.max(log["lateness_s"])) * 1e3
-            why = (i, j, live_mean, live_p95, rep_mean, rep_p95, pair, exact, same, late_ms)
-            print(why)
+            why = (i, j, live_mean, live_p95, rep_mean, rep_p95, fix_p95, n_late, pair, exact)
+            print(why, same, late_ms)
             assert exact == 1.0, why
-            # The stated tolerance (haptinet/replay.py) on a pair's p95: a stall of the
-            # receiving PC (invisible to the records) moves few ticks, so it holds per pair.
-            assert abs(rep_p95 - live_p95) <= 2 * TOLERANCE_MM + TOLERANCE_REL * live_p95, why
+            # The stated tolerance (haptinet/replay.py) on a pair's p95: both ways once the late
+            # reads are put back; from the records alone, the replay is never the worse.
+            tol_p95 = 2 * TOLERANCE_MM + TOLERANCE_REL * live_p95
+            assert abs(fix_p95 - live_p95) <= tol_p95, why
+            assert rep_p95 - live_p95 <= tol_p95, why
     # The trial's figure (the mean over its pairs, the headless runner's position_error_mm),
     # from the command (its own 1-ms grid) and from the replay on the live ticks.
     live_fig = float(np.mean(live_means))
     tol = TOLERANCE_MM + TOLERANCE_REL * live_fig
-    assert abs(report["position_error_mm"]["ilmp"] - live_fig) <= tol, (live_means, replay_means)
-    assert abs(float(np.mean(on_live_ticks)) - live_fig) <= tol, (live_means, on_live_ticks)
+    assert report["position_error_mm"]["ilmp"] - live_fig <= tol, (live_means, replay_means)
+    assert float(np.mean(on_live_ticks)) - live_fig <= tol, (live_means, on_live_ticks)
+    assert abs(float(np.mean(fixed_means)) - live_fig) <= tol, (live_means, fixed_means)
     # And the other predictors were replayed too: on a 30 ms link NMP's lag is the worst.
     pe = report["position_error_mm"]
     assert pe["nmp"] > pe["cvmp"] and pe["nmp"] > pe["ilmp"], pe

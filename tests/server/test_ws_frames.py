@@ -93,6 +93,21 @@ def test_close_frames_carry_their_code() -> None:
         (client(wf.OP_TEXT, b"x" * 101), 1009),
         (client(wf.OP_TEXT, b"x" * 60, fin=False) + client(wf.OP_CONT, b"x" * 41), 1009),
     ],
+    # Named, not by their bytes: the masks are random, and pytest-xdist's workers must collect
+    # the same test ids.
+    ids=[
+        "unmasked",
+        "rsv1",
+        "reserved-data-opcode",
+        "reserved-control-opcode",
+        "fragmented-control",
+        "long-control",
+        "orphan-continuation",
+        "unfinished-message",
+        "one-byte-close-code",
+        "too-long",
+        "too-long-in-fragments",
+    ],
 )
 def test_what_the_rfc_forbids_is_a_violation_and_the_end(stream: bytes, code: int) -> None:
     parser = wf.FrameParser(max_size=100)

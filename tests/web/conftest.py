@@ -62,7 +62,12 @@ class Api:
         self.opener = urllib.request.build_opener(urllib.request.HTTPCookieProcessor(self.jar))
 
     def call(
-        self, method: str, path: str, body: Any = None, headers: dict[str, str] | None = None
+        self,
+        method: str,
+        path: str,
+        body: Any = None,
+        headers: dict[str, str] | None = None,
+        timeout: float = 10.0,
     ) -> tuple[int, Any]:
         data = None if body is None else json.dumps(body).encode()
         req = urllib.request.Request(self.base + path, data=data, method=method)
@@ -71,7 +76,7 @@ class Api:
         for k, v in (headers or {}).items():
             req.add_header(k, v)
         try:
-            with self.opener.open(req, timeout=10) as r:
+            with self.opener.open(req, timeout=timeout) as r:
                 raw = r.read()
                 ctype = r.headers.get("Content-Type", "")
                 return r.status, json.loads(raw) if "json" in ctype else raw.decode()

@@ -87,6 +87,12 @@ def test_a_trial_with_recordings_shows_both_plots(
             _post_multipart(server.base, tokens[slot], {"trial": 1}, _xdf_at(slot, start_s)) == 201
         )
 
+    # The report is computed on its first request and kept (server.physio_analysis): asked for
+    # here first, so that the page's wait below is for the page, not for a loaded machine's MNE
+    # (beside a CPU hog per core and a second test worker it took longer than the 30 s).
+    status, body = api.call("GET", f"/api/trials/{trial['id']}/physio", timeout=180.0)
+    assert status == 200 and body["report"] is not None, body
+
     login(page, server)
     page.goto(server.base + f"/#/room/{rid}")
     page.wait_for_selector("#physio-lines li.physio-warning", timeout=15_000)
