@@ -59,11 +59,27 @@ def too_big(cap: int, message: str) -> NoReturn:
     )
 
 
+def _bearer(request: web.Request) -> str:
+    header = request.headers.get("Authorization", "")
+    return header[7:] if header.startswith("Bearer ") else ""
+
+
+def _uploader(request: web.Request) -> tuple[TokenRecord, Room | None]:
+    """:func:`_terminal`, or a terminal token whose room closed on this server less than
+    ``server.registry.UPLOAD_GRACE_S`` ago, with no room: the upload of the room's last trial
+    may come after the therapist closed it."""
+    token = _bearer(request)
+    closed = request.app[HUB].lookup_closed_upload(token) if token else None
+    if closed is None:
+        return _terminal(request)
+    request[ACTOR] = f"{closed.role}:{closed.room_id}/{closed.slot}"
+    return closed, None
+
+
 def _terminal(request: web.Request) -> tuple[TokenRecord, Room]:
     """The terminal token of ``Authorization: Bearer …`` and its live room: 401 without a
     valid token (unknown, expired, its room closed), 403 for another role's token."""
-    header = request.headers.get("Authorization", "")
-    token = header[7:] if header.startswith("Bearer ") else ""
+    token = _bearer(request)
     hub = request.app[HUB]
     rec = hub.lookup_token(token) if token else None
     if rec is None:
@@ -134,8 +150,9 @@ async def _stream_to(part: BodyPartReader, temp: Path, cap: int) -> int:
 
 
 async def upload(request: web.Request) -> web.Response:
-    """``POST /api/terminal/physio``: store one terminal's recording of one trial."""
-    rec, room = _terminal(request)
+    """``POST /api/terminal/physio``: store one terminal's recording of one trial (also for a
+    while after its room closed: no room then)."""
+    rec, room = _uploader(request)
     if not request.content_type.startswith("multipart/form-data"):
         refuse(
             web.HTTPUnsupportedMediaType,
@@ -178,7 +195,7 @@ async def upload(request: web.Request) -> web.Response:
 async def _store(
     request: web.Request,
     rec: TokenRecord,
-    room: Room,
+    room: Room | None,
     number: int,
     missing: list[str],
     dropped: dict[str, int],
@@ -210,7 +227,7 @@ async def _store(
         await w.call(w.store.set_physio_recording, recording)
     except RecordsError as exc:
         refuse(web.HTTPBadRequest, "bad_summary", str(exc))
-    if hub.live_room(room.id) is room:
+    if room is not None and hub.live_room(room.id) is room:
         room.on_physio_upload(rec.slot, number, len(streams), missing, dropped)
     request[DETAIL] = (
         f"trial {trial.id} slot {rec.slot}: {len(streams)} streams, {size} B"

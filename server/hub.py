@@ -201,6 +201,11 @@ class Hub(RecordQueries):
         """The record of a live room's join token on this server (None: unknown or expired)."""
         return self.registry.lookup(token, time.time())
 
+    def lookup_closed_upload(self, token: str) -> TokenRecord | None:
+        """The record of a terminal token whose room closed on this server less than
+        ``UPLOAD_GRACE_S`` ago (None otherwise): it may still upload recordings."""
+        return self.registry.lookup_closed_upload(token, time.time())
+
     async def in_transit(self, token: str) -> bool:
         """Is this token's room between cluster nodes (its node died, and the node adopting it
         is not serving it yet)? False when not clustered."""
@@ -403,7 +408,8 @@ class Hub(RecordQueries):
     def _forget_room(self, room: Room, closed: bool = True) -> None:
         """The room is gone from this server; ``closed``: in the records too (not when another
         node took it over, where it lives on)."""
-        self.registry.forget(room.id)
+        # A closed room's terminals may still upload its last trial's recordings for a while.
+        self.registry.forget(room.id, time.time() if closed else None)
         self.readers.pop(room.id, None)
         self.relay_timers.cancel(room.id)
         s = self._tick_slice.pop(room.id, None)

@@ -78,15 +78,18 @@ def analyse(
     return trial_report(streams, start_s=start_s, seconds=seconds)
 
 
+#: A report's cache key: the trial and the (slot, SHA-256) of each readable recording.
+_Key = tuple[int, frozenset[tuple[int, str]]]
+
+
 class ReportCache:
     """Reports per (trial id, frozenset of (slot, sha256)), computed once each in a thread;
     concurrent requests for one key share its computation. Least recently used entries go."""
 
     def __init__(self, entries: int = CACHE_ENTRIES) -> None:
         self.entries = entries
-        self._done: OrderedDict[tuple[int, frozenset[tuple[int, str]]], dict[str, Any] | None]
-        self._done = OrderedDict()
-        self._running: dict[tuple[int, frozenset[tuple[int, str]]], asyncio.Future[Any]] = {}
+        self._done: OrderedDict[_Key, dict[str, Any] | None] = OrderedDict()
+        self._running: dict[_Key, asyncio.Future[Any]] = {}
         #: How many reports were computed (not served from the cache): the tests read it.
         self.computed = 0
         #: One upload at a time per (room id, trial number, slot): the file and its row agree.
@@ -111,16 +114,19 @@ class ReportCache:
                 asyncio.to_thread(analyse, data_dir, checked, start_s, seconds)
             )
             self._running[key] = running
-            try:
-                result: dict[str, Any] | None = await running
-            finally:
-                del self._running[key]
-            self._done[key] = result
-            while len(self._done) > self.entries:
-                self._done.popitem(last=False)
-            return result
-        shared: dict[str, Any] | None = await running
-        return shared
+            running.add_done_callback(lambda done: self._finished(key, done))
+        # Shielded: a request that goes away (the therapist left the page) does not cancel a
+        # computation that others wait for, or that the next request would find done.
+        result: dict[str, Any] | None = await asyncio.shield(running)
+        return result
+
+    def _finished(self, key: _Key, done: asyncio.Future[Any]) -> None:
+        del self._running[key]
+        if done.cancelled() or done.exception() is not None:
+            return  # nothing kept: the next request computes it again
+        self._done[key] = done.result()
+        while len(self._done) > self.entries:
+            self._done.popitem(last=False)
 
     def lock(self, room_id: str, number: int, slot: int) -> asyncio.Lock:
         return self.upload_locks.setdefault((room_id, number, slot), asyncio.Lock())

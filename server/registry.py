@@ -9,6 +9,7 @@ pages that hold the tokens come back with them, but its join links cannot be sho
 
 from __future__ import annotations
 
+import dataclasses
 import secrets
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -18,6 +19,11 @@ from server import auth, room_views
 from server.config import RoomConfig
 from server.records import TokenRecord
 from server.room import Room
+
+#: After its room closes, a terminal's token still uploads that room's recordings for this long
+#: (and never past its own expiry): an agent uploads a trial's EEG and sEMG a few seconds after
+#: the trial's end (devices/agent/physio_link.py), and a therapist may close the room at once.
+UPLOAD_GRACE_S = 600.0
 
 
 @dataclass
@@ -34,6 +40,8 @@ class RoomRegistry:
         self.tokens: dict[str, TokenRecord] = {}
         #: The plain tokens of each live room.
         self.room_tokens: dict[str, Tokens] = {}
+        #: token hash → its record, for closed rooms' terminals, until the upload grace ends.
+        self.closed_uploads: dict[str, TokenRecord] = {}
 
     def create(
         self, config: RoomConfig, now_s: float, wall_s: float
@@ -106,12 +114,30 @@ class RoomRegistry:
     def token_records(self, room_id: str) -> dict[str, TokenRecord]:
         return {h: rec for h, rec in self.tokens.items() if rec.room_id == room_id}
 
-    def forget(self, room_id: str) -> None:
-        """The room is closed: it and its tokens are gone from memory."""
+    def forget(self, room_id: str, closed_at_s: float | None = None) -> None:
+        """The room is gone from this server: it and its tokens are gone from memory, except
+        that, if it was closed at Unix time ``closed_at_s`` (None: it lives on elsewhere, e.g.
+        another node took it over), its terminals' tokens still upload recordings for
+        ``UPLOAD_GRACE_S``."""
         self.rooms.pop(room_id, None)
         self.room_tokens.pop(room_id, None)
         for h in [h for h, rec in self.tokens.items() if rec.room_id == room_id]:
-            del self.tokens[h]
+            rec = self.tokens.pop(h)
+            if closed_at_s is not None and rec.role == "terminal":
+                until = min(rec.expires_s, closed_at_s + UPLOAD_GRACE_S)
+                self.closed_uploads[h] = dataclasses.replace(rec, expires_s=until)
+        if closed_at_s is not None:
+            self._drop_ended_graces(closed_at_s)
+
+    def lookup_closed_upload(self, token: str, wall_s: float) -> TokenRecord | None:
+        """The record of a closed room's terminal token at Unix time ``wall_s`` while it may
+        still upload (None: unknown, or its grace is over)."""
+        self._drop_ended_graces(wall_s)
+        return self.closed_uploads.get(auth.token_hash(token))
+
+    def _drop_ended_graces(self, wall_s: float) -> None:
+        for h in [h for h, rec in self.closed_uploads.items() if rec.expires_s < wall_s]:
+            del self.closed_uploads[h]
 
     def summaries(self) -> dict[str, dict[str, Any]]:
         """Each live room's entry in the dashboards' room list (room_views.summary), by id."""

@@ -9,6 +9,7 @@ import csv
 import hashlib
 import io
 import statistics
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -22,7 +23,7 @@ from physio.channels import EEG_CHANNELS, MUSCLES
 from physio.report import trial_report
 from physio.signals import synth_eeg, synth_semg
 from physio.xdf import Stream, write_xdf
-from server import auth
+from server import auth, physio_analysis
 from server.keys import PHYSIO
 from server.records import LogRow, log_block
 from tests.server.harness import (
@@ -199,6 +200,64 @@ async def test_refused_uploads_store_nothing(tmp_path: Path) -> None:
             r = await _upload(anon, tb, ok, small)
             assert r.status == 201, await r.text()
             assert len(_rows(srv)) == 1
+
+
+@pytest.mark.asyncio
+async def test_the_last_trial_s_recording_is_taken_after_the_room_closed(tmp_path: Path) -> None:
+    # A therapist closes the room as its last trial ends; the agents' uploads come seconds
+    # later (devices/agent/physio_link.py), and must not be lost.
+    async with running_server(tmp_path) as srv, therapist_session(srv.base) as s:
+        made = await create_room(s, users=2, name="closing")
+        rid, tokens = made["room"]["id"], made["tokens"]
+        await _recorded_trial(srv, rid)
+        r = await s.post(f"/api/rooms/{rid}/close", json={})
+        assert r.status == 200, await r.text()
+        small = _xdf([_tiny_stream()])
+        async with aiohttp.ClientSession(srv.base) as anon:
+            r = await _upload(anon, tokens["terminals"][1], {"trial": 1}, small)
+            assert r.status == 201, await r.text()
+            assert (await r.json())["slot"] == 1
+            # Still the closed room's own trials only, and still only terminals.
+            r = await _upload(anon, tokens["terminals"][0], {"trial": 2}, small)
+            assert r.status == 404 and (await r.json())["code"] == "unknown_trial"
+            r = await _upload(anon, tokens["patients"][0], {"trial": 1}, small)
+            assert r.status == 401
+            # The stream report is for a live room's lobby: refused once it closed.
+            r = await anon.post(
+                "/api/terminal/physio/status",
+                json={"streams": [], "missing": []},
+                headers={"Authorization": f"Bearer {tokens['terminals'][0]}"},
+            )
+            assert r.status == 401
+        assert [(row[1], row[3]) for row in _rows(srv)] == [(1, len(small))]
+        assert _files(tmp_path) == [f"physio/{rid}/trial-{_rows(srv)[0][0]}-terminal-1.xdf"]
+
+
+@pytest.mark.asyncio
+async def test_a_report_whose_first_request_went_away_is_computed_once_and_kept(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    gate = threading.Event()
+    calls: list[int] = []
+
+    def slow(*_: Any) -> dict[str, Any]:
+        calls.append(1)
+        assert gate.wait(30.0)
+        return {"engagement": "computed"}
+
+    monkeypatch.setattr(physio_analysis, "analyse", slow)
+    cache = physio_analysis.ReportCache()
+    first = asyncio.ensure_future(cache.report(tmp_path, 7, [], 0.0, 1.0))
+    second = asyncio.ensure_future(cache.report(tmp_path, 7, [], 0.0, 1.0))
+    while not calls:  # the computation has started in its thread
+        await asyncio.sleep(0.01)
+    first.cancel()  # the therapist who asked first left the page
+    with pytest.raises(asyncio.CancelledError):
+        await first
+    gate.set()
+    assert await second == {"engagement": "computed"}  # the other request still gets it
+    assert await cache.report(tmp_path, 7, [], 0.0, 1.0) == {"engagement": "computed"}
+    assert len(calls) == 1 and cache.computed == 1  # and it was kept
 
 
 def _tiny_stream() -> Stream:

@@ -10,7 +10,7 @@ import pytest
 from server.config import RoomConfig
 from server.hub import Hub
 from server.records import Store
-from server.registry import RoomRegistry
+from server.registry import UPLOAD_GRACE_S, RoomRegistry
 from server.ticker import TICK_WINDOW, Ticker
 
 
@@ -49,6 +49,31 @@ def test_a_forgotten_room_takes_its_tokens_with_it() -> None:
     assert reg.lookup(tb.terminals[0], 50_000.0) is not None
     assert list(reg.summaries()) == [b.id]
     assert reg.summaries()[b.id]["state"] == "lobby"
+
+
+def test_a_closed_room_s_terminal_tokens_upload_for_the_grace_and_no_longer() -> None:
+    reg = RoomRegistry()
+    config = RoomConfig(users=2, token_ttl_s=3600.0)
+    a, ta, _ = reg.create(config, 1000.0, 50_000.0)
+    b, tb, _ = reg.create(config, 1000.0, 50_000.0)
+    c, tc, _ = reg.create(RoomConfig(users=1, token_ttl_s=60.0), 1000.0, 50_000.0)
+    assert reg.lookup_closed_upload(ta.terminals[0], 50_000.0) is None  # live: not this way
+    reg.forget(a.id, closed_at_s=50_100.0)
+    reg.forget(b.id)  # taken over by another node: no grace here
+    reg.forget(c.id, closed_at_s=50_010.0)
+    # Only terminals; not another node's room; never past the token's own expiry (60 s).
+    assert reg.lookup_closed_upload(tc.terminals[0], 50_060.0) is not None
+    assert reg.lookup_closed_upload(tc.terminals[0], 50_060.5) is None
+    assert reg.lookup_closed_upload(ta.patients[0], 50_100.0) is None
+    assert reg.lookup_closed_upload(ta.viewer, 50_100.0) is None
+    assert reg.lookup_closed_upload(tb.terminals[0], 50_100.0) is None
+    # Closed: no hello, no status, but an upload, as the same terminal of the same room.
+    assert reg.lookup(ta.terminals[1], 50_100.0) is None
+    rec = reg.lookup_closed_upload(ta.terminals[1], 50_100.0 + UPLOAD_GRACE_S)
+    assert rec is not None and (rec.room_id, rec.role, rec.slot) == (a.id, "terminal", 1)
+    # The grace ends, and what ended is dropped.
+    assert reg.lookup_closed_upload(ta.terminals[0], 50_100.5 + UPLOAD_GRACE_S) is None
+    assert reg.closed_uploads == {}
 
 
 def test_tick_lateness_is_reported_over_the_window() -> None:
