@@ -58,6 +58,7 @@ from game.protocol import (
     PROTOCOL_VERSION,
     End,
     Error,
+    Event,
     Hardware,
     Hello,
     Partner,
@@ -677,6 +678,11 @@ class NetworkAgent:
                     self.physio.on_end(msg.trial, msg.reason, now + self._sent_offset)
                 if self._plans is not None and self._plans.trial == msg.trial:
                     self._plans = None
+            elif isinstance(msg, Event):
+                if self.physio is not None:
+                    # ``dropped`` counts every item that came down, caught or not.
+                    count = msg.caught if msg.kind == "catch" else msg.dropped - msg.caught
+                    self.physio.on_event(msg.trial, msg.kind, count, now + self._sent_offset)
             elif isinstance(msg, Error):
                 self._server_error(msg)  # the server closes next; recv() then ends the session
 

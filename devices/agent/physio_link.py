@@ -5,7 +5,8 @@
 welcome (where the server is, the terminal's token), each ``start`` and ``end``, the terminal's
 own states. For each trial it cuts the recorded streams to the trial's window on the server
 clock (:data:`PRE_S` before the game's start to :data:`POST_S` after its end), adds a marker
-stream (``trial_start``, ``trial_end:<reason>``), writes one XDF file and uploads it to the
+stream (``trial_start``; ``catch:<n>`` and ``miss:<n>`` as the referee's events arrive, n the
+count so far; ``trial_end:<reason>``), writes one XDF file and uploads it to the
 server (``POST /api/terminal/physio``), retrying; a file the server never took stays in
 ``--physio-dir`` and the agent says so — a recording is never dropped silently. What could not be
 recorded (a stream not found, samples lost) goes with the upload and, before trials, in a status
@@ -26,7 +27,7 @@ import ssl
 import time
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 from urllib.parse import urlsplit, urlunsplit
@@ -82,11 +83,17 @@ def http_base(ws_url: str) -> str:
     return urlunsplit((scheme, parts.netloc, "", "", ""))
 
 
+#: The referee's events that become markers (the others are about the room, not the game).
+MARKED_EVENTS: Final = frozenset({"catch", "miss"})
+
+
 @dataclass(frozen=True)
 class TrialWindow:
     trial: int
     t0: float
     seconds: float
+    #: (server time the agent heard it, marker) for each catch and miss of the trial.
+    events: list[tuple[float, str]] = field(default_factory=list)
 
 
 class PhysioLink:
@@ -165,6 +172,15 @@ class PhysioLink:
         self._trial = TrialWindow(trial, t0, seconds)
         self._spawn(self._report_status())
 
+    def on_event(self, trial: int, kind: str, count: int, t_server_s: float) -> None:
+        """A referee's ``event`` heard at ``t_server_s`` (server clock): a catch or miss of the
+        trial being recorded becomes a marker. Its time is when the agent heard it: the referee
+        finds a catch on its 100 Hz tick, so up to 10 ms after the hand did it, plus the way
+        down (about a millisecond on a clinic's network)."""
+        window = self._trial
+        if window is not None and window.trial == trial and kind in MARKED_EVENTS:
+            window.events.append((t_server_s, f"{kind}:{count}"))
+
     def on_end(self, trial: int, reason: str, t_server_s: float) -> None:
         window = self._trial
         if self.recorder is None or window is None or window.trial != trial:
@@ -219,7 +235,12 @@ class PhysioLink:
         streams.append(
             markers(
                 "haptinet-trial",
-                [(window.t0, "trial_start"), (end_s, f"trial_end:{reason}")],
+                # Every event of the trial heard before its end message, in time order (a catch on
+                # the referee's last tick is heard a moment after the nominal end).
+                sorted(
+                    [(window.t0, "trial_start"), *window.events, (end_s, f"trial_end:{reason}")],
+                    key=lambda mark: mark[0],
+                ),
             )
         )
         summary = {

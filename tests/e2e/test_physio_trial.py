@@ -91,6 +91,7 @@ async def test_two_emulated_amplifiers_are_recorded_on_the_server_clock_within_2
             assert [t["status"] for t in trials] == ["complete"]
             tid = trials[0]["id"]
             physio = await (await s.get(f"/api/trials/{tid}/physio")).json()
+            room_m = (await (await s.get(f"/api/trials/{tid}")).json())["metrics"]["room"]
     finally:
         emulator.terminate()
         emulator.wait(10)
@@ -110,8 +111,22 @@ async def test_two_emulated_amplifiers_are_recorded_on_the_server_clock_within_2
         by_name = {st.name: st for st in streams}
         assert set(by_name) == {f"{amps[i]}-eeg", f"{amps[i]}-emg", "haptinet-trial"}, out
         labels = [str(v[0]) for v in by_name["haptinet-trial"].samples]
-        assert labels == ["trial_start", "trial_end:complete"]
-        assert by_name["haptinet-trial"].timestamps[0] == pytest.approx(t0, abs=1e-9)
+        marks_t = by_name["haptinet-trial"].timestamps
+        # The trial's start and end, and between them every catch and miss the referee
+        # recorded, counted in order, heard within the trial (a last-tick one just after).
+        assert labels[0] == "trial_start" and "trial_end:complete" in labels[-2:], labels
+        events = [lab for lab in labels if lab.split(":")[0] in ("catch", "miss")]
+        # (``dropped``: every item that came down, caught or missed.)
+        caught, missed = int(room_m["caught"]), int(room_m["dropped"] - room_m["caught"])
+        assert caught + missed >= 1, room_m
+        assert [e for e in events if e.startswith("catch")] == [
+            f"catch:{k}" for k in range(1, caught + 1)
+        ], (labels, room_m)
+        assert [e for e in events if e.startswith("miss")] == [
+            f"miss:{k}" for k in range(1, missed + 1)
+        ], (labels, room_m)
+        assert t0 < float(marks_t[1]) and float(marks_t[-1]) <= t0 + seconds + 0.1, marks_t
+        assert marks_t[0] == pytest.approx(t0, abs=1e-9)
         for kind in ("eeg", "emg"):
             st = by_name[f"{amps[i]}-{kind}"]
             assert st.synthetic

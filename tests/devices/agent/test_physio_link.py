@@ -106,7 +106,13 @@ async def test_a_trial_is_cut_to_its_window_and_uploaded_after_a_failing_attempt
     try:
         physio.on_welcome(f"ws://127.0.0.1:{server.port}/ws/terminal", "tok-1", None)  # type: ignore[arg-type]
         physio.on_start(trial=4, t0=1110.0, seconds=8.0)
+        # The referee's events of this trial are marked; another trial's, or the room's, not.
+        physio.on_event(4, "catch", 1, t_server_s=1111.25)
+        physio.on_event(4, "partner_dropped", 0, t_server_s=1112.0)
+        physio.on_event(3, "catch", 9, t_server_s=1112.5)
+        physio.on_event(4, "miss", 1, t_server_s=1113.5)
         physio.on_end(4, "complete", t_server_s=1118.2)
+        physio.on_event(4, "catch", 2, t_server_s=1118.3)  # after the end message: not kept
         await physio.close(timeout_s=20.0)
     finally:
         await server.close()
@@ -124,8 +130,13 @@ async def test_a_trial_is_cut_to_its_window_and_uploaded_after_a_failing_attempt
     eeg = next(s for s in streams if s.name == "amp-eeg")
     assert eeg.timestamps[0] == pytest.approx(1108.0) and eeg.timestamps.size == 1100 - 5
     marks = next(s for s in streams if s.type == "Markers")
-    assert [str(v[0]) for v in marks.samples] == ["trial_start", "trial_end:complete"]
-    assert list(marks.timestamps) == [1110.0, 1118.0]
+    assert [str(v[0]) for v in marks.samples] == [
+        "trial_start",
+        "catch:1",
+        "miss:1",
+        "trial_end:complete",
+    ]
+    assert list(marks.timestamps) == [1110.0, 1111.25, 1113.5, 1118.0]
     assert up["xdf"] == (tmp_path / "kept" / "trial-4.xdf").read_bytes()
     assert any("upload of trial 4 refused: 503" in line for line in lines)
     assert physio.uploaded == [4] and physio.kept == []
