@@ -143,8 +143,10 @@ async def test_replay_reproduces_the_live_copies_position_error(
                 for took, at in zip(live_arrival, arrival, strict=True)
             ]
             n_late = sum(a != b for a, b in zip(late, arrival, strict=True))
-            pred = make_predictor("ilmp", Channel.PROXY, target=target)
-            fix_mean, fix_p95, _, _ = error_stats(replay_copy(states, late, pred, g), true_x)
+            fix_mean, fix_p95 = rep_mean, rep_p95  # the same replay when nothing was late
+            if n_late:
+                pred = make_predictor("ilmp", Channel.PROXY, target=target)
+                fix_mean, fix_p95, _, _ = error_stats(replay_copy(states, late, pred, g), true_x)
             both = np.isfinite(rep_x) & np.isfinite(live_x) & np.isfinite(true_x)
             diff_mm = np.abs(rep_x[both] - live_x[both]) * 1e3
             same = float(np.mean(diff_mm < 1e-6))
