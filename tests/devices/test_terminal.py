@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import pytest
 
 from devices.interface import DeviceLimits
-from devices.safety import Flag
+from devices.safety import Flag, RemoteFade
 from devices.simulated_robot import RobotParams, SimulatedRobot
 from devices.terminal import Terminal
 from game.conditions import Condition
@@ -72,6 +75,38 @@ def test_a_stale_partner_fades_out_and_the_flag_is_raised():
     assert term.fades[0].fade_outs == 1
     assert term.safety.flags & Flag.STALE_REMOTE
     assert term.copy_weight[1] == pytest.approx(1.0)
+
+
+def _command_trace(quiet_at_s: float, fade_s: float = 0.25) -> np.ndarray:
+    """The motor commands of 1.5 s of haptic play with one partner, a fixed pull at 5 cm that
+    falls silent at ``quiet_at_s``, while a scripted arm tracks a 1-Hz sine (the same arm and the
+    same robot seed in every run, so two traces differ only by what the partner did)."""
+    robot = SimulatedRobot(seed=1, params=QUIET, x0_m=0.01)
+    term = Terminal(0, 2, robot, WorldParams(resistance_n=0.0), Condition.HAPTIC, "cvmp")
+    term.fades[0] = RemoteFade(fade_s=fade_s)
+    commands = []
+    for k in range(1500):
+        t = k * 0.001
+        if k % 10 == 0 and t < quiet_at_s:
+            term.receive(partner(1, t, x=0.05), t)
+        term.step(t)
+        commands.append(term.last_command_n)
+        target = 0.01 + 0.02 * math.sin(2 * math.pi * t)
+        robot.physics_step(-200.0 * (robot.x_m - target) - 5.0 * robot.v_m_s)
+    return np.array(commands)
+
+
+def test_a_fading_partner_adds_no_force_step_of_its_own():
+    # What the partner's silence does to the motor is the difference from the same play with the
+    # partner still talking. The motor renders the local coupling, so even a partner cut off
+    # within one tick reaches it through the box's mass; faded over 250 ms (docs/design.md §7)
+    # its steps are less than half of that cut's, measured here the same way.
+    # (The fade also ramps a partner in at the start: each is held against its own talking run.)
+    faded = _command_trace(quiet_at_s=0.6) - _command_trace(quiet_at_s=9.0)
+    cut = _command_trace(0.6, fade_s=0.001) - _command_trace(9.0, fade_s=0.001)
+    assert np.all(faded[:600] == 0.0) and np.all(cut[:600] == 0.0)
+    assert np.max(np.abs(faded)) > 0.5 * np.max(np.abs(cut))  # the partner's pull did go
+    assert np.max(np.abs(np.diff(faded))) < 0.5 * np.max(np.abs(np.diff(cut)))
 
 
 def test_stop_disables_the_motor_immediately():

@@ -23,6 +23,7 @@ import pytest
 import pytest_asyncio
 
 from bench.loop_procs import loop_pid
+from devices.interface import DeviceLimits
 from devices.safety import Flag
 from game.protocol import End, State, Stop, Stopped
 from tests.devices.agent.fake_server import FakeServer
@@ -407,10 +408,13 @@ async def test_partner_packets_couple_and_a_dropped_partner_fades_smoothly(
     # The weight ramps down through a smoothstep over 250 ms: steepest slope 1.5 / 250 per ms.
     fade = (t > t_fall - 0.01) & (t < t_fall + 0.26)
     assert np.max(np.abs(np.diff(w[fade]))) <= 1.5 / 250 + 1e-9
-    # So the fade adds no force step of its own: the motor's steps while the partner fades stay
-    # within those of coupled play (the simulated person tugging on a still partner).
-    coupled = (t > 0.5) & (t < 1.5)
-    assert np.max(np.abs(np.diff(cmd[fade]))) <= 1.1 * np.max(np.abs(np.diff(cmd[coupled])))
+    # The motor never steps faster than its limit, through the fade and the rest of the trial,
+    # stalls and their catch-up ticks included (the wall-clock guard holds a catch-up burst back,
+    # then the command catches up at one tick's worth per tick). That the fade adds no step of
+    # its own is a property of the terminal step, held against a hard cut in virtual time
+    # (tests/devices/test_terminal.py): here the person's own tugging sets the steps.
+    per_tick_n = DeviceLimits().max_force_rate_n_per_s * 0.001
+    assert np.max(np.abs(np.diff(cmd))) <= per_tick_n * (1 + 1e-6)
     assert np.all(log["flags"][t > t_fall + 0.01] & Flag.STALE_REMOTE)
 
 
