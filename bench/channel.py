@@ -9,13 +9,15 @@ in both), the passivity layer's worst overdraw and the share of steps it acted, 
 Links beyond 0 ms carry ``--jitter-ms`` of jitter and ``--loss`` loss in each direction.
 
 ``--deadbands off,on``: every condition without and with the perceptual deadband on the state
-stream (``game.deadband``, its default thresholds), with the state packets each terminal sent
-per second.
+stream (``game.deadband``; a room's thresholds for each predictor unless ``--deadband-k``,
+``--deadband-floor`` or ``--deadband-interval-ms`` say otherwise), with the state packets each
+terminal sent per second.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -41,6 +43,7 @@ class Job:
     jitter_ms: float
     loss: float
     deadband: bool
+    deadband_params: DeadbandParams
     people: tuple[PersonParams, ...]
     resistance_n: float
     seconds: float
@@ -64,6 +67,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--deadbands", default="off,on", help="the perceptual deadband off, on (default: both)"
     )
+    parser.add_argument(
+        "--deadband-k", type=float, default=None,
+        help="the deadband's Weber fraction of the handle force (default: the room's for the "
+        "predictor, DeadbandParams.for_predictor: ILMP 0.25, CVMP and NMP 0.1)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--deadband-floor", type=float, default=None,
+        help="its absolute floor, N (default: the room's, ILMP 1.5, CVMP and NMP 0.3)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--deadband-interval-ms", type=float, default=None,
+        help="its maximum interval between states, ms (default: 50; at most the 100-ms stale "
+        "threshold)",
+    )  # fmt: skip
+
+
+def deadband_params(args: argparse.Namespace, predictor: str) -> DeadbandParams:
+    """The room's thresholds for ``predictor``, with any the command line sets instead."""
+    room = DeadbandParams.for_predictor(predictor)
+    return DeadbandParams(
+        k=room.k if args.deadband_k is None else args.deadband_k,
+        floor_n=room.floor_n if args.deadband_floor is None else args.deadband_floor,
+        max_interval_s=(
+            room.max_interval_s if args.deadband_interval_ms is None
+            else args.deadband_interval_ms / 1e3
+        ),
+    )  # fmt: skip
 
 
 def _floats(text: str) -> list[float]:
@@ -80,18 +110,24 @@ def jobs(args: argparse.Namespace) -> list[Job]:
         cohort = sample_cohort(args.seed * 10 + users, n_groups=args.groups, size=users)
         for g, group in enumerate(cohort):
             for predictor in _words(args.predictors):
+                band = deadband_params(args, predictor)
+                # 0 ms is every ratio's reference (gain schedule, no deadband): always run, so a
+                # sweep of a few delays, one channel or the deadband alone still has it.
+                cells = [(0.0, "gain", "off")]
                 for delay in _floats(args.delays):
                     for channel in _words(args.channels):
                         if delay == 0.0 and channel != "gain":
                             continue  # 0 ms: the reference; both channels are the paper's gains
                         for deadband in _words(args.deadbands):
-                            out.append(
-                                Job(g, users, channel, predictor, delay,
-                                    args.jitter_ms if delay > 0 else 0.0,
-                                    args.loss if delay > 0 else 0.0, deadband == "on",
-                                    tuple(group), args.resistance, args.seconds,
-                                    args.seed * 100 + g)
-                            )  # fmt: skip
+                            if (delay, channel, deadband) not in cells:
+                                cells.append((delay, channel, deadband))
+                for delay, channel, deadband in cells:
+                    out.append(
+                        Job(g, users, channel, predictor, delay,
+                            args.jitter_ms if delay > 0 else 0.0,
+                            args.loss if delay > 0 else 0.0, deadband == "on", band,
+                            tuple(group), args.resistance, args.seconds, args.seed * 100 + g)
+                    )  # fmt: skip
     return out
 
 
@@ -100,7 +136,7 @@ def trial(job: Job) -> dict[str, Any]:
         condition=Condition.HAPTIC, users=job.users, resistance_n=job.resistance_n,
         predictor=job.predictor, seconds=job.seconds, seed=job.seed, people=job.people,
         link=LinkProfile(delay_ms=job.delay_ms, jitter_ms=job.jitter_ms, loss=job.loss),
-        channel=job.channel, deadband=DeadbandParams() if job.deadband else None,
+        channel=job.channel, deadband=job.deadband_params if job.deadband else None,
     )  # fmt: skip
     m = run_trial(config).metrics
     p = m.get("passivity") or {}
@@ -189,6 +225,12 @@ def print_table(result: dict[str, Any]) -> None:
 def run(args: argparse.Namespace) -> int:
     from harness.parallel import run_parallel
 
+    try:
+        for predictor in _words(args.predictors):
+            deadband_params(args, predictor)
+    except ValueError as exc:  # a threshold out of range: say which, without a traceback
+        print(f"haptinet bench channel: {exc}", file=sys.stderr)
+        return 2
     all_jobs = jobs(args)
     trials = run_parallel(trial, all_jobs, args.workers, "channel", quiet=args.json)
     result = {
@@ -205,7 +247,9 @@ def run(args: argparse.Namespace) -> int:
             "predictors": _words(args.predictors),
             "resistance_n": args.resistance,
             "deadbands": _words(args.deadbands),
-            "deadband_params": asdict(DeadbandParams()),
+            "deadband_params": {
+                p: asdict(deadband_params(args, p)) for p in _words(args.predictors)
+            },
         },
         "machine": machine_info(),
         "rows": summarise(trials),

@@ -42,6 +42,22 @@ class DeadbandParams:
     #: Never longer than this without a state (half the 100-ms stale threshold).
     max_interval_s: float = 0.05
 
+    @classmethod
+    def for_predictor(cls, predictor: str) -> DeadbandParams:
+        """The room's thresholds for the predictor its receivers run (docs/design.md §3.4).
+
+        What a state left out costs is the receiver's prediction error until the next one, so
+        the receivers' predictor sets how much may go unsent. The ILMP carries a hand between
+        states well enough that a quarter of the hand's force (and 1.5 N) goes unsent with the
+        room's resultant force within a point of sending every state: 75 % fewer states at
+        30 ms, on two cohorts, in rooms of 3 and 6 (bench/README.md, deadband thresholds).
+        CVMP's and NMP's extrapolations do not (CVMP +10 points there): they keep the 10 %
+        Weber fraction and the 0.3-N floor.
+        """
+        if predictor == "ilmp":
+            return cls(k=0.25, floor_n=1.5)
+        return cls()
+
     def __post_init__(self) -> None:
         if not (0.0 <= self.k < 1.0):
             raise ValueError(f"the Weber fraction k must be in [0, 1), not {self.k}")

@@ -11,6 +11,7 @@ from typing import Any
 
 from devices.argtypes import non_negative_float, positive_float
 from game.conditions import Condition
+from game.deadband import DeadbandParams
 from game.latency import LinkProfile, parse_profile
 from game.params import RESISTANCE_LEVELS_N
 
@@ -92,13 +93,15 @@ def add_trial_arguments(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--deadband",
-        type=float,
+        type=_deadband_k,
         nargs="?",
-        const=0.1,
+        const="room",
         default=None,
         metavar="K",
         help="a perceptual deadband on the state stream: send a state only when a partner could "
-        "feel the change (Weber fraction K, default 0.1 when given; a state at least every 50 ms)",
+        "feel the change; a state at least every 50 ms. Alone: a room's thresholds for the "
+        "predictor (ILMP: Weber fraction 0.25 and 1.5 N; CVMP, NMP: 0.1 and 0.3 N), as does "
+        "K = room; a number K: Weber fraction K and 0.3 N",
     )
     n = p.add_argument_group("network (emulated, per directed link)")
     n.add_argument("--delay-ms", type=non_negative_float, default=None, help="constant delay")
@@ -114,11 +117,28 @@ def add_trial_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _deadband_k(text: str) -> float | str:
+    """``--deadband``'s value: a Weber fraction, or ``room`` (what it means given alone)."""
+    if text == "room":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a Weber fraction or 'room', not {text!r}") from None
+
+
+def _deadband(value: float | str | None, predictor: str) -> DeadbandParams | None:
+    if value is None:
+        return None
+    if value == "room":  # --deadband alone: what a room with this predictor runs
+        return DeadbandParams.for_predictor(predictor)
+    return DeadbandParams(k=float(value))
+
+
 def trial_config_from_args(args: argparse.Namespace) -> Any:
     from dataclasses import replace
 
     from devices.headless import TrialConfig
-    from game.deadband import DeadbandParams
     from predictors.model_file import ModelFileError
     from predictors.registry import check_predictor, load_bundle
 
@@ -157,10 +177,7 @@ def trial_config_from_args(args: argparse.Namespace) -> Any:
             trajectory=args.trajectory,
             model_path=str(args.model) if getattr(args, "model", None) else None,
             channel=getattr(args, "channel", "gain"),
-            deadband=(
-                DeadbandParams(k=args.deadband) if getattr(args, "deadband", None) is not None
-                else None
-            ),
+            deadband=_deadband(getattr(args, "deadband", None), args.predictor.lower()),
         )  # fmt: skip
     except ValueError as exc:
         raise SystemExit(f"haptinet: {exc}") from None

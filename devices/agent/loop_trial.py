@@ -132,7 +132,7 @@ def build_trial(
         target=target,
         model=model() if predictor == "ilmp" else None,
         channel=s.channel,
-        deadband=DeadbandParams() if s.deadband else None,
+        deadband=DeadbandParams.for_predictor(predictor) if s.deadband else None,
     )
     if stopped:
         terminal.stop()  # STOP latches for the trial it hit

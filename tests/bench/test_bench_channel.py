@@ -6,14 +6,15 @@ import argparse
 
 import pytest
 
-from bench.channel import jobs, summarise
+from bench.channel import jobs, run, summarise
+from game.deadband import DeadbandParams
 
 
 def _args(**kw: object) -> argparse.Namespace:
     base = dict(
         seed=1515, groups=2, seconds=5.0, delays="0,100", jitter_ms=10.0, loss=0.05,
         users="3,6", channels="gain,passivity", predictors="cvmp,ilmp", resistance=10.0,
-        deadbands="off,on",
+        deadbands="off,on", deadband_k=None, deadband_floor=None, deadband_interval_ms=None,
     )  # fmt: skip
     base.update(kw)
     return argparse.Namespace(**base)
@@ -34,6 +35,29 @@ def test_the_reference_is_the_papers_condition_and_only_long_links_are_lossy() -
     g0 = [j for j in js if j.users == 3 and j.group == 0]
     assert len(g0) == 2 * 2 * 3
     assert len({j.people for j in g0}) == 1
+
+
+def test_a_sweep_without_0_ms_still_runs_the_reference_and_takes_the_thresholds() -> None:
+    js = jobs(_args(delays="30", channels="passivity", deadbands="on", deadband_floor=1e9))
+    # Per room size, group and predictor: the 0-ms reference (gain, no deadband) + the cell asked.
+    assert len(js) == 2 * 2 * 2 * 2
+    ref = [j for j in js if j.delay_ms == 0.0]
+    assert len(ref) == len(js) // 2
+    assert all(j.channel == "gain" and not j.deadband for j in ref)
+    asked = [j for j in js if j.delay_ms == 30.0]
+    assert all(j.channel == "passivity" and j.deadband for j in asked)
+    # A threshold given replaces the room's for every predictor; the others stay the room's.
+    assert {(j.predictor, j.deadband_params) for j in asked} == {
+        ("cvmp", DeadbandParams(0.1, 1e9, 0.05)),
+        ("ilmp", DeadbandParams(0.25, 1e9, 0.05)),
+    }
+    # Asking for 0 ms as well does not run the reference twice.
+    assert len(jobs(_args(delays="0,30", channels="gain", deadbands="off"))) == 2 * 2 * 2 * 2
+
+
+def test_a_threshold_out_of_range_is_refused_before_any_trial(capsys) -> None:
+    assert run(_args(deadband_interval_ms=150.0, json=False, workers=1)) == 2
+    assert "max_interval_s must be in (0, 0.1]" in capsys.readouterr().err
 
 
 def _t(

@@ -62,6 +62,19 @@ def test_the_threshold_grows_with_the_force_weber() -> None:
     assert not heavy.decide(_s(0.01, x=dx, f=20.0))  # < 0.1·20 + 0.3
 
 
+def test_an_ilmp_room_leaves_out_more_than_a_room_whose_receivers_extrapolate_lines() -> None:
+    w = WorldParams()
+    ilmp, line = (PerceptualDeadband(DeadbandParams.for_predictor(p), w) for p in ("ilmp", "cvmp"))
+    assert line.params == DeadbandParams.for_predictor("nmp") == DeadbandParams()
+    for db in (ilmp, line):
+        db.decide(_s(0.0, f=2.0))
+    dx = 1.0 / w.k_vc_n_per_m  # 1 N through the coupling, at 2 N of hand force
+    assert line.decide(_s(0.01, x=dx, f=2.0))  # > 0.1·2 + 0.3
+    assert not ilmp.decide(_s(0.01, x=dx, f=2.0))  # < 0.25·2 + 1.5
+    # Both keep the maximum interval: a still hand is sent every 50 ms either way.
+    assert [k for k in range(2, 12) if ilmp.decide(_s(k * 0.01, x=dx, f=2.0))] == [5, 10]
+
+
 @pytest.mark.parametrize(
     "kw", [{"k": 1.0}, {"k": -0.1}, {"floor_n": -1.0}, {"max_interval_s": 0.0},
            {"max_interval_s": 0.2}],

@@ -12,10 +12,13 @@ import pytest
 from devices.agent import messages as m
 from devices.agent.device_spec import DeviceSpec
 from devices.agent.haptic_loop import HapticLoop
+from devices.agent.loop_trial import build_trial
 from devices.agent.sim_driver import SimDriver
 from devices.safety import Flag
+from game.deadband import DeadbandParams
 from game.protocol import Start
 from game.trajectory import make_trajectory
+from predictors.registry import load_bundle
 
 MS = 0.001
 
@@ -359,3 +362,17 @@ def test_the_loop_says_which_hardware_it_drives_once_armed_and_again_only_if_it_
     h.start(trial=2, seconds=0.5)
     h.run(0.7)
     assert len(h.sent(m.HARDWARE)) == 1  # the same hardware: not said again
+
+
+@pytest.mark.parametrize("predictor", ["ilmp", "cvmp", "nmp"])
+def test_a_deadband_start_runs_the_rooms_thresholds_for_its_predictor(predictor: str) -> None:
+    start = Start(1, 0.0, 2.0, "haptic", 3, 0, 10.0, predictor, "multisine", 7, 0.0,
+                  channel="gain", deadband=True)  # fmt: skip
+    trial = build_trial(
+        SimDriver(DeviceSpec()), start, -0.3, 100.0, model=load_bundle, stopped=False,
+        record=False, room="R1", device_text="sim",
+    )  # fmt: skip
+    band = trial.terminal.deadband
+    assert band is not None and band.params == DeadbandParams.for_predictor(predictor)
+    # The ILMP's receivers carry a hand further between states: its room leaves out more.
+    assert (band.params.floor_n > DeadbandParams().floor_n) is (predictor == "ilmp")
