@@ -28,6 +28,7 @@ from devices.people.population import sample_cohort
 from game.conditions import Condition
 from game.deadband import DeadbandParams
 from game.latency import LinkProfile
+from predictors.ilmp import MAX_BRIDGED_GAP_S, ILMPOptions
 
 #: The device's force limit: a trial that reaches it is rendering a limit cycle, not the task.
 SATURATED_N = 59.9
@@ -48,6 +49,8 @@ class Job:
     resistance_n: float
     seconds: float
     seed: int
+    #: The ILMP's history bridge (predictors.ilmp.ILMPOptions.bridge_gap_s).
+    ilmp_bridge_s: float = MAX_BRIDGED_GAP_S
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -77,10 +80,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="its absolute floor, N (default: the room's, ILMP 1.5, CVMP and NMP 0.3)",
     )  # fmt: skip
     parser.add_argument(
+        "--ilmp-bridge-ms", type=float, default=None,
+        help="the longest gap between a partner's packets the ILMP's history is interpolated "
+        f"across, ms (default: {MAX_BRIDGED_GAP_S * 1e3:g}; longer deadband intervals want more)",
+    )  # fmt: skip
+    parser.add_argument(
         "--deadband-interval-ms", type=float, default=None,
         help="its maximum interval between states, ms (default: 50; at most the 100-ms stale "
         "threshold)",
     )  # fmt: skip
+
+
+def ilmp_options(args: argparse.Namespace) -> ILMPOptions:
+    ms = getattr(args, "ilmp_bridge_ms", None)
+    return ILMPOptions() if ms is None else ILMPOptions(bridge_gap_s=ms / 1e3)
 
 
 def deadband_params(args: argparse.Namespace, predictor: str) -> DeadbandParams:
@@ -126,7 +139,8 @@ def jobs(args: argparse.Namespace) -> list[Job]:
                         Job(g, users, channel, predictor, delay,
                             args.jitter_ms if delay > 0 else 0.0,
                             args.loss if delay > 0 else 0.0, deadband == "on", band,
-                            tuple(group), args.resistance, args.seconds, args.seed * 100 + g)
+                            tuple(group), args.resistance, args.seconds, args.seed * 100 + g,
+                            ilmp_options(args).bridge_gap_s)
                     )  # fmt: skip
     return out
 
@@ -137,6 +151,10 @@ def trial(job: Job) -> dict[str, Any]:
         predictor=job.predictor, seconds=job.seconds, seed=job.seed, people=job.people,
         link=LinkProfile(delay_ms=job.delay_ms, jitter_ms=job.jitter_ms, loss=job.loss),
         channel=job.channel, deadband=job.deadband_params if job.deadband else None,
+        ilmp_options=(
+            None if job.ilmp_bridge_s == MAX_BRIDGED_GAP_S
+            else ILMPOptions(bridge_gap_s=job.ilmp_bridge_s)
+        ),
     )  # fmt: skip
     m = run_trial(config).metrics
     p = m.get("passivity") or {}
@@ -226,6 +244,7 @@ def run(args: argparse.Namespace) -> int:
     from harness.parallel import run_parallel
 
     try:
+        ilmp_options(args)
         for predictor in _words(args.predictors):
             deadband_params(args, predictor)
     except ValueError as exc:  # a threshold out of range: say which, without a traceback
@@ -247,6 +266,7 @@ def run(args: argparse.Namespace) -> int:
             "predictors": _words(args.predictors),
             "resistance_n": args.resistance,
             "deadbands": _words(args.deadbands),
+            "ilmp_bridge_s": ilmp_options(args).bridge_gap_s,
             "deadband_params": {
                 p: asdict(deadband_params(args, p)) for p in _words(args.predictors)
             },

@@ -96,6 +96,9 @@ class ILMPOptions:
     ``guard=False`` is the paper's online predictor (Methods, "Online motion prediction"): the
     rolled-out state is used as the network gives it. ``velocity_lag_s`` is how late the
     damper's velocity is read (:data:`VELOCITY_LAG_S`; 0 = the rollout's own velocity).
+    ``bridge_gap_s`` is the longest gap between received packets the history is interpolated
+    across (:data:`MAX_BRIDGED_GAP_S`); longer deadband intervals want longer bridges
+    (bench/README.md, deadband thresholds).
     They are an explicit argument (``make_predictor(..., ilmp_options=)``,
     ``Terminal(ilmp_options=)``, ``TrialConfig.ilmp_options``), never read from a model file: a
     file cannot switch the guard off.
@@ -103,10 +106,13 @@ class ILMPOptions:
 
     guard: bool = True
     velocity_lag_s: float = VELOCITY_LAG_S
+    bridge_gap_s: float = MAX_BRIDGED_GAP_S
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.velocity_lag_s) and self.velocity_lag_s >= 0.0):
             raise ValueError(f"velocity_lag_s must be finite and ≥ 0, not {self.velocity_lag_s}")
+        if not (math.isfinite(self.bridge_gap_s) and 0.0 < self.bridge_gap_s <= 1.0):
+            raise ValueError(f"bridge_gap_s must be in (0, 1] s, not {self.bridge_gap_s}")
 
 
 class TargetWindow(Protocol):
@@ -181,6 +187,7 @@ class ILMPredictor:
         *,
         velocity_lag_s: float = VELOCITY_LAG_S,
         guard_enabled: bool = True,
+        bridge_gap_s: float = MAX_BRIDGED_GAP_S,
     ) -> None:
         if model.features.channel != channel.value:
             raise ValueError(
@@ -193,7 +200,10 @@ class ILMPredictor:
         self.guard = guard or GuardParams()
         self.t_loc_s = t_loc_s
         # Ablation switches (ILMPOptions); the defaults are the shipped predictor.
-        self.options = ILMPOptions(guard=guard_enabled, velocity_lag_s=velocity_lag_s)
+        self.options = ILMPOptions(
+            guard=guard_enabled, velocity_lag_s=velocity_lag_s, bridge_gap_s=bridge_gap_s
+        )
+        self._bridge_s = bridge_gap_s
         self._lag = velocity_lag_s
         self._guarded = guard_enabled
         spec = self.spec
@@ -380,12 +390,14 @@ class ILMPredictor:
     def _rebuild_history(self) -> None:
         """The 100-Hz history at t0 − k·T_net (k = H−1 … 0) from the packets received, linear
         between neighbours; a grid point older than the oldest packet kept, or across a gap of
-        more than :data:`MAX_BRIDGED_GAP_S`, is not history: the count starts after it."""
+        more than the bridge (:data:`MAX_BRIDGED_GAP_S` unless the options say otherwise), is
+        not history: the count starts after it."""
         spec = self.spec
         h = spec.history
         t_net = spec.t_net_s
         tol = 0.5 * self.t_loc_s
         recent = self._recent
+        bridge = self._bridge_s
         samples = list(recent)
         cells = self._cells
         n_series = len(self._packet_fields)
@@ -401,7 +413,7 @@ class ILMPredictor:
                 values = hi
             elif j > 0 and t_hi > t_k:
                 t_lo, lo = samples[j - 1]
-                if t_hi - t_lo > MAX_BRIDGED_GAP_S:
+                if t_hi - t_lo > bridge:
                     break
                 u = (t_k - t_lo) / (t_hi - t_lo)
                 values = [a + (b - a) * u for a, b in zip(lo, hi, strict=True)]
@@ -413,7 +425,7 @@ class ILMPredictor:
             count += 1
         self._count = count
         # Keep what the next rebuild can use (the history window and one sample before it).
-        horizon = self._t0 - (h - 1) * t_net - MAX_BRIDGED_GAP_S
+        horizon = self._t0 - (h - 1) * t_net - bridge
         while len(recent) > 2 and recent[1][0] < horizon:
             recent.popleft()
 

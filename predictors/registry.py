@@ -59,4 +59,5 @@ def make_predictor(
         guard,
         velocity_lag_s=options.velocity_lag_s,
         guard_enabled=options.guard,
+        bridge_gap_s=options.bridge_gap_s,
     )

@@ -85,6 +85,9 @@ def test_negative_or_nan_lag_is_refused() -> None:
         ILMPOptions(velocity_lag_s=-0.001)
     with pytest.raises(ValueError):
         ILMPOptions(velocity_lag_s=math.nan)
+    for gap in (0.0, -0.01, math.inf, 2.0):  # a bridge of nothing, or across a stale partner
+        with pytest.raises(ValueError):
+            ILMPOptions(bridge_gap_s=gap)
 
 
 def test_guard_off_uses_the_rollout_as_the_network_gives_it() -> None:
@@ -147,13 +150,17 @@ def test_the_damper_lag_moves_where_the_velocity_is_read() -> None:
 
 
 def test_trial_config_passes_the_options_to_every_ilmp() -> None:
-    opts = ILMPOptions(guard=False, velocity_lag_s=0.001)
+    opts = ILMPOptions(guard=False, velocity_lag_s=0.001, bridge_gap_s=0.15)
     config = TrialConfig(predictor="ilmp", users=3, seconds=2.0, ilmp_options=opts)
     rig = build_rig(config)
     preds = [p for t in rig.terminals for p in (*t.proxy_predictors, *t.box_predictors)]
     assert len(preds) == 3 * 2 * 2
     assert all(isinstance(p, ILMPredictor) and p.options == opts for p in preds)
-    assert config.describe()["ilmp_options"] == {"guard": False, "velocity_lag_s": 0.001}
+    assert config.describe()["ilmp_options"] == {
+        "guard": False,
+        "velocity_lag_s": 0.001,
+        "bridge_gap_s": 0.15,
+    }
     plain = build_rig(TrialConfig(predictor="ilmp", users=2, seconds=2.0))
     assert all(
         isinstance(p, ILMPredictor) and p.options == ILMPOptions()

@@ -11,7 +11,7 @@ import pytest
 from game.state import TerminalState
 from game.trajectory import make_trajectory
 from predictors.base import Channel
-from predictors.ilmp import MAX_BRIDGED_GAP_S, ILMPredictor, TrajectoryWindow
+from predictors.ilmp import MAX_BRIDGED_GAP_S, ILMPOptions, ILMPredictor, TrajectoryWindow
 from predictors.registry import make_predictor
 
 T_NET = 0.01
@@ -85,6 +85,26 @@ def test_a_gap_longer_than_the_bridge_starts_the_history_again() -> None:
     assert p.predictions == before and p._count == 1 and p._knots_x == []
     x, _v = p.predict(t + 0.03) or (math.nan, math.nan)
     assert x == pytest.approx(_linear(t).proxy_x_m + 0.05 * 0.03)  # CVMP bridges
+
+
+def test_a_longer_bridge_interpolates_across_that_silence() -> None:
+    # The same 80-ms silence with the bridge at 150 ms (ILMPOptions.bridge_gap_s): the history
+    # is rebuilt across it, and for a partner moving in straight lines it is the true one.
+    window = TrajectoryWindow(make_trajectory("multisine", 3, 30.0))
+    p = make_predictor("ilmp", Channel.PROXY, target=window,
+                       ilmp_options=ILMPOptions(bridge_gap_s=0.15))  # fmt: skip
+    assert isinstance(p, ILMPredictor)
+    t = 1.0
+    for _ in range(15):
+        t += T_NET
+        p.observe(_linear(t), t + 0.03)
+    t += MAX_BRIDGED_GAP_S + 0.02
+    before = p.predictions
+    p.observe(_linear(t), t + 0.03)
+    assert p.predictions == before + 1 and p._count == p.spec.history
+    h = p.spec.history
+    want = [_linear(t - (h - 1 - c) * T_NET).proxy_x_m for c in range(h)]
+    assert _history(p)[:h] == pytest.approx(want, rel=1e-12)
 
 
 def test_an_older_packet_after_a_newer_one_is_dropped_not_applied_backwards() -> None:
