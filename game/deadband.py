@@ -48,9 +48,10 @@ class DeadbandParams:
 
         What a state left out costs is the receiver's prediction error until the next one, so
         the receivers' predictor sets how much may go unsent. The ILMP carries a hand between
-        states well enough that a quarter of the hand's force (and 1.5 N) goes unsent with the
-        room's resultant force within a point of sending every state: 75 % fewer states at
-        30 ms, on two cohorts, in rooms of 3 and 6 (bench/README.md, deadband thresholds).
+        states well enough that a quarter of the hand's force (and 1.5 N) goes unsent with a
+        triad's resultant force within half a point of sending every state, 75 % fewer states
+        at 30 ms, on two cohorts (rooms of six: +1.3 and +0.5 points; bench/README.md,
+        deadband thresholds).
         CVMP's and NMP's extrapolations do not (CVMP +10 points there): they keep the 10 %
         Weber fraction and the 0.3-N floor.
         """
