@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 from bench.common import machine_info, mean, publish, sd
@@ -49,8 +49,8 @@ class Job:
     resistance_n: float
     seconds: float
     seed: int
-    #: The ILMP's history bridge (predictors.ilmp.ILMPOptions.bridge_gap_s).
-    ilmp_bridge_s: float = MAX_BRIDGED_GAP_S
+    #: The ILMP's switches (None: as shipped; ``--ilmp-bridge-ms`` sets its history bridge).
+    ilmp_options: ILMPOptions | None = None
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -91,22 +91,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
-def ilmp_options(args: argparse.Namespace) -> ILMPOptions:
-    ms = getattr(args, "ilmp_bridge_ms", None)
-    return ILMPOptions() if ms is None else ILMPOptions(bridge_gap_s=ms / 1e3)
+def ilmp_options(args: argparse.Namespace) -> ILMPOptions | None:
+    ms = args.ilmp_bridge_ms
+    return None if ms is None else ILMPOptions(bridge_gap_s=ms / 1e3)
 
 
 def deadband_params(args: argparse.Namespace, predictor: str) -> DeadbandParams:
     """The room's thresholds for ``predictor``, with any the command line sets instead."""
-    room = DeadbandParams.for_predictor(predictor)
-    return DeadbandParams(
-        k=room.k if args.deadband_k is None else args.deadband_k,
-        floor_n=room.floor_n if args.deadband_floor is None else args.deadband_floor,
-        max_interval_s=(
-            room.max_interval_s if args.deadband_interval_ms is None
-            else args.deadband_interval_ms / 1e3
-        ),
-    )  # fmt: skip
+    given = {"k": args.deadband_k, "floor_n": args.deadband_floor}
+    if args.deadband_interval_ms is not None:
+        given["max_interval_s"] = args.deadband_interval_ms / 1e3
+    return replace(
+        DeadbandParams.for_predictor(predictor),
+        **{name: v for name, v in given.items() if v is not None},
+    )
 
 
 def _floats(text: str) -> list[float]:
@@ -119,6 +117,7 @@ def _words(text: str) -> list[str]:
 
 def jobs(args: argparse.Namespace) -> list[Job]:
     out: list[Job] = []
+    options = ilmp_options(args)
     for users in (int(u) for u in _words(args.users)):
         cohort = sample_cohort(args.seed * 10 + users, n_groups=args.groups, size=users)
         for g, group in enumerate(cohort):
@@ -140,7 +139,7 @@ def jobs(args: argparse.Namespace) -> list[Job]:
                             args.jitter_ms if delay > 0 else 0.0,
                             args.loss if delay > 0 else 0.0, deadband == "on", band,
                             tuple(group), args.resistance, args.seconds, args.seed * 100 + g,
-                            ilmp_options(args).bridge_gap_s)
+                            options)
                     )  # fmt: skip
     return out
 
@@ -151,10 +150,7 @@ def trial(job: Job) -> dict[str, Any]:
         predictor=job.predictor, seconds=job.seconds, seed=job.seed, people=job.people,
         link=LinkProfile(delay_ms=job.delay_ms, jitter_ms=job.jitter_ms, loss=job.loss),
         channel=job.channel, deadband=job.deadband_params if job.deadband else None,
-        ilmp_options=(
-            None if job.ilmp_bridge_s == MAX_BRIDGED_GAP_S
-            else ILMPOptions(bridge_gap_s=job.ilmp_bridge_s)
-        ),
+        ilmp_options=job.ilmp_options,
     )  # fmt: skip
     m = run_trial(config).metrics
     p = m.get("passivity") or {}
@@ -244,13 +240,10 @@ def run(args: argparse.Namespace) -> int:
     from harness.parallel import run_parallel
 
     try:
-        ilmp_options(args)
-        for predictor in _words(args.predictors):
-            deadband_params(args, predictor)
+        all_jobs = jobs(args)
     except ValueError as exc:  # a threshold out of range: say which, without a traceback
         print(f"haptinet bench channel: {exc}", file=sys.stderr)
         return 2
-    all_jobs = jobs(args)
     trials = run_parallel(trial, all_jobs, args.workers, "channel", quiet=args.json)
     result = {
         "what": __doc__.split("\n\n")[0] if __doc__ else "",
@@ -266,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
             "predictors": _words(args.predictors),
             "resistance_n": args.resistance,
             "deadbands": _words(args.deadbands),
-            "ilmp_bridge_s": ilmp_options(args).bridge_gap_s,
+            "ilmp_bridge_s": (ilmp_options(args) or ILMPOptions()).bridge_gap_s,
             "deadband_params": {
                 p: asdict(deadband_params(args, p)) for p in _words(args.predictors)
             },

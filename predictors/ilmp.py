@@ -203,7 +203,6 @@ class ILMPredictor:
         self.options = ILMPOptions(
             guard=guard_enabled, velocity_lag_s=velocity_lag_s, bridge_gap_s=bridge_gap_s
         )
-        self._bridge_s = bridge_gap_s
         self._lag = velocity_lag_s
         self._guarded = guard_enabled
         spec = self.spec
@@ -397,7 +396,7 @@ class ILMPredictor:
         t_net = spec.t_net_s
         tol = 0.5 * self.t_loc_s
         recent = self._recent
-        bridge = self._bridge_s
+        bridge = self.options.bridge_gap_s
         samples = list(recent)
         cells = self._cells
         n_series = len(self._packet_fields)

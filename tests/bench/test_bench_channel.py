@@ -8,6 +8,7 @@ import pytest
 
 from bench.channel import jobs, run, summarise
 from game.deadband import DeadbandParams
+from predictors.ilmp import ILMPOptions
 
 
 def _args(**kw: object) -> argparse.Namespace:
@@ -15,6 +16,7 @@ def _args(**kw: object) -> argparse.Namespace:
         seed=1515, groups=2, seconds=5.0, delays="0,100", jitter_ms=10.0, loss=0.05,
         users="3,6", channels="gain,passivity", predictors="cvmp,ilmp", resistance=10.0,
         deadbands="off,on", deadband_k=None, deadband_floor=None, deadband_interval_ms=None,
+        ilmp_bridge_ms=None,
     )  # fmt: skip
     base.update(kw)
     return argparse.Namespace(**base)
@@ -38,7 +40,8 @@ def test_the_reference_is_the_papers_condition_and_only_long_links_are_lossy() -
 
 
 def test_a_sweep_without_0_ms_still_runs_the_reference_and_takes_the_thresholds() -> None:
-    js = jobs(_args(delays="30", channels="passivity", deadbands="on", deadband_floor=1e9))
+    js = jobs(_args(delays="30", channels="passivity", deadbands="on", deadband_floor=1e9,
+                    ilmp_bridge_ms=150.0))  # fmt: skip
     # Per room size, group and predictor: the 0-ms reference (gain, no deadband) + the cell asked.
     assert len(js) == 2 * 2 * 2 * 2
     ref = [j for j in js if j.delay_ms == 0.0]
@@ -51,6 +54,9 @@ def test_a_sweep_without_0_ms_still_runs_the_reference_and_takes_the_thresholds(
         ("cvmp", DeadbandParams(0.1, 1e9, 0.05)),
         ("ilmp", DeadbandParams(0.25, 1e9, 0.05)),
     }
+    # The ILMP's bridge goes to every trial, the reference's too (one predictor, one setting).
+    assert {j.ilmp_options for j in js} == {ILMPOptions(bridge_gap_s=0.15)}
+    assert {j.ilmp_options for j in jobs(_args())} == {None}  # as shipped
     # Asking for 0 ms as well does not run the reference twice.
     assert len(jobs(_args(delays="0,30", channels="gain", deadbands="off"))) == 2 * 2 * 2 * 2
 
